@@ -1,0 +1,227 @@
+"""Command-line interface: ``dnapgen generate | fit | profiles | plugins``.
+
+Bad input: one line on stderr naming the problem and the fix, exit status 2, no traceback.
+SIGINT / SIGTERM: outputs under temporary names are removed, exit status 130 / 143.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import signal
+import sys
+import warnings
+
+from . import __version__
+from .errors import DnapgenError
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        self.exit(2, f"dnapgen: error: {message} (see `{self.prog} --help`)\n")
+
+
+def _task(text):
+    try:
+        D, W = (float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"task {text!r} must be D,W (two numbers)") from None
+    return (D, W)
+
+
+def _param(text):
+    if "=" not in text:
+        raise argparse.ArgumentTypeError(f"plant parameter {text!r} must be NAME=VALUE")
+    k, v = text.split("=", 1)
+    try:
+        return k.strip(), float(v)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"plant parameter {text!r}: value must be a number") from None
+
+
+def _posint(text):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
+    return v
+
+
+def _nonneg(text):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
+    return v
+
+
+def _rate(text):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number (Hz)") from None
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="dnapgen", description="Human-like aimed movements (DNAP method).")
+    p.add_argument("--version", action="version", version=f"dnapgen {__version__}")
+    p.add_argument("--plugins-dir", metavar="DIR",
+                   help="also load plugin .py files from DIR (or set DNAPGEN_PLUGINS_DIR)")
+    sub = p.add_subparsers(dest="command", parser_class=_Parser)
+
+    g = sub.add_parser("generate", help="generate a population and export it")
+    g.add_argument("--profile", default="default", help="shipped profile name or JSON path")
+    g.add_argument("--task", action="append", type=_task, metavar="D,W",
+                   help="target distance and width in the profile unit (repeatable); "
+                        "default: the profile's calibrated tasks")
+    g.add_argument("--trials", type=_posint, default=10, help="trials per task (default 10)")
+    g.add_argument("--seed", type=_nonneg, default=0, help="population seed (default 0)")
+    g.add_argument("--rate", type=_rate, default=500.0, help="output rate, Hz (default 500)")
+    g.add_argument("--chunk-size", type=_posint, default=2000,
+                   help="trials per batch; bounds memory, never changes the output")
+    g.add_argument("--plant", help="plant name (default: the profile's)")
+    g.add_argument("--plant-param", action="append", type=_param, default=[], metavar="NAME=VALUE")
+    g.add_argument("--allow-plant-mismatch", action="store_true",
+                   help="generate with a plant other than the one the profile's DNAP was fitted "
+                        "through (the DNAP is plant-specific; normally refit instead)")
+    g.add_argument("--corrector", help="corrector name (default: the profile's)")
+    g.add_argument("--out", required=True, help="output path: DIR/ (CSV) or a file/dir whose "
+                                                "suffix names the format")
+    g.add_argument("--format", help="exporter name, overriding the --out suffix")
+    g.add_argument("--force", action="store_true", help="replace an existing output")
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    f = sub.add_parser("fit", help="fit a subject profile from recordings")
+    f.add_argument("recordings", nargs="+", metavar="RECORDING")
+    f.add_argument("--out", required=True, help="profile JSON to write")
+    f.add_argument("--name", default=None, help="profile name (default: the --out stem)")
+    f.add_argument("--plant", default="rotary")
+    f.add_argument("--plant-param", action="append", type=_param, default=[], metavar="NAME=VALUE")
+    f.add_argument("--scale", type=float, default=1.0,
+                   help="multiply recorded displacements by this (e.g. px -> rad)")
+    f.add_argument("--unit", default=None, help="name of the unit after --scale (e.g. rad)")
+    f.add_argument("--reader", default=None, help="reader name (default: by file suffix)")
+    f.add_argument("--rules", choices=("robust", "literal"), default="robust",
+                   help="onset and k_f detection rules (default robust)")
+    f.add_argument("--cutoff", type=float, default=18.0, help="low-pass cut-off, Hz")
+    f.add_argument("--order", type=int, default=9, help="Butterworth order")
+    f.add_argument("--onset-frac", type=float, default=0.05, help="onset threshold / peak accel")
+    f.add_argument("--strict", action="store_true", help="a bad trial is an error, not a skip")
+    f.add_argument("--force", action="store_true", help="replace an existing profile")
+
+    sub.add_parser("profiles", help="list shipped profiles")
+    sub.add_parser("plugins", help="JSON of plugins, their hooks and components")
+    return p
+
+
+def _on_signal(signum, frame):
+    raise KeyboardInterrupt(signum)
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    signal.signal(signal.SIGTERM, _on_signal)
+    warnings.simplefilter("default")
+    warnings.formatwarning = lambda m, c, *a, **k: f"dnapgen: warning: {m}\n"
+    try:
+        return _run(args, argv)
+    except DnapgenError as exc:
+        print(f"dnapgen: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt as exc:
+        sig = exc.args[0] if exc.args and isinstance(exc.args[0], int) else signal.SIGINT
+        print("dnapgen: interrupted; no partial output was left", file=sys.stderr)
+        return 128 + int(sig)
+    except BrokenPipeError:
+        return 1
+
+
+def _run(args, argv) -> int:
+    from .plugins import Manager, get_manager
+
+    command = "dnapgen " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
+    if args.command == "plugins":
+        m = _lenient_manager(args.plugins_dir)
+        print(json.dumps(m.describe(), indent=1))
+        return 0
+    manager = get_manager(args.plugins_dir)
+    if args.command == "profiles":
+        from .profile import load_profile, shipped_profiles
+        for name, path in shipped_profiles().items():
+            try:
+                p = load_profile(path)
+                print(f"{name:12s} {p.plant['name']:8s} {p.unit:5s} {p.description}")
+            except DnapgenError as exc:
+                print(f"{name:12s} INVALID: {exc}")
+        return 0
+    if args.command == "fit":
+        from pathlib import Path
+        from .export import AtomicPath
+        from .fit import fit_profile
+        out = Path(args.out)
+        atomic = AtomicPath(out, is_dir=False, force=args.force)
+        profile = fit_profile(args.recordings, plant=args.plant, plant_params=dict(args.plant_param),
+                              scale=args.scale, unit=args.unit, name=args.name or out.stem,
+                              reader=args.reader, strict=args.strict, manager=manager,
+                              command=command, rules=args.rules, cutoff=args.cutoff,
+                              order=args.order, onset_frac=args.onset_frac)
+        try:
+            atomic.tmp.write_text(profile.to_json())
+            atomic.commit()
+        except BaseException:
+            atomic.abort()
+            raise
+        _print_fit(profile)
+        return 0
+    if args.command == "generate":
+        from .export import write_chunks
+        from .generate import Plan, Progress
+        plan = Plan(args.profile, args.task, args.trials, args.seed, args.rate, args.plant,
+                    dict(args.plant_param), args.corrector, args.allow_plant_mismatch, manager)
+        prog = Progress(enabled=not args.quiet)
+        name = write_chunks(plan.iter_chunks(args.chunk_size, prog), args.out,
+                            plan.manifest(command), fmt=args.format, force=args.force,
+                            manager=manager)
+        if not args.quiet:
+            print(f"dnapgen: wrote {plan.n_trials} trials ({name}) to {args.out}", file=sys.stderr)
+        return 0
+    return 2
+
+
+def _lenient_manager(plugins_dir):
+    """For `dnapgen plugins`: list healthy plugins even when one is broken."""
+    from .plugins import Manager
+    return Manager(plugins_dir, strict=False)
+
+
+def _print_fit(p):
+    d = p.diagnostics
+    c = d.get("corrector", {})
+    print(f"profile {p.name!r}: {d['trials_used']} trials used, {d['trials_skipped']} skipped")
+    print(f"  alpha_hat = {p.alpha_model.a:.4g} D^{p.alpha_model.b:.4g} + {p.alpha_model.c:.4g} ID"
+          f"   r2 even {d['alpha_model']['r2_even']:.3f} odd {d['alpha_model']['r2_odd']:.3f}")
+    print(f"  lam_hat   = {p.lam_model.d:.4g} ID^{p.lam_model.e:.4g} + {p.lam_model.f:.4g} D"
+          f"   held-out t_ballistic error {d['lam_model']['heldout']['median_abs_rel_error_t_ballistic']:.3f}"
+          f" (max tau / alpha: {d['lam_model_alternative']['heldout']['median_abs_rel_error_t_ballistic']:.3f})")
+    print(f"  sigma_alpha {p.noise.sigma_alpha:.3f}  sigma_lambda {p.noise.sigma_lambda:.3f}")
+    s = p.corrector["settings"]
+    if "mt_a" in s:
+        print(f"  selection time = {s['mt_a']:.3f} s + {s['mt_b']:.3f} s/bit ID"
+              f"   held-out (even fit on odd) r2 {c.get('mt_law_even_fit_r2_odd', float('nan')):.3f}")
+    h = d["handover_velocity_ratio"]
+    print(f"  hand-over velocity ratio: recorded median {h['recorded_median']:.2f} "
+          f"IQR {h['recorded_iqr'][0]:.2f}-{h['recorded_iqr'][1]:.2f}, simulated {h['simulated_median']:.2f}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,473 @@
+"""Building a subject profile from recordings (method note, section 3).
+
+Per trial: resample to a uniform grid (``fs`` Hz), zero-phase Butterworth low-pass
+(``order``, ``cutoff``), velocity (fused with integrated acceleration when recorded),
+movement onset and end of the ballistic phase ``k_f``, torque through the plant's inverse
+dynamics (eq. 2), normalized actuation (eq. 3) against normalized displacement (eq. 4) on a
+uniform zeta grid (eq. 5). Across trials: mean, peak rescaled to 1 -> the DNAP.
+
+Detection rules (``rules="robust"``, default, or ``"literal"``):
+- onset, literal: first sample where acceleration exceeds ``onset_frac`` of its peak;
+  robust: walking back from the peak acceleration of the primary (before peak velocity)
+  to the last sample below that level (zero-phase ringing before onset cannot trip it);
+- k_f, literal: first upward zero crossing of acceleration after onset; robust: first
+  upward crossing after the primary deceleration's minimum (the most negative acceleration
+  between peak velocity and the time velocity falls below ``decel_frac`` of its peak), so
+  that the 10-15 Hz jitter within the deceleration does not end the phase.
+
+Per-trial factors: ``alpha_j = theta(k_f) - theta(onset)``; ``lam_j`` duration-matched (the
+DNAP-driven simulation of trial j reaches ``alpha_j`` after exactly the trial's onset-to-k_f
+time; monotone in lam, vectorised bisection). The alternative ``lam_j = max tau_j / alpha_j``
+is computed and its held-out error reported. Nominal models are fitted on even trials and
+validated on odd ones.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+from scipy import optimize, signal
+
+from . import __version__
+from .dnap import DNAP, problems
+from .engine import ballistic
+from .errors import DnapgenError, RecordingError
+from .generate import make_plant
+from .plugins import get_manager
+from .profile import AlphaModel, LamModel, Noise, Profile
+
+DEFAULTS = dict(fs=500.0, order=9, cutoff=18.0, onset_frac=0.05, decel_frac=0.2, L=100,
+                zeta_max=1.5, rules="robust")
+
+
+def _sha256(path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def read_recordings(paths, manager, reader=None):
+    out = []
+    for p in paths:
+        p = Path(p)
+        if not p.exists():
+            raise RecordingError(f"recording {str(p)!r} does not exist")
+        if reader:
+            comp = manager.get("reader", reader)
+        else:
+            comps = [c for c in manager.components["reader"].values() if p.suffix.lower() in c.suffixes]
+            if not comps:
+                known = ", ".join(f"{c.name} ({' '.join(c.suffixes)})" for c in manager.components["reader"].values())
+                raise RecordingError(f"{p}: no reader for suffix {p.suffix!r}; pass --reader (known: {known})")
+            comp = comps[0]
+        trials = comp.obj(p)
+        if not trials:
+            raise RecordingError(f"{p}: no trials")
+        out.append((p, comp.name, trials))
+    return out
+
+
+def preprocess(tr, plant, *, scale=1.0, fs, order, cutoff, onset_frac, decel_frac, rules, **_):
+    """One trial -> dict of per-trial quantities, or raises RecordingError naming the problem."""
+    t = np.asarray(tr.t, float)
+    th = np.asarray(tr.theta, float) * scale
+    if t.size < 4:
+        raise RecordingError(f"{tr.label}: only {t.size} samples")
+    if np.any(np.diff(t) < 0):
+        raise RecordingError(f"{tr.label}: timestamps go backwards")
+    tu, inv = np.unique(t, return_inverse=True)
+    if tu.size < 4:
+        raise RecordingError(f"{tr.label}: fewer than 4 distinct timestamps")
+    cnt = np.bincount(inv)
+    thu = np.bincount(inv, weights=th) / cnt  # duplicated timestamps: mean
+    grid = np.arange(tu[0], tu[-1] + 0.5 / fs, 1.0 / fs)
+    n = grid.size
+    sos = signal.butter(order, cutoff, fs=fs, output="sos")
+    pad = 3 * (2 * sos.shape[0] + 1)
+    if n <= pad:
+        raise RecordingError(f"{tr.label}: too short ({tu[-1] - tu[0]:.3f} s) for the "
+                             f"{order}th-order filter; need more than {pad / fs:.3f} s")
+    thg = signal.sosfiltfilt(sos, np.interp(grid, tu, thu))
+    vd = np.gradient(thg, 1.0 / fs)
+    if tr.accel is not None:
+        ag = np.interp(grid, tu, np.bincount(inv, weights=np.asarray(tr.accel) * scale) / cnt)
+        ag = signal.sosfiltfilt(sos, ag - ag.mean())  # accelerometer drift: zero mean
+        vi = np.concatenate([[0.0], np.cumsum(0.5 * (ag[1:] + ag[:-1]) / fs)])
+        v = 0.5 * (vd + vi)  # fusion of integrated acceleration and differentiated displacement
+        a = ag
+    else:
+        v = vd
+        a = np.gradient(v, 1.0 / fs)
+    if tr.omega is not None and tr.accel is None:
+        vr = np.interp(grid, tu, np.bincount(inv, weights=np.asarray(tr.omega) * scale) / cnt)
+        v = 0.5 * (vd + signal.sosfiltfilt(sos, vr))
+    ipv = int(np.argmax(v))
+    if v[ipv] <= 0:
+        raise RecordingError(f"{tr.label}: no forward movement")
+    ipa = int(np.argmax(a[: ipv + 1]))
+    pa = a[ipa]
+    if pa <= 0:
+        raise RecordingError(f"{tr.label}: no positive acceleration before peak velocity")
+    if rules == "literal":
+        on = int(np.argmax(a > onset_frac * pa))
+        s = np.arange(on, n - 1)
+    else:
+        on = ipa
+        while on > 0 and a[on] > onset_frac * pa:
+            on -= 1
+        below = np.flatnonzero(v[ipv:] < decel_frac * v[ipv])
+        stop = ipv + (below[0] if below.size else n - 1 - ipv)
+        imin = ipv + int(np.argmin(a[ipv:stop + 1]))
+        s = np.arange(imin, n - 1)
+    up = s[(a[s] < 0) & (a[s + 1] >= 0)]
+    if not up.size:
+        raise RecordingError(f"{tr.label}: acceleration never crosses zero upwards after the "
+                             "primary deceleration (no end of the ballistic phase)")
+    kf = int(up[0] + 1)
+    if kf <= on + 2:
+        raise RecordingError(f"{tr.label}: ballistic phase too short")
+    theta = thg[on:] - thg[on]
+    alpha = theta[kf - on]
+    if not alpha > 0:
+        raise RecordingError(f"{tr.label}: the trial moves backwards (alpha <= 0)")
+    vv, aa = v[on:], a[on:]
+    tau = plant.inverse(theta, vv, aa)
+    nb = kf - on + 1
+    taumax = tau[:nb].max()
+    if not taumax > 0:
+        raise RecordingError(f"{tr.label}: no positive actuation in the ballistic phase")
+    return dict(label=tr.label, D=tr.D * scale, W=tr.W * scale, index=tr.index,
+                target=tr.target_distance * scale - thg[on] + thg[0],
+                t_on=grid[on] - grid[0], t_b=(kf - on) / fs, alpha=alpha,
+                v_b=vv[kf - on], zeta=theta[:nb] / alpha, tau_bar=tau[:nb] / taumax,
+                taumax=taumax, duration=tr.duration, end=theta[-1],
+                t_settle=_settle(vv, kf - on, fs))
+
+
+def _settle(v, kf, fs, frac=0.05):
+    """Time (s, after k_f) of the last sample faster than ``frac`` of peak speed."""
+    fast = np.flatnonzero(np.abs(v) > frac * np.abs(v).max())
+    last = fast[-1] if fast.size else kf
+    return max(0.0, (last - kf) / fs)
+
+
+def build_dnap(per_trial, L):
+    """Mean normalized actuation over trials on zeta = k / L, peak rescaled to 1 (eq. 5)."""
+    zg = np.linspace(0, 1, L + 1)
+    rows = []
+    for p in per_trial:
+        z = np.maximum.accumulate(p["zeta"])  # displacement back-steps: keep zeta monotone
+        rows.append(np.interp(zg, z, p["tau_bar"]))
+    P = np.array(rows)
+    psi = P.mean(axis=0)
+    psi = psi / psi.max()
+    smoothed = 0
+    while problems(psi) and smoothed < 20:  # residual jitter: smooth lightly until valid
+        psi = np.convolve(np.pad(psi, 1, mode="edge"), [0.25, 0.5, 0.25], mode="valid")
+        psi = psi / psi.max()
+        smoothed += 1
+    bad = problems(psi)
+    if bad:
+        raise DnapgenError("the recordings do not give a valid DNAP: " + "; ".join(bad))
+    return psi, P, smoothed
+
+
+def ballistic_time(plant, psi, alpha, lam, t_max):
+    b = ballistic(plant, psi, alpha, lam, rate=1000.0, t_max=t_max, record=False)
+    T = b["t_switch"].copy()
+    T[b["stalled"] | b["timeout"]] = np.inf
+    return T, b
+
+
+def stall_lambda(plant, psi, alpha, iters=40):
+    """Smallest lam for which the ballistic phase reaches alpha (per alpha), by bisection."""
+    alpha = np.asarray(alpha, float)
+    lo = np.full(alpha.size, math.log(1e-4))
+    hi = np.full(alpha.size, math.log(1e5))
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        T, _ = ballistic_time(plant, psi, alpha, np.exp(mid), 20.0)
+        ok = np.isfinite(T)
+        hi = np.where(ok, mid, hi)
+        lo = np.where(ok, lo, mid)
+    return np.exp(hi)
+
+
+STALL_SHARE = 0.02
+
+
+def sigma_for_stall_share(ratio, lo, hi, share):
+    """Largest sigma such that a truncated normal eps on [lo sigma, hi sigma] falls below
+    ``1 / ratio - 1`` (the stall threshold for lam_hat = ratio * lam_stall) with probability
+    at most ``share``."""
+    from scipy import special
+    if ratio <= 1.0:
+        return 0.0
+    e_s = 1.0 / ratio - 1.0
+    def p(sig):
+        a, b = special.ndtr(lo), special.ndtr(hi)
+        return (special.ndtr(max(e_s / sig, lo)) - a) / (b - a)
+    if e_s < lo * 1.0:  # threshold below the bound even for sigma = 1
+        pass
+    s_lo, s_hi = 1e-6, 1.0
+    if p(s_hi) <= share:
+        return s_hi
+    for _ in range(60):
+        mid = 0.5 * (s_lo + s_hi)
+        s_lo, s_hi = (mid, s_hi) if p(mid) <= share else (s_lo, mid)
+    return s_lo
+
+
+def match_lambda(plant, psi, alpha, t_b, iters=40):
+    """Duration-matched lam_j: the simulated ballistic phase lasts t_b (vectorised bisection
+    in log lam; the duration decreases monotonically with lam)."""
+    alpha = np.asarray(alpha, float)
+    t_b = np.asarray(t_b, float)
+    t_max = 1.05 * float(t_b.max()) + 0.01
+    lo = np.full(alpha.size, math.log(1e-4))
+    hi = np.full(alpha.size, math.log(1e5))
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        T, _ = ballistic_time(plant, psi, alpha, np.exp(mid), t_max)
+        slow = T > t_b
+        lo = np.where(slow, mid, lo)
+        hi = np.where(slow, hi, mid)
+    return np.exp(0.5 * (lo + hi))
+
+
+def _fit_model(kind, D, ID, y):
+    """Least squares of relative residuals (soft-L1) for alpha or lam models."""
+    if kind == "alpha":
+        f = lambda p: p[0] * np.power(D, p[1]) + p[2] * ID
+        x0 = [np.median(y / D), 1.0, 0.0]
+        bounds = ([1e-12, 0.2, -np.inf], [np.inf, 2.0, np.inf])
+    else:
+        f = lambda p: p[0] * np.power(ID, p[1]) + p[2] * D
+        x0 = [np.median(y), -0.5, 0.0]
+        bounds = ([1e-12, -6.0, -np.inf], [np.inf, 3.0, np.inf])
+    def resid(p):  # log residuals: symmetric, robust to the few very small factors
+        m = f(p)
+        return np.where(m > 0, np.log(np.maximum(m, 1e-300) / y), 10.0 + np.abs(m))
+
+    res = optimize.least_squares(resid, x0, bounds=bounds, loss="soft_l1", f_scale=0.3)
+    return res.x, f
+
+
+def _r2(y, pred):
+    ss = np.sum((y - y.mean()) ** 2)
+    return float(1 - np.sum((y - pred) ** 2) / ss) if ss > 0 else float("nan")
+
+
+def _robust_sd(x):
+    x = np.asarray(x, float)
+    return float(1.4826 * np.median(np.abs(x - np.median(x))))
+
+
+def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, unit=None,
+                name="subject", reader=None, strict=False, corrector="minjerk", manager=None,
+                command=None, progress=True, **options):
+    """Fit a subject profile from recording files (see module docstring).
+
+    ``scale`` multiplies recorded displacements (e.g. px -> rad) and ``unit`` names the
+    result's unit. Returns a :class:`~dnapgen.profile.Profile`.
+    """
+    manager = manager or get_manager()
+    opts = {**DEFAULTS, **options}
+    if opts["rules"] not in ("robust", "literal"):
+        raise DnapgenError(f"rules must be 'robust' or 'literal', got {opts['rules']!r}")
+    try:
+        scale = float(scale)
+    except (TypeError, ValueError):
+        raise DnapgenError(f"scale must be a number, got {scale!r}") from None
+    if not (math.isfinite(scale) and scale > 0):
+        raise DnapgenError(f"scale must be a positive number, got {scale}")
+    if not recordings:
+        raise RecordingError("no recording given; pass at least one file")
+    plant_obj = make_plant(manager, plant, plant_params or {})
+    files = read_recordings(recordings, manager, reader)
+    per, skipped = [], []
+    literal = []
+    for path, rname, trials in files:
+        for tr in trials:
+            try:
+                per.append(preprocess(tr, plant_obj, scale=scale, **opts))
+            except RecordingError as exc:
+                if strict:
+                    raise
+                skipped.append(str(exc))
+            try:
+                literal.append(preprocess(tr, plant_obj, scale=scale, **{**opts, "rules": "literal"}))
+            except RecordingError:
+                pass
+    if len(per) < 4:
+        raise RecordingError(f"only {len(per)} usable trials in {', '.join(str(f[0]) for f in files)} "
+                             f"(skipped {len(skipped)}: {skipped[:1]}); need at least 4")
+    if skipped:
+        print(f"dnapgen fit: skipped {len(skipped)} trial(s); first: {skipped[0]}", file=sys.stderr)
+    psi, P, smoothed = build_dnap(per, opts["L"])
+    D = np.array([p["D"] for p in per])
+    W = np.array([p["W"] for p in per])
+    ID = np.log2(2 * D / W)
+    alpha = np.array([p["alpha"] for p in per])
+    t_b = np.array([p["t_b"] for p in per])
+    even = np.array([p["index"] % 2 == 0 for p in per])
+    odd = ~even
+    if even.sum() < 3 or odd.sum() < 1:
+        even = np.arange(len(per)) % 2 == 0
+        odd = ~even
+    lam = match_lambda(plant_obj, psi, alpha, t_b)
+    lam_alt = np.array([p["taumax"] for p in per]) / alpha
+
+    pa, fa = _fit_model("alpha", D[even], ID[even], alpha[even])
+    amodel = AlphaModel(a=float(pa[0]), b=float(pa[1]), c=float(pa[2]))
+    pl, fl = _fit_model("lam", D[even], ID[even], lam[even])
+    lmodel = LamModel(d=float(pl[0]), e=float(pl[1]), f=float(pl[2]))
+    pl2, _ = _fit_model("lam", D[even], ID[even], lam_alt[even])
+    lmodel_alt = LamModel(d=float(pl2[0]), e=float(pl2[1]), f=float(pl2[2]))
+    a_pred = amodel(D, ID)
+    l_pred = lmodel(D, ID)
+    res_a = alpha / a_pred - 1
+    res_l = lam / l_pred - 1
+    noise0 = Noise()
+    sig_a_raw, sig_l_raw = _robust_sd(res_a[even]), _robust_sd(res_l[even])
+    # alpha stays > 0.2 alpha_hat at the lower bound
+    sig_a = min(sig_a_raw, 0.8 / abs(noise0.alpha_bounds[0]))
+    # stalls: at most STALL_SHARE of the trials of the slowest corner of the calibrated task
+    # box may stall (eps_lambda below lam_stall / lam_hat - 1); sigma_lambda is capped so
+    tD = np.array([D.min(), D.min(), D.max(), D.max()])
+    tID = np.array([ID.min(), ID.max(), ID.min(), ID.max()])
+    lam_stall = stall_lambda(plant_obj, psi, amodel(tD, tID))
+    ratio = float(np.min(lmodel(tD, tID) / lam_stall))
+    sig_l_cap = sigma_for_stall_share(ratio, *noise0.lambda_bounds, STALL_SHARE)
+    sig_l = min(sig_l_raw, sig_l_cap)
+
+    # held-out reproduction of the ballistic duration by each lam definition
+    def heldout(lm):
+        T, _ = ballistic_time(plant_obj, psi, alpha[odd], lm(D[odd], ID[odd]), 10.0)
+        rel = T / t_b[odd] - 1
+        return {"median_abs_rel_error_t_ballistic": float(np.median(np.abs(rel))),
+                "stalled_share": float(np.mean(~np.isfinite(T)))}
+
+    T_own, _ = ballistic_time(plant_obj, psi, alpha, lam_alt, 10.0)
+    handover_sim = _handover(plant_obj, psi, alpha, lam)
+
+    # corrector calibration
+    mt = np.array([p["duration"] for p in per])
+    corr_settings, corr_diag = calibrate_minjerk(per, amodel, even, odd) if corrector == "minjerk" else ({}, {})
+
+    tasks = sorted({(float(d), float(w)) for d, w in zip(D, W)})
+    ratio_rec = np.array([p["v_b"] / (p["alpha"] / p["t_b"]) for p in per])
+    lit = {}
+    if literal:
+        lit = {"median_t_ballistic_s": float(np.median([q["t_b"] for q in literal])),
+               "median_alpha_over_D": float(np.median([q["alpha"] / q["D"] for q in literal])),
+               "handover_velocity_ratio_median": float(np.median([q["v_b"] / (q["alpha"] / q["t_b"]) for q in literal]))}
+    diagnostics = {
+        "trials_used": len(per), "trials_skipped": len(skipped), "skipped": skipped[:50],
+        "dnap_smoothing_passes": smoothed,
+        "detection": {
+            "rules": opts["rules"],
+            "robust" if opts["rules"] == "robust" else "literal": {
+                "median_t_ballistic_s": float(np.median(t_b)),
+                "median_alpha_over_D": float(np.median(alpha / D)),
+                "median_onset_s": float(np.median([p["t_on"] for p in per])),
+            },
+            "literal": lit,
+        },
+        "handover_velocity_ratio": {
+            "recorded_median": float(np.median(ratio_rec)),
+            "recorded_iqr": [float(np.percentile(ratio_rec, 25)), float(np.percentile(ratio_rec, 75))],
+            "simulated_median": float(np.median(handover_sim)),
+        },
+        "alpha_model": {"r2_even": _r2(alpha[even], a_pred[even]), "r2_odd": _r2(alpha[odd], a_pred[odd]),
+                        "median_abs_rel_error_odd": float(np.median(np.abs(res_a[odd])))},
+        "lam_model": {"definition": "duration-matched",
+                      "r2_even": _r2(np.log(lam[even]), np.log(l_pred[even])),
+                      "r2_odd": _r2(np.log(lam[odd]), np.log(l_pred[odd])),
+                      "median_abs_rel_error_odd": float(np.median(np.abs(res_l[odd]))),
+                      "heldout": heldout(lmodel)},
+        "lam_model_alternative": {"definition": "max tau_j / alpha_j",
+                                  "d": lmodel_alt.d, "e": lmodel_alt.e, "f": lmodel_alt.f,
+                                  "own_trials_median_abs_rel_error_t_ballistic":
+                                      float(np.median(np.abs(T_own / t_b - 1))),
+                                  "heldout": heldout(lmodel_alt)},
+        "sigma_raw": {"alpha": sig_a_raw, "lambda": sig_l_raw,
+                      "lambda_cap_no_stall": sig_l_cap, "lam_stall": [float(x) for x in lam_stall]},
+        "corrector": corr_diag,
+        "recorded_mt_per_task": {f"{d:g},{w:g}": float(mt[(D == d) & (W == w)].mean()) for d, w in tasks},
+        "recorded_hit_rate": float(np.mean([abs(p["end"] - p["target"]) <= p["W"] / 2 for p in per])),
+    }
+    provenance = {
+        "command": command or "dnapgen.fit_profile(...)",
+        "dnapgen_version": __version__,
+        "inputs": [{"file": Path(f[0]).name, "sha256": _sha256(f[0]), "reader": f[1],
+                    "trials": len(f[2])} for f in files],
+        "plant": plant, "scale": scale,
+        "options": {k: opts[k] for k in sorted(opts)},
+        "knots_source": None,
+    }
+    unit = unit or ("rad" if scale != 1.0 else "recording unit")
+    lin = bool(getattr(plant_obj, "linear", False))
+    IDs = [math.log2(2 * d / w) for d, w in tasks]
+    return Profile(
+        name=name, unit=unit,
+        description=f"fitted by dnapgen {__version__} from {len(per)} trials",
+        plant={"name": plant, "params": plant_obj.params(), "linear": lin},
+        dnap=DNAP(psi=psi), alpha_model=amodel, lam_model=lmodel,
+        noise=Noise(sigma_alpha=sig_a, sigma_lambda=sig_l),
+        corrector={"name": corrector, "settings": corr_settings},
+        tasks={"calibrated": [list(t) for t in tasks],
+               "D_range": [min(t[0] for t in tasks), max(t[0] for t in tasks)],
+               "ID_range": [min(IDs), max(IDs)]},
+        max_duration=float(max(10.0, 3 * mt.max())),
+        provenance=provenance, diagnostics=diagnostics)
+
+
+def _handover(plant, psi, alpha, lam):
+    """Velocity at the end of the simulated ballistic phase over alpha / t_ballistic."""
+    T, b = ballistic_time(plant, psi, alpha, lam, 10.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r = b["omega_s"] / (alpha / b["t_switch"])
+    return r[np.isfinite(T)]
+
+
+def calibrate_minjerk(per, amodel, even, odd):
+    """Selection-time law, corrective-submovement law and aim spread from the recordings."""
+    D = np.array([p["D"] for p in per])
+    W = np.array([p["W"] for p in per])
+    ID = np.log2(2 * D / W)
+    mt = np.array([p["duration"] for p in per])
+    X = np.c_[np.ones_like(ID), ID]
+    # selection-time law: least squares on per-task means of all trials (tasks weigh
+    # equally); the even-half fit is reported as the held-out check
+    keys = sorted({(d, w) for d, w in zip(D, W)})
+    tm = np.array([[1.0, math.log2(2 * d / w), mt[(D == d) & (W == w)].mean()] for d, w in keys])
+    coef, *_ = np.linalg.lstsq(tm[:, :2], tm[:, 2], rcond=None)
+    coef_even, *_ = np.linalg.lstsq(X[even], mt[even], rcond=None)
+    pred = X @ coef
+    pred_even = X @ coef_even
+    rel = mt / pred - 1
+    rem = np.abs(np.array([p["target"] - p["alpha"] for p in per]))
+    xs = np.log2(1 + rem / W)
+    ts = np.array([p["t_settle"] for p in per])
+    Xs = np.c_[np.ones_like(xs), xs]
+    cs, *_ = np.linalg.lstsq(Xs[even], ts[even], rcond=None)
+    sub_min = float(max(0.05, np.percentile(ts, 5)))
+    aim = np.array([(p["end"] - p["target"]) / p["W"] for p in per])
+    settings = {"mt_a": float(coef[0]), "mt_b": float(coef[1]),
+                "mt_sigma": float(min(_robust_sd(rel), 0.4)), "mt_bounds": [-2.0, 2.0],
+                "sub_a": float(cs[0]), "sub_b": float(cs[1]), "sub_min": sub_min,
+                "aim_sd": float(_robust_sd(aim))}
+    diag = {"mt_law_r2_task_means": _r2(tm[:, 2], tm[:, :2] @ coef),
+            "mt_law_even_fit": [float(coef_even[0]), float(coef_even[1])],
+            "mt_law_even_fit_r2_odd": _r2(mt[odd], pred_even[odd]),
+            "mt_law_even_fit_median_abs_rel_error_odd": float(np.median(np.abs(mt[odd] / pred_even[odd] - 1))),
+            "submovement_law_r2_even": _r2(ts[even], (Xs @ cs)[even])}
+    return settings, diag

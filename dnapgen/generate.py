@@ -1,0 +1,279 @@
+"""Generation: profile + tasks + seed -> population chunks (streamed)."""
+
+from __future__ import annotations
+
+import sys
+import time
+import warnings
+
+import numpy as np
+
+from . import __version__
+from .engine import simulate
+from .errors import DnapgenError, PluginError, ProfileError
+from .plugins import Manager, get_manager
+from .population import Chunk, Population
+from .profile import Profile, load_profile
+from .rng import subject_key, truncnorm_from_uniform, uniforms
+
+N_OWN_UNIFORMS = 2  # eps_alpha, eps_lambda; the corrector's come after
+
+
+def make_plant(manager: Manager, name: str, params: dict):
+    comp = manager.get("plant", name)
+    try:
+        plant = comp.obj(**params)
+    except (TypeError, ValueError) as exc:
+        raise DnapgenError(f"plant {name!r}: bad parameters {params}: {exc}") from None
+    return plant
+
+
+def make_corrector(manager: Manager, name: str, settings: dict):
+    comp = manager.get("corrector", name)
+    try:
+        return comp.obj(**settings)
+    except (TypeError, ValueError) as exc:
+        raise DnapgenError(f"corrector {name!r}: bad settings: {exc}") from None
+
+
+def resolve_plant(manager, profile: Profile, plant=None, plant_params=None,
+                  allow_plant_mismatch=False):
+    """The plant to generate with; a plant other than the profile's is an error unless
+    ``allow_plant_mismatch`` (the DNAP is plant-specific: refit through the new plant)."""
+    name = plant or profile.plant["name"]
+    params = dict(profile.plant.get("params", {})) if name == profile.plant["name"] else {}
+    params.update(plant_params or {})
+    obj = make_plant(manager, name, params)
+    same = name == profile.plant["name"] and all(
+        np.isclose(float(v), float(profile.plant["params"].get(k, np.nan)), rtol=1e-12)
+        for k, v in obj.params().items())
+    if not same and not allow_plant_mismatch:
+        raise DnapgenError(
+            f"profile {profile.name!r} was fitted through plant {profile.plant['name']} "
+            f"{profile.plant.get('params', {})}, not {name} {obj.params()}; its DNAP is "
+            "plant-specific: refit with `dnapgen fit --plant ...` or pass "
+            "--allow-plant-mismatch to use it anyway")
+    return obj
+
+
+def parse_tasks(tasks, profile: Profile) -> list[tuple[float, float]]:
+    if tasks is None or len(tasks) == 0:
+        tasks = profile.calibrated_tasks
+        if not tasks:
+            raise DnapgenError(f"profile {profile.name!r} has no calibrated tasks; give --task D,W")
+    out = []
+    for t in tasks:
+        try:
+            D, W = (float(x) for x in t)
+        except (TypeError, ValueError):
+            raise DnapgenError(f"task {t!r} must be a pair D,W of numbers") from None
+        if not (np.isfinite(D) and np.isfinite(W)) or D <= 0:
+            raise DnapgenError(f"task D={D} W={W}: D must be a positive number ({profile.unit})")
+        if W <= 0:
+            raise DnapgenError(f"task D={D} W={W}: W must be > 0 ({profile.unit})")
+        if W >= 2 * D:
+            raise DnapgenError(f"task D={D} W={W}: W must be < 2 D (ID = log2(2D/W) > 0)")
+        out.append((D, W))
+    rng = profile.tasks
+    for D, W in out:
+        ID = np.log2(2 * D / W)
+        msgs = []
+        if "D_range" in rng and not rng["D_range"][0] * 0.999 <= D <= rng["D_range"][1] * 1.001:
+            msgs.append(f"D outside calibrated range {rng['D_range']}")
+        if "ID_range" in rng and not rng["ID_range"][0] - 1e-6 <= ID <= rng["ID_range"][1] + 1e-6:
+            msgs.append(f"ID {ID:.2f} outside calibrated range {rng['ID_range']}")
+        if msgs:
+            warnings.warn(f"task D={D:g} W={W:g}: " + "; ".join(msgs) + " (extrapolating)",
+                          stacklevel=3)
+    return out
+
+
+class Plan:
+    """Everything fixed for a run: profile(s), plant, corrector, tasks, seed, rate."""
+
+    def __init__(self, profile="default", tasks=None, trials=10, seed=0, rate=500.0,
+                 plant=None, plant_params=None, corrector=None, allow_plant_mismatch=False,
+                 manager=None, subjects=None, subject_profiles=None):
+        self.manager = manager or get_manager()
+        self.profile = load_profile(profile)
+        try:
+            self.trials_per_task = int(trials)
+        except (TypeError, ValueError):
+            raise DnapgenError(f"trials must be a whole number, got {trials!r}") from None
+        if self.trials_per_task < 1:
+            raise DnapgenError(f"trials must be >= 1, got {trials}")
+        try:
+            self.seed = int(seed)
+        except (TypeError, ValueError):
+            raise DnapgenError(f"seed must be an integer, got {seed!r}") from None
+        if self.seed < 0:
+            raise DnapgenError(f"seed must be >= 0, got {seed}")
+        try:
+            self.rate = float(rate)
+        except (TypeError, ValueError):
+            raise DnapgenError(f"rate must be a number (Hz), got {rate!r}") from None
+        if not (np.isfinite(self.rate) and 1.0 <= self.rate <= 100_000):
+            raise DnapgenError(f"rate must be between 1 and 100000 Hz, got {rate}")
+        self.tasks = parse_tasks(tasks, self.profile)
+        self.subject_profiles = list(subject_profiles) if subject_profiles else [self.profile]
+        self.plant_override = (plant, plant_params, allow_plant_mismatch)
+        self.corrector_name = corrector
+        self._built = [self._build(p) for p in self.subject_profiles]
+
+    def _build(self, profile):
+        plant, params, allow = self.plant_override
+        plant_obj = resolve_plant(self.manager, profile, plant, params, allow)
+        cname = self.corrector_name or profile.corrector["name"]
+        settings = profile.corrector.get("settings", {}) if cname == profile.corrector["name"] else {}
+        if cname != profile.corrector["name"]:
+            warnings.warn(f"corrector {cname!r} is not the profile's ({profile.corrector['name']!r}); "
+                          "using its default settings, not calibrated on this subject", stacklevel=3)
+        corr = make_corrector(self.manager, cname, settings)
+        return profile, plant_obj, corr
+
+    @property
+    def n_subjects(self) -> int:
+        return len(self.subject_profiles)
+
+    @property
+    def trials_per_subject(self) -> int:
+        return len(self.tasks) * self.trials_per_task
+
+    @property
+    def n_trials(self) -> int:
+        return self.n_subjects * self.trials_per_subject
+
+    def manifest(self, command=None) -> dict:
+        prof, plant, corr = self._built[0]
+        return {
+            "dnapgen_version": __version__,
+            "profile": prof.to_dict() if self.n_subjects == 1 else [p.to_dict() for p in self.subject_profiles],
+            "plant": {"name": plant.name, "params": plant.params()},
+            "corrector": {"name": corr.name, "settings": corr.settings()},
+            "seed": self.seed,
+            "tasks": [list(t) for t in self.tasks],
+            "trials_per_task": self.trials_per_task,
+            "subjects": self.n_subjects,
+            "rate": self.rate,
+            "unit": prof.unit,
+            "command": command,
+        }
+
+    def chunk(self, start: int, stop: int) -> Chunk:
+        """Trials ``start..stop-1`` (global trial index); depends on nothing else."""
+        gid = np.arange(start, stop, dtype=np.int64)
+        per = self.trials_per_subject
+        subj = gid // per
+        parts = []
+        for s in np.unique(subj):
+            sel = gid[subj == s]
+            parts.append(self._chunk_subject(int(s), sel - s * per, sel))
+        if len(parts) == 1:
+            return parts[0]
+        return Chunk({k: np.concatenate([p.trials[k] for p in parts]) for k in parts[0].trials},
+                     {k: np.concatenate([p.samples[k] for p in parts]) for k in parts[0].samples})
+
+    def _chunk_subject(self, subject, local, gid) -> Chunk:
+        prof, plant, corr = self._built[subject]
+        key = subject_key(self.seed, subject)
+        n_u = N_OWN_UNIFORMS + getattr(corr, "n_uniforms", 4)
+        u = uniforms(key, local, n_u)
+        task = local // self.trials_per_task
+        Dt = np.array([t[0] for t in self.tasks])
+        Wt = np.array([t[1] for t in self.tasks])
+        D, W = Dt[task], Wt[task]
+        ID = np.log2(2 * Dt / Wt)[task]
+        alpha_hat = prof.alpha_hat(Dt, Wt)[task]
+        lam_hat = prof.lam_hat(Dt, Wt)[task]
+        if np.any(~np.isfinite(alpha_hat)) or np.any(alpha_hat <= 0):
+            raise ProfileError(f"profile {prof.name!r}: alpha model gives a non-positive ballistic "
+                               "limit for some task; use tasks inside the calibrated range")
+        if np.any(~np.isfinite(lam_hat)) or np.any(lam_hat <= 0):
+            raise ProfileError(f"profile {prof.name!r}: lambda model gives a non-positive "
+                               "difficulty factor for some task; use tasks inside the calibrated range")
+        nz = prof.noise
+        eps_a = truncnorm_from_uniform(u[:, 0], nz.sigma_alpha, *nz.alpha_bounds)
+        eps_l = truncnorm_from_uniform(u[:, 1], nz.sigma_lambda, *nz.lambda_bounds)
+        alpha = alpha_hat * (1 + eps_a)
+        lam = lam_hat * (1 + eps_l)
+        tr, sa = simulate(plant=plant, psi=prof.dnap.psi, corrector=corr, D=D, W=W, alpha=alpha,
+                          lam=lam, uniforms=u[:, N_OWN_UNIFORMS:], rate=self.rate,
+                          t_max=prof.max_duration)
+        trials = dict(trial=gid, subject=np.full(gid.size, subject, np.int64), task=task,
+                      D=D, W=W, ID=ID, alpha=alpha, lam=lam, eps_alpha=eps_a, eps_lambda=eps_l,
+                      t_ballistic=tr["t_ballistic"], mt=tr["mt"], theta_end=tr["theta_end"],
+                      hit=tr["hit"], status=tr["status"])
+        samples = dict(trial=gid[sa["trial_local"]], t=sa["t"], theta=sa["theta"],
+                       omega=sa["omega"], accel=sa["accel"], torque=sa["torque"],
+                       phase=sa["phase"])
+        return Chunk(trials, samples)
+
+    def iter_chunks(self, chunk_size=2000, progress=None):
+        try:
+            chunk_size = int(chunk_size)
+        except (TypeError, ValueError):
+            raise DnapgenError(f"chunk size must be a whole number, got {chunk_size!r}") from None
+        if chunk_size < 1:
+            raise DnapgenError(f"chunk size must be >= 1, got {chunk_size}")
+        n = self.n_trials
+        for a in range(0, n, chunk_size):
+            b = min(n, a + chunk_size)
+            c = self.chunk(a, b)
+            if progress is not None:
+                progress.update(b, n)
+            yield c
+
+
+class Progress:
+    """A progress line on stderr, shown only once a run has taken more than ``after`` s."""
+
+    def __init__(self, label="generating", after=2.0, stream=None, enabled=True):
+        self.label, self.after, self.enabled = label, after, enabled
+        self.stream = stream or sys.stderr
+        self.t0 = time.monotonic()
+        self.shown = False
+
+    def update(self, done, total):
+        if not self.enabled:
+            return
+        el = time.monotonic() - self.t0
+        if el < self.after and done < total:
+            return
+        if el < self.after and not self.shown:
+            return
+        self.shown = True
+        frac = done / total if total else 1.0
+        bar = "#" * int(30 * frac)
+        eta = el / frac - el if frac > 0 else 0
+        self.stream.write(f"\r{self.label} [{bar:<30}] {done}/{total} trials "
+                          f"{el:5.1f}s eta {eta:5.1f}s")
+        if done >= total:
+            self.stream.write("\n")
+        self.stream.flush()
+
+
+def generate(profile="default", tasks=None, trials=10, seed=0, rate=500.0, plant=None,
+             corrector=None, *, plant_params=None, allow_plant_mismatch=False, chunk_size=2000,
+             manager=None) -> Population:
+    """Generate a population in memory.
+
+    Parameters
+    ----------
+    profile : str, path or Profile
+        Shipped profile name or path to a profile JSON.
+    tasks : list of (D, W), optional
+        Target distance and width (profile unit); default: the profile's calibrated tasks.
+    trials : int
+        Trials per task.
+    seed : int
+        Population seed; same seed, same output bit for bit.
+    rate : float
+        Output sampling rate, Hz.
+    plant, plant_params : str, dict, optional
+        Plant override; a plant other than the profile's needs ``allow_plant_mismatch``.
+    corrector : str, optional
+        Corrector override (uses that corrector's default settings).
+    """
+    plan = Plan(profile, tasks, trials, seed, rate, plant, plant_params, corrector,
+                allow_plant_mismatch, manager)
+    return Population.from_chunks(plan.iter_chunks(chunk_size), plan.manifest())

@@ -1,0 +1,110 @@
+"""Hook specifications of dnapgen.
+
+Every hook is a ``dnapgen_register_*`` hook that receives a :class:`~dnapgen.plugins.Register`
+object and calls one of its methods once per component it provides. Hooks are called once,
+when the :class:`~dnapgen.plugins.Manager` loads its plugins, with keyword arguments only.
+No hook returns anything; a component name may be registered by one plugin only.
+
+A plugin module looks like this::
+
+    import dnapgen
+
+    @dnapgen.hookimpl
+    def dnapgen_register_plants(register):
+        register.plant("pendulum", PendulumPlant)
+
+and is declared in its ``pyproject.toml``::
+
+    [project.entry-points.dnapgen]
+    pendulum = "my_package.my_module"
+"""
+
+from __future__ import annotations
+
+import pluggy
+
+hookspec = pluggy.HookspecMarker("dnapgen")
+hookimpl = pluggy.HookimplMarker("dnapgen")
+
+# --------------------------------------------------------------------------------------------
+# Plants: the mechanism that the actuation drives.
+# --------------------------------------------------------------------------------------------
+
+
+@hookspec
+def dnapgen_register_plants(register) -> None:
+    """Register plant factories.
+
+    Called once at load time. Call ``register.plant(name, factory)`` for each plant, where
+    ``factory(**params)`` returns an object following :class:`dnapgen.plant.Plant`
+    (vectorised ``forward(theta, omega, tau)`` and ``inverse(theta, omega, accel)``,
+    ``params()`` returning a JSON-able dict). The factory raises
+    :class:`dnapgen.errors.DnapgenError` (or ``TypeError``/``ValueError``) on bad parameters.
+
+    :param register: the :class:`dnapgen.plugins.Register` of this load.
+    """
+
+
+# --------------------------------------------------------------------------------------------
+# Sources: where the DNAP of each subject comes from.
+# --------------------------------------------------------------------------------------------
+
+
+@hookspec
+def dnapgen_register_sources(register) -> None:
+    """Register DNAP sources.
+
+    Call ``register.source(name, source)`` where ``source`` follows
+    :class:`dnapgen.source.Source`: ``subjects(profile, n, seed)`` returns ``n`` subject
+    profiles derived from ``profile`` (a recorded source returns the recorded subject
+    itself; a synthetic source draws new DNAPs).
+
+    :param register: the :class:`dnapgen.plugins.Register` of this load.
+    """
+
+
+@hookspec
+def dnapgen_register_readers(register) -> None:
+    """Register recording readers used by ``dnapgen fit``.
+
+    Call ``register.reader(name, read, suffixes)``: ``read(path)`` returns a list of
+    :class:`dnapgen.recording.RecordedTrial` (raising :class:`dnapgen.errors.RecordingError`
+    with the file, the trial and the problem on malformed input); ``suffixes`` are the file
+    endings (``".sd3"``) the reader is chosen for.
+
+    :param register: the :class:`dnapgen.plugins.Register` of this load.
+    """
+
+
+# --------------------------------------------------------------------------------------------
+# Correctors: the feedback controller of the corrective phase.
+# --------------------------------------------------------------------------------------------
+
+
+@hookspec
+def dnapgen_register_correctors(register) -> None:
+    """Register correctors (the controller that takes over at the end of the ballistic phase).
+
+    Call ``register.corrector(name, factory)``; ``factory(**settings)`` returns an object
+    following :class:`dnapgen.corrector.Corrector`.
+
+    :param register: the :class:`dnapgen.plugins.Register` of this load.
+    """
+
+
+# --------------------------------------------------------------------------------------------
+# Exporters: where a population goes.
+# --------------------------------------------------------------------------------------------
+
+
+@hookspec
+def dnapgen_register_exporters(register) -> None:
+    """Register exporters.
+
+    Call ``register.exporter(name, factory, suffixes)``; ``factory()`` returns an object
+    following :class:`dnapgen.exporter.Exporter` (``open(path, manifest)`` returning a
+    writer with ``write(chunk)``, ``close()`` and ``abort()``). ``suffixes`` choose the
+    exporter from ``--out`` (``".csv"``, ``"/"`` for a directory).
+
+    :param register: the :class:`dnapgen.plugins.Register` of this load.
+    """

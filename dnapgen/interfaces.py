@@ -1,0 +1,78 @@
+"""The protocols that plugin components follow.
+
+Notation (method note): ``theta`` displacement (profile unit, rad for the rotary default),
+``omega`` its rate (unit/s), ``accel`` (unit/s^2), ``tau`` actuation (N m for a rotary
+plant), ``zeta = theta / alpha`` normalized displacement. Arrays are population-axis first.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+
+@runtime_checkable
+class Plant(Protocol):
+    """A single-DOF plant. All methods are vectorised over arrays of any (equal) shape."""
+
+    name: str
+
+    def forward(self, theta: np.ndarray, omega: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """Acceleration (unit/s^2) from displacement, velocity and actuation."""
+
+    def inverse(self, theta: np.ndarray, omega: np.ndarray, accel: np.ndarray) -> np.ndarray:
+        """Actuation that produces ``accel`` at (``theta``, ``omega``) (eq. 2)."""
+
+    def params(self) -> dict[str, float]:
+        """JSON-able parameters; ``factory(**plant.params())`` rebuilds the plant."""
+
+
+@runtime_checkable
+class Corrector(Protocol):
+    """The feedback controller of the corrective phase.
+
+    ``plan`` receives, for every trial that leaves the ballistic phase, the state at the
+    switch and the task, and returns an opaque dict of arrays (the plan). A corrector with
+    ``closed_form = True`` also provides ``reference(plan, t)`` -> (theta, omega, accel) at
+    absolute times ``t`` (trials x samples); its tracking loop is exact on the planning
+    model, so the engine applies ``plant.inverse`` of the reference. Otherwise the engine
+    integrates ``torque(plan, t, theta, omega)`` (one column of times per call).
+    ``end_time(plan)`` is the time (s) at which each trial's movement ends.
+    """
+
+    name: str
+    closed_form: bool
+
+    def plan(self, *, t_switch, theta, omega, accel, D, W, uniforms, plant) -> dict[str, np.ndarray]:
+        ...
+
+    def end_time(self, plan: dict[str, np.ndarray]) -> np.ndarray:
+        ...
+
+    def settings(self) -> dict[str, Any]:
+        ...
+
+
+class Writer(Protocol):
+    def write(self, chunk) -> None: ...
+    def close(self) -> None: ...
+    def abort(self) -> None: ...
+
+
+class Exporter(Protocol):
+    """``open(path, manifest)`` returns a :class:`Writer` that receives population chunks
+    (``dnapgen.population.Chunk``) in trial order. ``close`` makes the output appear under
+    its final name; ``abort`` removes everything written."""
+
+    def open(self, path, manifest: dict) -> Writer: ...
+
+
+class Source(Protocol):
+    """Where subjects' profiles come from.
+
+    ``subjects(profile, n, seed, **options)`` returns ``n`` profiles (subject 0..n-1), the
+    k-th depending only on ``seed`` and ``k``.
+    """
+
+    def subjects(self, profile, n: int, seed: int, **options) -> list: ...

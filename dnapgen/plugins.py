@@ -1,0 +1,269 @@
+"""Plugin manager: loads built-in and third-party plugins and holds their components.
+
+Order of loading (explicit, as in tox): entry points of the group ``dnapgen`` (built-in
+plugins come through this group too), then ``*.py`` files of a plugins directory
+(``--plugins-dir`` or ``DNAPGEN_PLUGINS_DIR``), then ``check_pending()`` so that a
+misspelled hook name is an error naming its plugin. ``DNAPGEN_LOAD_PLUGINS`` (comma
+separated names) restricts loading to the named plugins.
+
+A plugin that fails to import or whose hook raises is skipped with a warning and listed as
+broken by ``dnapgen plugins``; a misspelled hook or a component name registered twice is a
+load-time :class:`~dnapgen.errors.PluginError`.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import sys
+import warnings
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import pluggy
+
+from . import hookspecs
+from .errors import PluginError
+
+KINDS = ("plant", "source", "reader", "corrector", "exporter")
+ENV_PLUGINS_DIR = "DNAPGEN_PLUGINS_DIR"
+ENV_ALLOW = "DNAPGEN_LOAD_PLUGINS"
+
+
+@dataclass(frozen=True)
+class Component:
+    """One named thing a plugin provides."""
+
+    kind: str
+    name: str
+    obj: Any
+    plugin: str
+    suffixes: tuple[str, ...] = ()
+
+
+class Register:
+    """Passed to every ``dnapgen_register_*`` hook; records what one plugin provides."""
+
+    def __init__(self, manager: "Manager", plugin: str):
+        self._manager = manager
+        self._plugin = plugin
+
+    def _add(self, kind, name, obj, suffixes=()):
+        if not isinstance(name, str) or not name.isidentifier():
+            raise PluginError(
+                f"plugin {self._plugin!r} registered a {kind} with an invalid name {name!r}; "
+                "use a Python identifier"
+            )
+        table = self._manager.components[kind]
+        if name in table:
+            other = table[name].plugin
+            raise PluginError(
+                f"plugin {self._plugin!r} registers {kind} {name!r}, already registered by "
+                f"plugin {other!r}; rename one of them or disable one with {ENV_ALLOW}"
+            )
+        table[name] = Component(kind, name, obj, self._plugin, tuple(suffixes))
+
+    def plant(self, name: str, factory) -> None:
+        """Register a plant factory ``factory(**params) -> Plant``."""
+        self._add("plant", name, factory)
+
+    def source(self, name: str, source) -> None:
+        """Register a DNAP source (see :class:`dnapgen.source.Source`)."""
+        self._add("source", name, source)
+
+    def reader(self, name: str, read, suffixes=()) -> None:
+        """Register a recording reader ``read(path) -> list[RecordedTrial]``."""
+        self._add("reader", name, read, suffixes)
+
+    def corrector(self, name: str, factory) -> None:
+        """Register a corrector factory ``factory(**settings) -> Corrector``."""
+        self._add("corrector", name, factory)
+
+    def exporter(self, name: str, factory, suffixes=()) -> None:
+        """Register an exporter factory ``factory() -> Exporter``."""
+        self._add("exporter", name, factory, suffixes)
+
+
+@dataclass
+class PluginInfo:
+    name: str
+    origin: str
+    version: str
+    hooks: list[str] = field(default_factory=list)
+    error: str | None = None
+
+
+class Manager:
+    """Wraps ``pluggy.PluginManager("dnapgen")`` and the components registered through it."""
+
+    def __init__(self, plugins_dir: str | os.PathLike | None = None, *, entry_points: bool = True,
+                 extra: list[tuple[str, Any]] | None = None, strict: bool = True):
+        self.strict = strict
+        self.pm = pluggy.PluginManager("dnapgen")
+        self.pm.add_hookspecs(hookspecs)
+        self.components: dict[str, dict[str, Component]] = {k: {} for k in KINDS}
+        self.infos: dict[str, PluginInfo] = {}
+        allow = os.environ.get(ENV_ALLOW)
+        self._allow = None if allow is None else {s.strip() for s in allow.split(",") if s.strip()}
+        for name, module in extra or ():
+            self._register(name, module, "inline", "")
+        if entry_points:
+            self._load_entry_points()
+        if plugins_dir is None:
+            plugins_dir = os.environ.get(ENV_PLUGINS_DIR) or None
+        if plugins_dir is not None:
+            self._load_dir(Path(plugins_dir))
+        self._check_and_collect()
+
+    # -- loading ---------------------------------------------------------------------------
+    def _allowed(self, name: str) -> bool:
+        return self._allow is None or name in self._allow
+
+    def _load_entry_points(self) -> None:
+        for ep in sorted(metadata.entry_points(group="dnapgen"), key=lambda e: e.name):
+            if not self._allowed(ep.name) or ep.name in self.infos:
+                continue
+            version = ep.dist.version if ep.dist is not None else ""
+            try:
+                module = ep.load()
+            except Exception as exc:  # a broken third-party plugin must not break dnapgen
+                self._broken(ep.name, f"entry point {ep.value}", version,
+                             f"import failed: {type(exc).__name__}: {exc}")
+                continue
+            self._register(ep.name, module, f"entry point {ep.value}", version)
+
+    def _load_dir(self, directory: Path) -> None:
+        if not directory.is_dir():
+            raise PluginError(f"plugins directory {str(directory)!r} does not exist; "
+                              f"pass an existing directory to --plugins-dir or {ENV_PLUGINS_DIR}")
+        for path in sorted(directory.glob("*.py")):
+            name = path.stem
+            if not self._allowed(name) or name.startswith("_"):
+                continue
+            if name in self.infos:
+                raise PluginError(f"plugin file {str(path)!r} has the name {name!r} of an "
+                                  "already loaded plugin; rename the file")
+            modname = f"dnapgen_plugins_dir.{name}"
+            try:
+                spec = importlib.util.spec_from_file_location(modname, path)
+                module = importlib.util.module_from_spec(spec)
+                sys.modules[modname] = module
+                spec.loader.exec_module(module)
+            except Exception as exc:
+                sys.modules.pop(modname, None)
+                self._broken(name, f"file {path}", "", f"import failed: {type(exc).__name__}: {exc}")
+                continue
+            self._register(name, module, f"file {path}", "")
+
+    def _broken(self, name, origin, version, message):
+        self.infos[name] = PluginInfo(name, origin, version, [], message)
+        warnings.warn(f"dnapgen: plugin {name!r} is broken and was skipped ({message})",
+                      stacklevel=3)
+
+    def _register(self, name, module, origin, version) -> None:
+        try:
+            self.pm.register(module, name=name)
+        except Exception as exc:
+            # a failed register() can leave a plugin half-registered (pluggy issue 733)
+            try:
+                self.pm.unregister(name=name)
+            except Exception:
+                pass
+            msg = f"plugin {name!r} ({origin}) cannot be registered: {exc}"
+            if self.strict:
+                raise PluginError(msg) from None
+            self.infos[name] = PluginInfo(name, origin, version, [], msg)
+            return
+        hooks = sorted(h.name for h in (self.pm.get_hookcallers(module) or []))
+        self.infos[name] = PluginInfo(name, origin, version, hooks)
+
+    def _check_and_collect(self) -> None:
+        for name, info in self.infos.items():
+            if info.error:
+                continue
+            plugin = self.pm.get_plugin(name)
+            for attr in dir(plugin):
+                if (attr.startswith("dnapgen_") and callable(getattr(plugin, attr))
+                        and not hasattr(self.pm.hook, attr)):
+                    self._fail(name, f"plugin {name!r} ({info.origin}) implements unknown hook "
+                                     f"{attr!r}; known hooks: {', '.join(self.hook_names())}")
+                    break
+        try:
+            self.pm.check_pending()
+        except pluggy.PluginValidationError as exc:
+            self._fail(exc.plugin_name, f"plugin {exc.plugin_name!r}: {exc}")
+        for hook_name in self.hook_names():
+            caller = getattr(self.pm.hook, hook_name)
+            for impl in caller.get_hookimpls():
+                info = self.infos[impl.plugin_name]
+                if info.error:
+                    continue
+                try:
+                    impl.function(register=Register(self, impl.plugin_name))
+                except PluginError as exc:
+                    self._fail(impl.plugin_name, str(exc))
+                except Exception as exc:
+                    info.error = f"hook {hook_name} raised {type(exc).__name__}: {exc}"
+                    self._drop(impl.plugin_name)
+                    warnings.warn(f"dnapgen: plugin {impl.plugin_name!r} is broken and was "
+                                  f"skipped ({info.error})", stacklevel=2)
+
+    def _fail(self, plugin: str, message: str) -> None:
+        """A load-time error: raised when strict, else the plugin is marked broken."""
+        if self.strict:
+            raise PluginError(message)
+        if plugin in self.infos:
+            self.infos[plugin].error = message
+        self._drop(plugin)
+
+    def _drop(self, plugin: str) -> None:
+        for table in self.components.values():
+            for key in [k for k, c in table.items() if c.plugin == plugin]:
+                del table[key]
+        try:
+            self.pm.unregister(name=plugin)
+        except Exception:
+            pass
+
+    # -- queries ---------------------------------------------------------------------------
+    @staticmethod
+    def hook_names() -> list[str]:
+        return sorted(n for n in dir(hookspecs) if n.startswith("dnapgen_register_"))
+
+    def get(self, kind: str, name: str) -> Component:
+        table = self.components[kind]
+        if name not in table:
+            known = ", ".join(sorted(table)) or "none"
+            raise PluginError(f"unknown {kind} {name!r}; available: {known} "
+                              f"(see `dnapgen plugins`)")
+        return table[name]
+
+    def describe(self) -> list[dict]:
+        out = []
+        for name in sorted(self.infos):
+            info = self.infos[name]
+            provides = {k: sorted(c.name for c in self.components[k].values() if c.plugin == name)
+                        for k in KINDS}
+            out.append({
+                "name": name,
+                "origin": info.origin,
+                "version": info.version,
+                "hooks": info.hooks,
+                "provides": {k: v for k, v in provides.items() if v},
+                "status": "broken" if info.error else "ok",
+                **({"error": info.error} if info.error else {}),
+            })
+        return out
+
+
+_default: dict[str | None, Manager] = {}
+
+
+def get_manager(plugins_dir: str | os.PathLike | None = None) -> Manager:
+    """The process-wide manager for ``plugins_dir`` (created on first use)."""
+    key = None if plugins_dir is None else str(plugins_dir)
+    if key not in _default:
+        _default[key] = Manager(plugins_dir)
+    return _default[key]

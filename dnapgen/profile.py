@@ -1,0 +1,307 @@
+"""Subject profiles: everything needed to generate one subject's movements.
+
+A profile is a JSON document (see README, "Profile format"); :func:`load_profile` reads one
+by name (shipped ``profiles/``) or path and validates every field, naming the field on error.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import attrs
+import numpy as np
+
+from .dnap import DNAP
+from .errors import ProfileError
+
+FORMAT = "dnapgen-profile"
+VERSION = 1
+
+
+def _num(where: str, value, *, positive=False, finite=True) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ProfileError(f"profile field {where} must be a number, got {value!r}")
+    v = float(value)
+    if finite and not math.isfinite(v):
+        raise ProfileError(f"profile field {where} must be finite, got {value!r}")
+    if positive and not v > 0:
+        raise ProfileError(f"profile field {where} must be > 0, got {value!r}")
+    return v
+
+
+@attrs.frozen(kw_only=True)
+class AlphaModel:
+    """Nominal ballistic limit ``alpha_hat = a * D**b + c * ID`` (profile unit)."""
+
+    a: float
+    b: float
+    c: float
+
+    def __call__(self, D, ID):
+        return self.a * np.power(D, self.b) + self.c * ID
+
+    def rescaled(self, k: float) -> "AlphaModel":
+        # alpha' = k alpha, D' = k D  =>  a' = a k^(1-b), c' = k c
+        return AlphaModel(a=self.a * k ** (1.0 - self.b), b=self.b, c=self.c * k)
+
+
+@attrs.frozen(kw_only=True)
+class LamModel:
+    """Nominal difficulty factor ``lam_hat = d * ID**e + f * D`` (torque per unit
+    displacement per unit ballistic limit; unit-free for a linear plant)."""
+
+    d: float
+    e: float
+    f: float
+
+    def __call__(self, D, ID):
+        return self.d * np.power(ID, self.e) + self.f * D
+
+    def rescaled(self, k: float) -> "LamModel":
+        # lam' = lam (unit-free), D' = k D  =>  f' = f / k
+        return LamModel(d=self.d, e=self.e, f=self.f / k)
+
+
+@attrs.frozen(kw_only=True)
+class Noise:
+    """Trial-to-trial noise: ``x' = x_hat (1 + eps)``, eps truncated normal."""
+
+    sigma_alpha: float = 0.07
+    alpha_bounds: tuple[float, float] = (-2.0, 2.0)
+    """Truncation of eps_alpha, in units of sigma_alpha."""
+    sigma_lambda: float = 0.27
+    lambda_bounds: tuple[float, float] = (-1.5, 2.5)
+    """Truncation of eps_lambda, in units of sigma_lambda."""
+
+
+@attrs.frozen(kw_only=True)
+class Profile:
+    """One subject: plant, DNAP, nominal models, noise, corrector."""
+
+    name: str
+    unit: str
+    plant: dict
+    dnap: DNAP
+    alpha_model: AlphaModel
+    lam_model: LamModel
+    noise: Noise
+    corrector: dict
+    tasks: dict
+    max_duration: float = 10.0
+    description: str = ""
+    provenance: dict = attrs.field(factory=dict)
+    diagnostics: dict = attrs.field(factory=dict)
+    knots: dict | None = None
+    subject: dict | None = None
+
+    # -- tasks -----------------------------------------------------------------------------
+    @property
+    def calibrated_tasks(self) -> list[tuple[float, float]]:
+        return [tuple(map(float, t)) for t in self.tasks.get("calibrated", [])]
+
+    def alpha_hat(self, D, W):
+        D = np.asarray(D, float)
+        return self.alpha_model(D, np.log2(2 * D / np.asarray(W, float)))
+
+    def lam_hat(self, D, W):
+        D = np.asarray(D, float)
+        return self.lam_model(D, np.log2(2 * D / np.asarray(W, float)))
+
+    # -- unit re-expression -------------------------------------------------------------------
+    def rescaled(self, k: float, unit: str) -> "Profile":
+        """The same subject with displacements expressed in a unit ``k`` times smaller
+        (theta' = k theta). Exact for a linear plant: psi, lam and timing are unchanged."""
+        if not self.plant.get("linear", False):
+            raise ProfileError(f"plant {self.plant.get('name')!r} is not linear; a profile "
+                               "through it cannot be re-expressed in another unit")
+        k = float(k)
+        tasks = dict(self.tasks)
+        tasks["calibrated"] = [[D * k, W * k] for D, W in self.calibrated_tasks]
+        if "D_range" in tasks:
+            tasks["D_range"] = [x * k for x in tasks["D_range"]]
+        corr = json.loads(json.dumps(self.corrector))
+        return attrs.evolve(self, unit=unit, alpha_model=self.alpha_model.rescaled(k),
+                            lam_model=self.lam_model.rescaled(k), tasks=tasks, corrector=corr)
+
+    # -- JSON ------------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        d = {
+            "format": FORMAT,
+            "version": VERSION,
+            "name": self.name,
+            "description": self.description,
+            "unit": self.unit,
+            "plant": self.plant,
+            "dnap": self.dnap.to_dict(),
+            "alpha_model": {"form": "a * D**b + c * ID", **attrs.asdict(self.alpha_model)},
+            "lam_model": {"form": "d * ID**e + f * D", **attrs.asdict(self.lam_model)},
+            "noise": {"sigma_alpha": self.noise.sigma_alpha,
+                      "alpha_bounds": list(self.noise.alpha_bounds),
+                      "sigma_lambda": self.noise.sigma_lambda,
+                      "lambda_bounds": list(self.noise.lambda_bounds)},
+            "corrector": self.corrector,
+            "tasks": self.tasks,
+            "max_duration": self.max_duration,
+            "provenance": self.provenance,
+            "diagnostics": self.diagnostics,
+        }
+        if self.knots is not None:
+            d["knots"] = self.knots
+        if self.subject is not None:
+            d["subject"] = self.subject
+        return d
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=1, allow_nan=False) + "\n"
+
+    @classmethod
+    def from_dict(cls, d: Any, where: str = "profile") -> "Profile":
+        if not isinstance(d, dict):
+            raise ProfileError(f"{where}: a profile must be a JSON object")
+        if d.get("format") != FORMAT:
+            raise ProfileError(f"{where}: field format must be {FORMAT!r}, got {d.get('format')!r}")
+        version = d.get("version")
+        if not isinstance(version, int) or isinstance(version, bool):
+            raise ProfileError(f"{where}: field version must be an integer")
+        if version > VERSION:
+            raise ProfileError(f"{where}: profile format version {version} is newer than this "
+                               f"dnapgen supports ({VERSION}); upgrade dnapgen")
+        if version < 1:
+            raise ProfileError(f"{where}: field version must be >= 1")
+        known = {"format", "version", "name", "description", "unit", "plant", "dnap",
+                 "alpha_model", "lam_model", "noise", "corrector", "tasks", "max_duration",
+                 "provenance", "diagnostics", "knots", "subject"}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ProfileError(f"{where}: unknown field(s) {', '.join(unknown)}")
+        for key in ("name", "unit", "plant", "dnap", "alpha_model", "lam_model", "noise",
+                    "corrector", "tasks"):
+            if key not in d:
+                raise ProfileError(f"{where}: missing field {key}")
+        for key in ("name", "unit"):
+            if not isinstance(d[key], str) or not d[key]:
+                raise ProfileError(f"{where}: field {key} must be a non-empty string")
+        plant = d["plant"]
+        if not isinstance(plant, dict) or not isinstance(plant.get("name"), str):
+            raise ProfileError(f"{where}: field plant must be an object with a string 'name'")
+        params = plant.get("params", {})
+        if not isinstance(params, dict):
+            raise ProfileError(f"{where}: field plant.params must be an object")
+        for k, v in params.items():
+            _num(f"plant.params.{k}", v)
+        try:
+            dnap = DNAP.from_dict(d["dnap"])
+        except ProfileError as exc:
+            raise ProfileError(f"{where}: {exc}") from None
+        am, lm, nz = d["alpha_model"], d["lam_model"], d["noise"]
+        for field, obj, names in (("alpha_model", am, "abc"), ("lam_model", lm, "def")):
+            if not isinstance(obj, dict):
+                raise ProfileError(f"{where}: field {field} must be an object")
+            for n in names:
+                if n not in obj:
+                    raise ProfileError(f"{where}: missing field {field}.{n}")
+                _num(f"{field}.{n}", obj[n])
+        if not isinstance(nz, dict):
+            raise ProfileError(f"{where}: field noise must be an object")
+        noise_kw = {}
+        for n in ("sigma_alpha", "sigma_lambda"):
+            if n in nz:
+                v = _num(f"noise.{n}", nz[n])
+                if v < 0:
+                    raise ProfileError(f"{where}: field noise.{n} must be >= 0, got {v}")
+                noise_kw[n] = v
+        for n in ("alpha_bounds", "lambda_bounds"):
+            if n in nz:
+                b = nz[n]
+                if (not isinstance(b, list) or len(b) != 2):
+                    raise ProfileError(f"{where}: field noise.{n} must be [low, high] in sigmas")
+                lo, hi = _num(f"noise.{n}[0]", b[0]), _num(f"noise.{n}[1]", b[1])
+                if not lo < 0 < hi:
+                    raise ProfileError(f"{where}: field noise.{n} must satisfy low < 0 < high")
+                noise_kw[n] = (lo, hi)
+        corr = d["corrector"]
+        if not isinstance(corr, dict) or not isinstance(corr.get("name"), str):
+            raise ProfileError(f"{where}: field corrector must be an object with a string 'name'")
+        if not isinstance(corr.get("settings", {}), dict):
+            raise ProfileError(f"{where}: field corrector.settings must be an object")
+        tasks = d["tasks"]
+        if not isinstance(tasks, dict):
+            raise ProfileError(f"{where}: field tasks must be an object")
+        cal = tasks.get("calibrated", [])
+        if not isinstance(cal, list) or not all(isinstance(t, list) and len(t) == 2 for t in cal):
+            raise ProfileError(f"{where}: field tasks.calibrated must be a list of [D, W] pairs")
+        for i, (D, W) in enumerate(cal):
+            D = _num(f"tasks.calibrated[{i}][0]", D, positive=True)
+            W = _num(f"tasks.calibrated[{i}][1]", W, positive=True)
+            if W >= 2 * D:
+                raise ProfileError(f"{where}: field tasks.calibrated[{i}] needs W < 2 D")
+        for rng in ("D_range", "ID_range"):
+            if rng in tasks:
+                r = tasks[rng]
+                if not isinstance(r, list) or len(r) != 2 or not _num(f"tasks.{rng}[0]", r[0]) <= _num(f"tasks.{rng}[1]", r[1]):
+                    raise ProfileError(f"{where}: field tasks.{rng} must be [low, high] with low <= high")
+        maxdur = _num("max_duration", d.get("max_duration", 10.0), positive=True)
+        for key in ("provenance", "diagnostics"):
+            if not isinstance(d.get(key, {}), dict):
+                raise ProfileError(f"{where}: field {key} must be an object")
+        if d.get("knots") is not None and not isinstance(d["knots"], dict):
+            raise ProfileError(f"{where}: field knots must be an object")
+        return cls(
+            name=d["name"], unit=d["unit"], description=str(d.get("description", "")),
+            plant={"name": plant["name"], "params": {k: float(v) for k, v in params.items()},
+                   **({"linear": bool(plant["linear"])} if "linear" in plant else {})},
+            dnap=dnap,
+            alpha_model=AlphaModel(a=float(am["a"]), b=float(am["b"]), c=float(am["c"])),
+            lam_model=LamModel(d=float(lm["d"]), e=float(lm["e"]), f=float(lm["f"])),
+            noise=Noise(**noise_kw), corrector={"name": corr["name"],
+                                                "settings": corr.get("settings", {})},
+            tasks=tasks, max_duration=maxdur, provenance=d.get("provenance", {}),
+            diagnostics=d.get("diagnostics", {}), knots=d.get("knots"), subject=d.get("subject"),
+        )
+
+    @classmethod
+    def from_json(cls, text: str, where: str = "profile") -> "Profile":
+        try:
+            d = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ProfileError(f"{where}: not valid JSON ({exc.msg} at line {exc.lineno}); "
+                               "fix the file or re-create it with `dnapgen fit`") from None
+        return cls.from_dict(d, where)
+
+
+def profiles_dir() -> Path:
+    """Directory of shipped profiles (installed copy first, then the source tree)."""
+    installed = Path(str(resources.files("dnapgen"))) / "_profiles"
+    if installed.is_dir():
+        return installed
+    return Path(__file__).resolve().parent.parent / "profiles"
+
+
+def shipped_profiles() -> dict[str, Path]:
+    d = profiles_dir()
+    return {p.stem: p for p in sorted(d.glob("*.json"))} if d.is_dir() else {}
+
+
+def load_profile(profile: "str | os.PathLike | Profile" = "default") -> Profile:
+    """Load a profile by shipped name (``"default"``) or by path to a JSON file."""
+    if isinstance(profile, Profile):
+        return profile
+    text_name = str(profile)
+    shipped = shipped_profiles()
+    path = Path(text_name)
+    if text_name in shipped and not path.exists():
+        path = shipped[text_name]
+    elif not path.exists():
+        names = ", ".join(shipped) or "none"
+        raise ProfileError(f"unknown profile {text_name!r}: not a file and not a shipped "
+                           f"profile (shipped: {names}); see `dnapgen profiles`")
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ProfileError(f"cannot read profile {str(path)!r}: {exc}") from None
+    return Profile.from_json(text, where=f"profile {str(path)!r}")

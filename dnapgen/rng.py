@@ -1,0 +1,54 @@
+"""Counter-based random streams: population seed -> subject -> trial.
+
+``numpy.random.SeedSequence(seed, spawn_key=(subject,))`` gives a 64-bit subject key; the
+``s``-th uniform of trial ``i`` is a SplitMix64 hash of (key, i, s). Every trial's numbers
+depend on nothing but (seed, subject, trial index), so any trial can be regenerated alone and
+output does not depend on chunk size or worker count. Vectorised: no per-trial Python loop.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import special
+
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_C1 = np.uint64(0xBF58476D1CE4E5B9)
+_C2 = np.uint64(0x94D049BB133111EB)
+_STREAM = np.uint64(0xD1B54A32D192ED69)
+
+
+def subject_key(seed: int, subject: int = 0) -> np.uint64:
+    """64-bit key of ``subject`` under the population ``seed``."""
+    ss = np.random.SeedSequence(int(seed), spawn_key=(int(subject),))
+    return np.uint64(ss.generate_state(1, dtype=np.uint64)[0])
+
+
+def _mix(z: np.ndarray) -> np.ndarray:
+    z = (z ^ (z >> np.uint64(30))) * _C1
+    z = (z ^ (z >> np.uint64(27))) * _C2
+    return z ^ (z >> np.uint64(31))
+
+
+def uniforms(key: np.uint64, trial: np.ndarray, n_streams: int) -> np.ndarray:
+    """Uniforms in (0, 1), shape ``(len(trial), n_streams)``, for the given trial indices."""
+    trial = np.asarray(trial, dtype=np.uint64)
+    with np.errstate(over="ignore"):
+        base = _mix(np.uint64(key) ^ (trial * _GOLDEN + _GOLDEN))
+        s = (np.arange(1, n_streams + 1, dtype=np.uint64) * _STREAM)[None, :]
+        z = _mix(base[:, None] + s)
+    return ((z >> np.uint64(11)).astype(np.float64) + 0.5) * 2.0**-53
+
+
+def truncnorm_from_uniform(u: np.ndarray, sigma: float, lo: float, hi: float) -> np.ndarray:
+    """``eps ~ N(0, sigma^2)`` truncated to ``[lo sigma, hi sigma]``, by the inverse CDF."""
+    if sigma == 0:
+        return np.zeros_like(u)
+    plo, phi = special.ndtr(lo), special.ndtr(hi)
+    return sigma * np.clip(special.ndtri(plo + u * (phi - plo)), lo, hi)
+
+
+def truncnorm_moments(sigma: float, lo: float, hi: float) -> tuple[float, float]:
+    """Mean and standard deviation of the truncated normal above (for tests and reports)."""
+    from scipy import stats
+    d = stats.truncnorm(lo, hi, scale=sigma)
+    return float(d.mean()), float(d.std())

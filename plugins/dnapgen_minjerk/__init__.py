@@ -1,0 +1,102 @@
+"""Built-in corrector ``minjerk``: a jerk-minimal corrective submovement, then dwell.
+
+At the switch (end of the ballistic phase, or a stall) the corrector plans a quintic from
+the full state ``(theta_s, omega_s, accel_s)`` to an aim point ``x_f`` drawn inside the
+target (``x_f = D + aim_sd * W * z``, z standard normal: a spread of ``aim_sd`` target widths;
+ISO 9241-9's effective width is 4.133 SD), with zero final velocity and acceleration. It
+lasts ``T_sub = sub_a + sub_b * log2(1 + |D - theta_s| / W)`` s (a Fitts' law of the
+correction), clipped to ``[sub_min, mt - t_switch]``. The link then dwells at ``x_f`` until the
+selection time ``t_sel = (mt_a + mt_b * ID) * (1 + eps_mt)`` (eps_mt truncated normal, sigma
+``mt_sigma``, bounds ``mt_bounds`` sigmas), the time at which a human confirms the target
+(GoFitts' movement time runs from one selection to the next, so it includes the latency
+before the motion starts; here t = 0 is the onset of motion and that latency is part of the
+dwell). The movement ends at ``mt = max(t_sel, t_switch + sub_min)``: settled (zero velocity)
+at x_f.
+
+The reference is tracked by PD feedback around the feedforward ``plant.inverse(reference)``;
+on the exact planning model the tracking error is identically zero, so the closed loop equals
+the reference, which the engine evaluates in closed form (``closed_form = True``). Actuation
+is continuous at the switch because the plan starts from the measured acceleration.
+All settings are calibrated by ``dnapgen fit`` from the recordings.
+"""
+
+from __future__ import annotations
+
+import attrs
+import numpy as np
+from scipy import special
+
+import dnapgen
+from dnapgen.rng import truncnorm_from_uniform
+
+__version__ = dnapgen.__version__
+
+
+def quintic(x0, v0, a0, xf, T):
+    """Coefficients c0..c5 (x(s) = sum c_i s^i, s in [0, T]) from (x0, v0, a0) to (xf, 0, 0)."""
+    d = xf - x0
+    c3 = (20 * d - 12 * v0 * T - 3 * a0 * T**2) / (2 * T**3)
+    c4 = (-30 * d + 16 * v0 * T + 3 * a0 * T**2) / (2 * T**4)
+    c5 = (12 * d - 6 * v0 * T - a0 * T**2) / (2 * T**5)
+    return np.stack([x0, v0, 0.5 * a0, c3, c4, c5])
+
+
+@attrs.frozen(kw_only=True)
+class MinJerk:
+    mt_a: float = attrs.field(default=0.37, converter=float)
+    """Selection-time law intercept, s."""
+    mt_b: float = attrs.field(default=0.365, converter=float)
+    """Selection-time law slope, s/bit."""
+    mt_sigma: float = attrs.field(default=0.15, converter=float, validator=attrs.validators.ge(0))
+    """Relative trial-to-trial SD of the selection time."""
+    mt_bounds: tuple = attrs.field(default=(-2.0, 2.0), converter=tuple)
+    """Truncation of eps_mt in sigmas."""
+    sub_a: float = attrs.field(default=0.2, converter=float)
+    """Corrective submovement duration intercept, s."""
+    sub_b: float = attrs.field(default=0.1, converter=float)
+    """Corrective submovement duration slope, s/bit of log2(1 + remaining / W)."""
+    sub_min: float = attrs.field(default=0.1, converter=float, validator=attrs.validators.gt(0))
+    """Shortest corrective submovement, s."""
+    aim_sd: float = attrs.field(default=0.242, converter=float, validator=attrs.validators.ge(0))
+    """SD of the aim point in target widths (1 / 4.133: ISO effective width)."""
+
+    name = "minjerk"
+    closed_form = True
+    n_uniforms = 2
+
+    def settings(self):
+        d = attrs.asdict(self)
+        d["mt_bounds"] = list(self.mt_bounds)
+        return d
+
+    def plan(self, *, t_switch, theta, omega, accel, D, W, uniforms, plant=None, t_max=np.inf):
+        ID = np.log2(2 * D / W)
+        z = special.ndtri(uniforms[:, 0])
+        aim = D + self.aim_sd * W * np.clip(z, -4, 4)
+        remaining = np.abs(D - theta)
+        eps = truncnorm_from_uniform(uniforms[:, 1], self.mt_sigma, *self.mt_bounds)
+        t_sel = (self.mt_a + self.mt_b * ID) * (1 + eps)
+        end = np.maximum(t_sel, t_switch + self.sub_min)
+        T = self.sub_a + self.sub_b * np.log2(1 + remaining / W)
+        T = np.clip(T, self.sub_min, end - t_switch)
+        T = np.maximum(np.minimum(T, t_max - t_switch), 1e-3)
+        return {"t0": t_switch, "T": T, "coef": quintic(theta, omega, accel, aim, T),
+                "aim": aim, "end": end, "eps_mt": eps}
+
+    def end_time(self, plan):
+        return plan["end"]
+
+    def reference(self, plan, trial, t):
+        """theta, omega, accel of the plan at times ``t`` (s) for plan rows ``trial``."""
+        T = plan["T"][trial]
+        s = np.clip(t - plan["t0"][trial], 0.0, T)
+        c = plan["coef"][:, trial]
+        th = c[0] + s * (c[1] + s * (c[2] + s * (c[3] + s * (c[4] + s * c[5]))))
+        om = c[1] + s * (2 * c[2] + s * (3 * c[3] + s * (4 * c[4] + s * 5 * c[5])))
+        ac = 2 * c[2] + s * (6 * c[3] + s * (12 * c[4] + s * 20 * c[5]))
+        return th, om, ac
+
+
+@dnapgen.hookimpl
+def dnapgen_register_correctors(register):
+    register.corrector("minjerk", MinJerk)
