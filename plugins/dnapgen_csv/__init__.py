@@ -57,6 +57,11 @@ class CSVWriter:
 class CSVExporter:
     name = "csv"
 
+    @staticmethod
+    def read(path):
+        """(trials, samples, manifest) of a CSV population directory."""
+        return read(path)
+
     def open(self, path, manifest, force=False):
         return CSVWriter(path, manifest, force)
 
