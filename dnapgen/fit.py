@@ -294,8 +294,11 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
     files = read_recordings(recordings, manager, reader)
     per, skipped = [], []
     literal = []
+    durations = []  # (D, W, MT) of every trial read, also those skipped for the DNAP
     for path, rname, trials in files:
         for tr in trials:
+            if tr.t.size >= 2 and np.all(np.isfinite(tr.t)):
+                durations.append((tr.D * scale, tr.W * scale, tr.duration))
             try:
                 per.append(preprocess(tr, plant_obj, scale=scale, **opts))
             except RecordingError as exc:
@@ -360,7 +363,8 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
 
     # corrector calibration
     mt = np.array([p["duration"] for p in per])
-    corr_settings, corr_diag = calibrate_minjerk(per, amodel, even, odd) if corrector == "minjerk" else ({}, {})
+    corr_settings, corr_diag = (calibrate_minjerk(per, amodel, even, odd, np.array(durations))
+                                if corrector == "minjerk" else ({}, {}))
 
     tasks = sorted({(float(d), float(w)) for d, w in zip(D, W)})
     ratio_rec = np.array([p["v_b"] / (p["alpha"] / p["t_b"]) for p in per])
@@ -401,7 +405,9 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
         "sigma_raw": {"alpha": sig_a_raw, "lambda": sig_l_raw,
                       "lambda_cap_no_stall": sig_l_cap, "lam_stall": [float(x) for x in lam_stall]},
         "corrector": corr_diag,
-        "recorded_mt_per_task": {f"{d:g},{w:g}": float(mt[(D == d) & (W == w)].mean()) for d, w in tasks},
+        "recorded_mt_per_task": {f"{d:g},{w:g}": float(np.mean([m for dd, ww, m in durations
+                                                                if dd == d and ww == w]))
+                                 for d, w in tasks},
         "recorded_hit_rate": float(np.mean([abs(p["end"] - p["target"]) <= p["W"] / 2 for p in per])),
     }
     provenance = {
@@ -438,8 +444,11 @@ def _handover(plant, psi, alpha, lam):
     return r[np.isfinite(T)]
 
 
-def calibrate_minjerk(per, amodel, even, odd):
-    """Selection-time law, corrective-submovement law and aim spread from the recordings."""
+def calibrate_minjerk(per, amodel, even, odd, durations):
+    """Selection-time law, corrective-submovement law and aim spread from the recordings.
+
+    ``durations`` (rows D, W, MT) covers every trial read, also those whose ballistic phase
+    could not be detected: their movement time is still a valid observation."""
     D = np.array([p["D"] for p in per])
     W = np.array([p["W"] for p in per])
     ID = np.log2(2 * D / W)
@@ -447,8 +456,9 @@ def calibrate_minjerk(per, amodel, even, odd):
     X = np.c_[np.ones_like(ID), ID]
     # selection-time law: least squares on per-task means of all trials (tasks weigh
     # equally); the even-half fit is reported as the held-out check
-    keys = sorted({(d, w) for d, w in zip(D, W)})
-    tm = np.array([[1.0, math.log2(2 * d / w), mt[(D == d) & (W == w)].mean()] for d, w in keys])
+    dD, dW, dM = durations.T
+    keys = sorted({(d, w) for d, w in zip(dD, dW)})
+    tm = np.array([[1.0, math.log2(2 * d / w), dM[(dD == d) & (dW == w)].mean()] for d, w in keys])
     coef, *_ = np.linalg.lstsq(tm[:, :2], tm[:, 2], rcond=None)
     coef_even, *_ = np.linalg.lstsq(X[even], mt[even], rcond=None)
     pred = X @ coef
