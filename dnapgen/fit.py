@@ -42,7 +42,7 @@ from .plugins import get_manager
 from .profile import AlphaModel, LamModel, Noise, Profile
 
 DEFAULTS = dict(fs=500.0, order=9, cutoff=18.0, onset_frac=0.05, decel_frac=0.2, L=100,
-                zeta_max=1.5, rules="robust")
+                zeta_max=1.5, rules="robust", smooth=6)
 
 
 def _sha256(path) -> str:
@@ -143,7 +143,8 @@ def preprocess(tr, plant, *, scale=1.0, fs, order, cutoff, onset_frac, decel_fra
     taumax = tau[:nb].max()
     if not taumax > 0:
         raise RecordingError(f"{tr.label}: no positive actuation in the ballistic phase")
-    return dict(label=tr.label, D=tr.D * scale, W=tr.W * scale, index=tr.index,
+    jump = float(np.max(np.abs(np.diff(a))) / np.max(np.abs(a)))
+    return dict(label=tr.label, D=tr.D * scale, accel_jump=jump, W=tr.W * scale, index=tr.index,
                 target=tr.target_distance * scale - thg[on] + thg[0],
                 t_on=grid[on] - grid[0], t_b=(kf - on) / fs, alpha=alpha,
                 v_b=vv[kf - on], zeta=theta[:nb] / alpha, tau_bar=tau[:nb] / taumax,
@@ -158,8 +159,17 @@ def _settle(v, kf, fs, frac=0.05):
     return max(0.0, (last - kf) / fs)
 
 
-def build_dnap(per_trial, L):
-    """Mean normalized actuation over trials on zeta = k / L, peak rescaled to 1 (eq. 5)."""
+def smooth_pass(psi):
+    """One [1/4, 1/2, 1/4] pass; odd reflection at the ends keeps psi(0) and psi(1)."""
+    pp = np.concatenate([[2 * psi[0] - psi[1]], psi, [2 * psi[-1] - psi[-2]]])
+    out = np.convolve(pp, [0.25, 0.5, 0.25], mode="valid")
+    return out / out.max()
+
+
+def build_dnap(per_trial, L, smooth=6):
+    """Mean normalized actuation over trials on zeta = k / L, peak rescaled to 1 (eq. 5),
+    then ``smooth`` binomial passes (each a [1/4, 1/2, 1/4] kernel over d_zeta = 1/L;
+    6 passes at L = 100 have an SD of 0.017 in zeta)."""
     zg = np.linspace(0, 1, L + 1)
     rows = []
     for p in per_trial:
@@ -169,9 +179,10 @@ def build_dnap(per_trial, L):
     psi = P.mean(axis=0)
     psi = psi / psi.max()
     smoothed = 0
-    while problems(psi) and smoothed < 20:  # residual jitter: smooth lightly until valid
-        psi = np.convolve(np.pad(psi, 1, mode="edge"), [0.25, 0.5, 0.25], mode="valid")
-        psi = psi / psi.max()
+    # psi is taken to vary smoothly (paper, Sec. III): `smooth` binomial passes in zeta, and
+    # more while jitter leaves it invalid (at most 20 more)
+    while smoothed < smooth or (problems(psi) and smoothed < smooth + 20):
+        psi = smooth_pass(psi)
         smoothed += 1
     bad = problems(psi)
     if bad:
@@ -314,7 +325,7 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
                              f"(skipped {len(skipped)}: {skipped[:1]}); need at least 4")
     if skipped:
         print(f"dnapgen fit: skipped {len(skipped)} trial(s); first: {skipped[0]}", file=sys.stderr)
-    psi, P, smoothed = build_dnap(per, opts["L"])
+    psi, P, smoothed = build_dnap(per, opts["L"], opts["smooth"])
     D = np.array([p["D"] for p in per])
     W = np.array([p["W"] for p in per])
     ID = np.log2(2 * D / W)
@@ -408,6 +419,10 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
         "recorded_mt_per_task": {f"{d:g},{w:g}": float(np.mean([m for dd, ww, m in durations
                                                                 if dd == d and ww == w]))
                                  for d, w in tasks},
+        "recorded_accel_jump": {"median": float(np.median([p["accel_jump"] for p in per])),
+                                "max": float(np.max([p["accel_jump"] for p in per])),
+                                "note": "largest jump of acceleration between consecutive "
+                                        "samples after the filter, relative to the trial's peak"},
         "recorded_hit_rate": float(np.mean([abs(p["end"] - p["target"]) <= p["W"] / 2 for p in per])),
     }
     provenance = {
