@@ -1,0 +1,456 @@
+"""Distributed generation on Dask (``dnapgen generate --workers N | --scheduler ADDRESS``).
+
+The population is split into chunks of ``chunk_size`` consecutive trials; partition ``i``
+holds trials ``i*chunk_size .. min(n, (i+1)*chunk_size) - 1``. Each chunk is one Dask task:
+the worker rebuilds the :class:`~dnapgen.generate.Plan` from its parameters, computes
+``plan.chunk(a, b)`` (which depends on the seed alone, so the result does not depend on the
+number of workers, the chunk size or which worker ran it) and writes it as one partition
+through the exporter's ``write_partition(directory, index, chunk)``. When every partition
+exists the client calls ``finalize(directory, manifest, partitions)``, which writes the
+manifest last, and renames the dataset to its final name.
+
+On-disk scheme, for ``--out OUT`` (``OUT.parent/.OUT.name.partial/``, a fixed name so that
+``--resume`` finds it)::
+
+    .OUT.partial/run.json                 run key (hash of seed, parameters, chunk size,
+                                          exporter) and a readable copy of them
+    .OUT.partial/done/part-000042.json    sidecar per written partition: trial range,
+                                          the exporter's partition record, sha256 per file
+    .OUT.partial/data/                    the exporter's dataset directory; renamed to OUT
+                                          when complete, then .OUT.partial is removed
+
+A failed or interrupted run leaves ``.OUT.partial``; ``--resume`` reuses every partition
+whose sidecar matches the run key and whose files still have the recorded checksums, and
+computes the rest. Without ``--resume`` an existing partial directory is an error (``--force``
+discards it). Workers write straight to ``data/``, so with workers on several machines
+``--out`` must be on a filesystem all of them (and the client) see at the same path.
+
+Faults: a task whose worker dies is rescheduled by the Dask scheduler; a task that raises is
+retried ``retries`` times. Partition files are written atomically by the exporter and the
+sidecar after them, so a half-written partition is never reused.
+
+Dask is optional (``pip install 'dnapgen[dask]'``); this module imports it only when used.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import shutil
+import socket
+import sys
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import DnapgenError
+
+DEFAULT_TIMEOUT = 5.0  # s, to connect to a scheduler
+DEFAULT_RETRIES = 3
+WAIT_FOR_WORKERS = 60.0  # s, for an existing scheduler that has no worker yet
+RUN_FORMAT = "dnapgen-dask-run"
+
+
+def _import_distributed():
+    try:
+        import distributed
+    except ImportError:
+        raise DnapgenError("--workers/--scheduler need Dask: pip install 'dnapgen[dask]' "
+                           "(or pip install 'dask[distributed]')") from None
+    return distributed
+
+
+# -- the plan, shipped as its parameters -----------------------------------------------------
+
+def plan_spec(plan) -> dict:
+    """Keyword arguments that rebuild ``plan`` (profiles as objects, tasks parsed)."""
+    plant, plant_params, allow = plan.plant_override
+    spec = dict(profile=plan.profile, tasks=[list(t) for t in plan.tasks],
+                trials=plan.trials_per_task, seed=plan.seed, rate=plan.rate, plant=plant,
+                plant_params=dict(plant_params or {}), corrector=plan.corrector_name,
+                allow_plant_mismatch=bool(allow))
+    if plan.n_subjects > 1 or plan.subject_profiles[0] is not plan.profile:
+        spec["subject_profiles"] = list(plan.subject_profiles)
+    return spec
+
+
+def run_key(manifest: dict, n_trials: int, chunk_size: int, exporter: str,
+            exporter_version: str) -> str:
+    """Hash of everything that determines the partitions (not the command line)."""
+    m = {k: v for k, v in manifest.items() if k != "command"}
+    blob = json.dumps({"manifest": m, "n_trials": n_trials, "chunk_size": chunk_size,
+                       "exporter": exporter, "exporter_version": exporter_version},
+                      sort_keys=True, allow_nan=False, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def _exporter_version(manager, comp) -> str:
+    info = manager.infos.get(comp.plugin)
+    return info.version if info is not None else ""
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _write_json_atomic(path: Path, obj) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{socket.gethostname()}-{os.getpid()}")
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=1, sort_keys=True, allow_nan=False, default=str)
+        f.write("\n")
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _rel_files(data_dir: Path, files) -> list[str]:
+    out = []
+    for f in files:
+        p = Path(f)
+        if p.is_absolute():
+            try:
+                p = p.relative_to(data_dir)
+            except ValueError:
+                raise DnapgenError(f"exporter wrote partition file {str(f)!r} outside the "
+                                   f"dataset directory {str(data_dir)!r}") from None
+        out.append(p.as_posix())
+    return out
+
+
+def sidecar_name(index: int) -> str:
+    return f"part-{index:06d}.json"
+
+
+# -- on the worker ----------------------------------------------------------------------------
+
+_PLANS: dict = {}  # run key -> Plan, per worker process
+
+
+def _worker_plan(spec, plugins_dir, key, chunk_size, exporter):
+    plan = _PLANS.get(key)
+    if plan is not None:
+        return plan
+    from .generate import Plan
+    from .plugins import get_manager
+    manager = get_manager(plugins_dir)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # already shown once by the client
+        plan = Plan(**spec, manager=manager)
+    comp = manager.get("exporter", exporter)
+    mine = run_key(plan.manifest(), plan.n_trials, chunk_size, exporter,
+                   _exporter_version(manager, comp))
+    if mine != key:
+        from . import __version__
+        raise DnapgenError(
+            f"worker {socket.gethostname()} (pid {os.getpid()}, dnapgen {__version__}) rebuilds a "
+            "different plan from the same parameters; install the same dnapgen and plugins "
+            "on every worker")
+    _PLANS.clear()
+    _PLANS[key] = plan
+    return plan
+
+
+def compute_partition(spec, plugins_dir, key, chunk_size, exporter, index, start, stop,
+                      data_dir, done_dir) -> dict:
+    """Dask task: compute trials ``start..stop-1``, write partition ``index`` and its sidecar."""
+    from .plugins import get_manager
+    plan = _worker_plan(spec, plugins_dir, key, chunk_size, exporter)
+    data_dir, done_dir = Path(data_dir), Path(done_dir)
+    chunk = plan.chunk(start, stop)
+    writer = get_manager(plugins_dir).get("exporter", exporter).obj()
+    info = writer.write_partition(data_dir, index, chunk)
+    files = _rel_files(data_dir, info["files"])
+    record = {"run_key": key, "index": index, "start": start, "stop": stop,
+              "partition": json.loads(json.dumps(info, default=str)),
+              "sha256": {f: sha256_file(data_dir / f) for f in files},
+              "host": socket.gethostname(), "pid": os.getpid()}
+    _write_json_atomic(done_dir / sidecar_name(index), record)
+    return record
+
+
+def _worker_probe(path):
+    from . import __version__
+    return {"version": __version__, "sees_output": Path(path).exists(),
+            "host": socket.gethostname()}
+
+
+# -- on the client ----------------------------------------------------------------------------
+
+@dataclass
+class RunReport:
+    out: Path
+    exporter: str
+    n_trials: int
+    partitions: int
+    computed: list[int] = field(default_factory=list)
+    reused: list[int] = field(default_factory=list)
+    workers: int = 0
+    seconds: float = 0.0
+
+
+def partial_dir(out) -> Path:
+    out = Path(out)
+    return out.parent / f".{out.name}.partial"
+
+
+def _valid_sidecar(path: Path, key, index, start, stop, data_dir: Path):
+    try:
+        rec = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    if (rec.get("run_key") != key or rec.get("index") != index or rec.get("start") != start
+            or rec.get("stop") != stop or not rec.get("sha256")):
+        return None
+    for f, digest in rec["sha256"].items():
+        p = data_dir / f
+        if not p.is_file() or sha256_file(p) != digest:
+            return None
+    return rec
+
+
+def _remove(p: Path):
+    if p.is_dir() and not p.is_symlink():
+        shutil.rmtree(p)
+    elif p.exists() or p.is_symlink():
+        p.unlink()
+
+
+def _prune(data_dir: Path, keep: set[str]):
+    """Remove files that no partition lists (temporaries of a worker killed mid-write)."""
+    for root, dirs, files in os.walk(data_dir, topdown=False):
+        for name in files:
+            rel = (Path(root) / name).relative_to(data_dir).as_posix()
+            if rel not in keep:
+                (Path(root) / name).unlink()
+        if Path(root) != data_dir and not os.listdir(root):
+            os.rmdir(root)
+
+
+def _connect(distributed, workers, scheduler, timeout, quiet):
+    """(client, cluster or None)."""
+    if scheduler:
+        try:
+            client = distributed.Client(scheduler, timeout=timeout, set_as_default=False)
+        except (OSError, TimeoutError, ValueError, TypeError) as exc:
+            first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+            raise DnapgenError(
+                f"cannot reach the Dask scheduler at {scheduler!r} within {timeout:g} s "
+                f"({first}); check the address (tcp://HOST:8786) and that `dask scheduler` "
+                "is running, or use --workers N for a local cluster") from None
+        return client, None
+    cluster = distributed.LocalCluster(
+        n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+        dashboard_address=None, silence_logs=logging.ERROR)
+    try:
+        client = distributed.Client(cluster, set_as_default=False)
+    except BaseException:
+        cluster.close()
+        raise
+    return client, cluster
+
+
+def generate_distributed(plan, out, *, workers=None, scheduler=None, client=None,
+                         chunk_size=2000, fmt=None, force=False, resume=False,
+                         retries=DEFAULT_RETRIES, plugins_dir=None, command=None,
+                         quiet=False, timeout=DEFAULT_TIMEOUT, manager=None,
+                         stream=None) -> RunReport:
+    """Generate ``plan`` on Dask into the partitioned dataset ``out``.
+
+    Exactly one of ``workers`` (start a local cluster of that many 1-thread worker
+    processes), ``scheduler`` (address of a running scheduler) or ``client`` (a connected
+    ``distributed.Client``) is used. The dataset is identical, row for row, to a
+    single-process run of the same plan, whatever the workers and ``chunk_size``.
+    """
+    from .export import choose_exporter
+    from .generate import Progress
+    from .plugins import get_manager
+
+    t0 = time.monotonic()
+    stream = stream or sys.stderr
+    manager = manager or plan.manager or get_manager(plugins_dir)
+    try:
+        chunk_size = int(chunk_size)
+    except (TypeError, ValueError):
+        raise DnapgenError(f"chunk size must be a whole number, got {chunk_size!r}") from None
+    if chunk_size < 1:
+        raise DnapgenError(f"chunk size must be >= 1, got {chunk_size}")
+    if sum(x is not None for x in (workers, scheduler, client)) != 1:
+        raise DnapgenError("give exactly one of --workers N or --scheduler ADDRESS")
+    if workers is not None and int(workers) < 1:
+        raise DnapgenError(f"--workers must be >= 1, got {workers}")
+    out = Path(str(out).rstrip("/") or str(out))
+    comp = choose_exporter(out, fmt, manager)
+    cls = comp.obj
+    if not (callable(getattr(cls, "write_partition", None))
+            and callable(getattr(cls, "finalize", None))):
+        parts = [c.name for c in manager.components["exporter"].values()
+                 if callable(getattr(c.obj, "write_partition", None))]
+        raise DnapgenError(
+            f"exporter {comp.name!r} cannot write partitions, which distributed runs need; "
+            f"use a partitioned format ({', '.join(parts) or 'install dnapgen_parquet'}), "
+            "e.g. --out run.parquet")
+    if out.name in ("", ".", ".."):
+        raise DnapgenError(f"output path {str(out)!r} has no name; give e.g. --out run.parquet")
+    if not out.parent.is_dir():
+        raise DnapgenError(f"output directory {str(out.parent)!r} does not exist; create it first")
+    if not os.access(out.parent, os.W_OK):
+        raise DnapgenError(f"output directory {str(out.parent)!r} is not writable; "
+                           "choose another --out")
+    if out.exists() and not force:
+        raise DnapgenError(f"output {str(out)!r} already exists; remove it or pass --force")
+
+    manifest = plan.manifest(command)
+    n = plan.n_trials
+    key = run_key(manifest, n, chunk_size, comp.name, _exporter_version(manager, comp))
+    ranges = [(i, a, min(n, a + chunk_size)) for i, a in enumerate(range(0, n, chunk_size))]
+    part = partial_dir(out)
+    data_dir, done_dir, run_file = part / "data", part / "done", part / "run.json"
+    run_info = {"format": RUN_FORMAT, "run_key": key, "out": out.name, "exporter": comp.name,
+                "chunk_size": chunk_size, "n_trials": n, "partitions": len(ranges),
+                "seed": manifest.get("seed"), "parameters": {k: v for k, v in manifest.items()
+                                                             if k != "command"}}
+    if part.exists():
+        if resume:
+            try:
+                old = json.loads(run_file.read_text())
+            except (OSError, ValueError):
+                old = None
+            if old is None or old.get("format") != RUN_FORMAT:
+                raise DnapgenError(f"{str(part)!r} is not a dnapgen partial run; remove it")
+            if old.get("run_key") != key:
+                diff = [k for k in ("seed", "chunk_size", "n_trials", "exporter")
+                        if old.get(k) != run_info[k]] or ["parameters"]
+                raise DnapgenError(
+                    f"the partial run in {str(part)!r} was started with a different "
+                    f"{', '.join(diff)}; rerun with the same options to resume it, or pass "
+                    "--force (without --resume) to discard it")
+        elif force:
+            _remove(part)
+        else:
+            raise DnapgenError(
+                f"an interrupted distributed run of {str(out)!r} left {str(part)!r}; pass "
+                "--resume to continue it or --force to discard it")
+    if not part.exists():
+        try:
+            data_dir.mkdir(parents=True)
+            done_dir.mkdir()
+        except OSError as exc:
+            raise DnapgenError(f"cannot create {str(part)!r}: {exc.strerror}") from None
+        _write_json_atomic(run_file, run_info)
+
+    records: dict[int, dict] = {}
+    if resume:
+        for i, a, b in ranges:
+            rec = _valid_sidecar(done_dir / sidecar_name(i), key, i, a, b, data_dir)
+            if rec is not None:
+                records[i] = rec
+    report = RunReport(out=out, exporter=comp.name, n_trials=n, partitions=len(ranges),
+                       reused=sorted(records))
+    todo = [r for r in ranges if r[0] not in records]
+
+    if todo:
+        distributed = _import_distributed()
+        cluster = None
+        own_client = client is None
+        if own_client:
+            client, cluster = _connect(distributed, workers, scheduler, timeout, quiet)
+        try:
+            _run_tasks(distributed, client, plan, plugins_dir, key, chunk_size, comp.name,
+                       todo, data_dir, done_dir, records, report, part, n, retries, quiet,
+                       stream, Progress, scheduler)
+        finally:
+            if own_client:
+                client.close()
+                if cluster is not None:
+                    cluster.close()
+    elif not quiet:
+        stream.write(f"dnapgen: all {len(ranges)} partitions already written; finalizing\n")
+
+    partitions = [records[i]["partition"] for i, _, _ in ranges]
+    keep = set()
+    for i, _, _ in ranges:
+        for f in records[i]["sha256"]:
+            if not (data_dir / f).is_file():
+                raise DnapgenError(f"partition {i} file {f!r} vanished from {str(data_dir)!r}; "
+                                   "rerun with --resume to recompute it")
+            keep.add(f)
+    _prune(data_dir, keep)
+    cls().finalize(data_dir, manifest, partitions)
+    if out.exists():  # force: replace the old output
+        old = out.parent / f".{out.name}.old-{os.getpid()}"
+        os.replace(out, old)
+        os.replace(data_dir, out)
+        _remove(old)
+    else:
+        os.replace(data_dir, out)
+    _remove(part)
+    report.seconds = time.monotonic() - t0
+    return report
+
+
+def _run_tasks(distributed, client, plan, plugins_dir, key, chunk_size, exporter, todo,
+               data_dir, done_dir, records, report, part, n, retries, quiet, stream,
+               Progress, scheduler):
+    if scheduler:
+        try:
+            client.wait_for_workers(1, timeout=WAIT_FOR_WORKERS)
+        except (TimeoutError, OSError):
+            raise DnapgenError(f"the Dask scheduler at {scheduler!r} has no worker after "
+                               f"{WAIT_FOR_WORKERS:g} s; start some with `dask worker "
+                               f"{scheduler}`") from None
+    try:
+        probes = client.run(_worker_probe, str(done_dir))
+    except Exception as exc:  # e.g. ModuleNotFoundError on a worker without dnapgen
+        raise DnapgenError(f"Dask workers cannot run dnapgen ({type(exc).__name__}: {exc}); "
+                           "install the same dnapgen and plugins on every worker") from None
+    from . import __version__
+    bad = [f"{w} (dnapgen {p['version']})" for w, p in probes.items() if p["version"] != __version__]
+    if bad:
+        raise DnapgenError(f"workers run another dnapgen version than this client "
+                           f"({__version__}): {', '.join(bad)}")
+    blind = [f"{w} ({p['host']})" for w, p in probes.items() if not p["sees_output"]]
+    if blind:
+        raise DnapgenError(f"workers {', '.join(blind)} cannot see {str(part)!r}; with workers "
+                           "on other machines --out must be on a filesystem they all share "
+                           "at the same path")
+    report.workers = len(probes)
+    spec = plan_spec(plan)
+    if not quiet:
+        reused = f", {len(records)} already written" if records else ""
+        stream.write(f"dnapgen: {len(probes)} Dask workers at {client.scheduler_info()['address']}; "
+                     f"{len(todo) + len(records)} partitions of <= {chunk_size} trials"
+                     f"{reused}\n")
+        stream.flush()
+    progress = Progress(label="generating (dask)", after=0.0, stream=stream, enabled=not quiet)
+    done_trials = sum(r["stop"] - r["start"] for r in records.values())
+    futures = [client.submit(compute_partition, spec, plugins_dir, key, chunk_size, exporter,
+                             i, a, b, str(data_dir), str(done_dir), retries=retries,
+                             pure=False, key=f"dnapgen-{key[:12]}-part-{i:06d}")
+               for i, a, b in todo]
+    progress.update(done_trials, n)
+    try:
+        for fut in distributed.as_completed(futures, loop=client.loop):
+            try:
+                rec = fut.result()
+            except distributed.KilledWorker as exc:
+                raise DnapgenError(
+                    f"a partition killed too many workers ({exc}); a worker probably ran out "
+                    f"of memory: lower --chunk-size; completed partitions are kept in "
+                    f"{str(part)!r} for --resume") from None
+            records[rec["index"]] = rec
+            report.computed.append(rec["index"])
+            done_trials += rec["stop"] - rec["start"]
+            progress.update(done_trials, n)
+    except BaseException:
+        if progress.shown:
+            stream.write("\n")
+        client.cancel(futures)
+        raise
+    report.computed.sort()
