@@ -1,0 +1,310 @@
+"""Built-in exporter ``mcap``: an MCAP file for Foxglove (``--out run.mcap``).
+
+Messages are the official Foxglove schemas from ``foxglove-schemas-protobuf``, written with
+``mcap-protobuf-support`` (protobuf encoding, zstd-compressed chunks, with summary section).
+
+Topics:
+
+``/tf`` -- ``foxglove.FrameTransform``, one per sample
+    ``world`` -> ``link``, zero translation, rotation about z by ``theta`` (quaternion
+    ``(0, 0, sin(theta/2), cos(theta/2))``; theta is taken as radians, as for the rotary
+    default plant). ``theta = 2 atan2(z, w)``.
+``/arm/joint_states`` -- ``foxglove.JointStates``, one per sample, for the Plot panel
+    joint ``elbow``: ``position`` theta, ``velocity`` omega, ``acceleration`` accel,
+    ``effort`` torque (exact doubles); joint ``phase``: ``position`` 0 (ballistic) or
+    1 (corrective). Plot e.g. ``/arm/joint_states.joints[0].position``.
+``/scene`` -- ``foxglove.SceneUpdate``, one per trial at the trial's start
+    entity ``link``: a cube of the link length (default 0.3 m; ``DNAPGEN_MCAP_LINK_LENGTH``
+    in m) in frame ``link``, frame-locked, so the 3D panel animates it with ``/tf``;
+    entity ``target``: the target zone ``D +- W/2`` drawn in ``world`` (two edge lines and
+    an arc); entity ``label``: a text with the trial number, task and outcome.
+``/trials`` -- ``foxglove.Log``, one per trial at the trial's start
+    ``name`` ``dnapgen.trial``, level INFO (WARNING if the trial is not ``ok``),
+    ``message`` a JSON object of the trial's row (``trial, subject, task, D, W, ID, alpha,
+    lam, eps_alpha, eps_lambda, t_ballistic, mt, theta_end, hit, status``; floats written
+    with the shortest repr that round-trips exactly) plus ``start_ns``, the log time of
+    the trial's ``t = 0``.
+
+Timeline: trials are laid one after another in trial order, each followed by a gap of
+``DNAPGEN_MCAP_GAP`` seconds (default 0.5 s) during which the link rests at its final
+angle. The first trial starts at log time 0. Trial ``i`` starts at ``start_ns(i) =
+start_ns(i-1) + t_last_ns(i-1) + gap_ns``, where ``t_last_ns`` is its last sample's time;
+a sample at time ``t`` of trial ``i`` is logged at ``start_ns(i) + round(t * 1e9)``
+(integer nanoseconds). Every message's ``timestamp`` (or each scene entity's) equals its
+log time and publish time. All samples are written, including the engine's extra sample at
+the exact end of the ballistic phase (off the ``k / rate`` grid; MCAP has no fixed rate), so
+the message count of ``/tf`` and ``/arm/joint_states`` equals the number of samples.
+
+A metadata record ``dnapgen`` holds ``profile`` (name), ``plant``, ``corrector`` (JSON),
+``seed``, ``dnapgen_version``, ``rate``, ``unit``, ``tasks``, ``link_length_m``, ``gap_s``,
+``command`` and ``manifest`` (the full manifest, JSON).
+
+The file is streamed chunk by chunk under a temporary name and renamed when complete.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+
+import numpy as np
+
+import dnapgen
+from dnapgen.engine import STATUS
+from dnapgen.errors import DnapgenError
+from dnapgen.export import AtomicPath
+from dnapgen.population import TRIAL_COLUMNS
+
+__version__ = dnapgen.__version__
+
+ENV_LINK = "DNAPGEN_MCAP_LINK_LENGTH"
+ENV_GAP = "DNAPGEN_MCAP_GAP"
+DEFAULT_LINK = 0.3
+DEFAULT_GAP = 0.5
+TOPIC_TF = "/tf"
+TOPIC_STATE = "/arm/joint_states"
+TOPIC_SCENE = "/scene"
+TOPIC_TRIALS = "/trials"
+LINK_WIDTH = 0.02
+_NS = 1_000_000_000
+
+
+def _setting(value, env, default, what, lo, hi):
+    if value is None:
+        raw = os.environ.get(env)
+        if raw is None or raw.strip() == "":
+            return float(default)
+        value, src = raw, f"{env}={raw!r}"
+    else:
+        src = f"{what}={value!r}"
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise DnapgenError(f"{src} is not a number; give {what} in {lo}..{hi}") from None
+    if not (math.isfinite(v) and lo <= v <= hi):
+        raise DnapgenError(f"{src} is out of range; give {what} in {lo}..{hi}")
+    return v
+
+
+def _num(x):
+    """JSON value of a numpy scalar, exact for floats (shortest round-trip repr)."""
+    if isinstance(x, (bool, np.bool_)):
+        return bool(x)
+    if isinstance(x, (int, np.integer)):
+        return int(x)
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+class MCAPWriter:
+    def __init__(self, path, manifest, force=False, link_length=None, gap=None):
+        from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+        from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
+        from mcap_protobuf.writer import Writer
+
+        self.link = _setting(link_length, ENV_LINK, DEFAULT_LINK, "link length (m)", 1e-6, 1e6)
+        self.gap = _setting(gap, ENV_GAP, DEFAULT_GAP, "gap between trials (s)", 0.0, 1e6)
+        self.gap_ns = int(round(self.gap * _NS))
+        self.manifest = manifest
+        self.atomic = AtomicPath(path, is_dir=False, force=force)
+        self._file = None
+        self._w = None
+        try:
+            self._file = open(self.atomic.tmp, "wb")
+            self._w = Writer(self._file, profile="")
+            self._w.add_metadata("dnapgen", self._metadata())
+        except OSError as exc:
+            self.abort()
+            raise DnapgenError(f"cannot create output {str(self.atomic.tmp)!r}: {exc.strerror}") from None
+        except BaseException:
+            self.abort()
+            raise
+        self.next_start_ns = 0
+        self.count = 0
+        # reusable messages: mutate fields, serialize, write (no per-sample allocation)
+        self._tf = FrameTransform(parent_frame_id="world", child_frame_id="link")
+        self._js = JointStates()
+        self._elbow = self._js.joints.add(name="elbow")
+        self._phase = self._js.joints.add(name="phase")
+
+    def _metadata(self) -> dict:
+        m = self.manifest
+        prof = m.get("profile")
+        if isinstance(prof, dict):
+            pname = str(prof.get("name", ""))
+        elif isinstance(prof, list):
+            pname = ",".join(str(p.get("name", "")) for p in prof if isinstance(p, dict))
+        else:
+            pname = str(prof or "")
+        js = lambda v: json.dumps(v, allow_nan=False, sort_keys=True)  # noqa: E731
+        try:
+            return {
+                "profile": pname,
+                "plant": js(m.get("plant")),
+                "corrector": js(m.get("corrector")),
+                "seed": str(m.get("seed")),
+                "dnapgen_version": str(m.get("dnapgen_version", dnapgen.__version__)),
+                "rate": repr(float(m["rate"])) if "rate" in m else "",
+                "unit": str(m.get("unit", "")),
+                "tasks": js(m.get("tasks")),
+                "link_length_m": repr(self.link),
+                "gap_s": repr(self.gap),
+                "timeline": "trials one after another, each followed by gap_s; first at 0 ns",
+                "command": str(m.get("command") or ""),
+                "manifest": json.dumps(m, allow_nan=False),
+            }
+        except (TypeError, ValueError) as exc:
+            raise DnapgenError(f"manifest cannot be stored as MCAP metadata: {exc}; "
+                               "it must be JSON-serialisable without NaN") from None
+
+    def _scene(self, ns, tr):
+        from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
+        from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+
+        sec, nsec = divmod(ns, _NS)
+        L = self.link
+        D, W = float(tr["D"]), float(tr["W"])
+        up = SceneUpdate()
+        link = up.entities.add(id="link", frame_id="link", frame_locked=True)
+        link.timestamp.seconds, link.timestamp.nanos = sec, nsec
+        cube = link.cubes.add()
+        cube.pose.position.x = L / 2
+        cube.pose.orientation.w = 1.0
+        cube.size.x, cube.size.y, cube.size.z = L, LINK_WIDTH, LINK_WIDTH
+        cube.color.r, cube.color.g, cube.color.b, cube.color.a = 0.2, 0.5, 0.9, 1.0
+        tgt = up.entities.add(id="target", frame_id="world")
+        tgt.timestamp.seconds, tgt.timestamp.nanos = sec, nsec
+        green = (0.1, 0.8, 0.3, 0.9)
+        edges = tgt.lines.add(type=LinePrimitive.LINE_LIST, thickness=0.004)
+        edges.pose.orientation.w = 1.0
+        R = 1.15 * L
+        for a in (D - W / 2, D + W / 2):
+            edges.points.add(x=0.0, y=0.0, z=0.0)
+            edges.points.add(x=R * math.cos(a), y=R * math.sin(a), z=0.0)
+        edges.color.r, edges.color.g, edges.color.b, edges.color.a = green
+        arc = tgt.lines.add(type=LinePrimitive.LINE_STRIP, thickness=0.004)
+        arc.pose.orientation.w = 1.0
+        for a in np.linspace(D - W / 2, D + W / 2, 17):
+            arc.points.add(x=L * math.cos(a), y=L * math.sin(a), z=0.0)
+        arc.color.r, arc.color.g, arc.color.b, arc.color.a = green
+        lab = up.entities.add(id="label", frame_id="world")
+        lab.timestamp.seconds, lab.timestamp.nanos = sec, nsec
+        text = lab.texts.add(billboard=True, font_size=14.0, scale_invariant=True)
+        text.pose.position.y = -0.25 * L
+        text.pose.orientation.w = 1.0
+        text.color.r = text.color.g = text.color.b = text.color.a = 1.0
+        text.text = (f"trial {int(tr['trial'])}  D {D:g} W {W:g}  mt {float(tr['mt']):.3f} s  "
+                     f"{STATUS[int(tr['status'])]}")
+        return up
+
+    def _log(self, ns, tr):
+        from foxglove_schemas_protobuf.Log_pb2 import Log
+
+        row = {k: _num(tr[k]) for k in TRIAL_COLUMNS}
+        row["status"] = STATUS[int(tr["status"])]
+        row["start_ns"] = ns
+        sec, nsec = divmod(ns, _NS)
+        log = Log(level=Log.INFO if row["status"] == "ok" else Log.WARNING,
+                  name="dnapgen.trial", message=json.dumps(row, allow_nan=False))
+        log.timestamp.seconds, log.timestamp.nanos = sec, nsec
+        return log
+
+    def write(self, chunk):
+        s, t = chunk.samples, chunk.trials
+        trial_ids = np.asarray(t["trial"])
+        n_tr = trial_ids.size
+        if n_tr == 0:
+            return
+        st = np.asarray(s["trial"])
+        tt = np.asarray(s["t"], float)
+        theta = np.asarray(s["theta"], float)
+        if not (np.all(np.isfinite(tt)) and np.all(np.isfinite(theta))):
+            raise DnapgenError("a sample has a non-finite t or theta; MCAP cannot place it "
+                               "(check the profile and plant)")
+        # samples of trial j are the contiguous run starts[j]:ends[j] (chunks are trial-ordered)
+        starts = np.searchsorted(st, trial_ids, side="left")
+        ends = np.searchsorted(st, trial_ids, side="right")
+        if st.size and (np.any(np.diff(st) < 0) or ends[-1] != st.size or starts[0] != 0):
+            raise DnapgenError("chunk samples are not grouped by trial in trial order; "
+                               "chunks must come from dnapgen.generate or Population.chunks")
+        t_ns = np.rint(tt * _NS).astype(np.int64)
+        last = np.where(ends > starts, t_ns[np.maximum(ends - 1, 0)], 0)
+        trial_start = self.next_start_ns + np.concatenate(
+            [[0], np.cumsum(last + self.gap_ns)[:-1]]).astype(np.int64)
+        self.next_start_ns = int(trial_start[-1] + last[-1] + self.gap_ns)
+        local = np.repeat(np.arange(n_tr), ends - starts)
+        ns = trial_start[local] + t_ns
+        sec = (ns // _NS).tolist()
+        nsec = (ns % _NS).tolist()
+        half = 0.5 * theta
+        qz = np.sin(half).tolist()
+        qw = np.cos(half).tolist()
+        cols = (ns.tolist(), sec, nsec, qz, qw, theta.tolist(),
+                np.asarray(s["omega"], float).tolist(), np.asarray(s["accel"], float).tolist(),
+                np.asarray(s["torque"], float).tolist(),
+                np.asarray(s["phase"]).astype(float).tolist())
+        tstarts = trial_start.tolist()
+        w = self._w.write_message
+        tf, js = self._tf, self._js
+        tf_ts, rot = tf.timestamp, tf.rotation
+        js_ts, el, ph = js.timestamp, self._elbow, self._phase
+        bounds = starts.tolist() + [int(ends[-1])]
+        for j in range(n_tr):
+            tr = {k: t[k][j] for k in TRIAL_COLUMNS}
+            t0 = tstarts[j]
+            w(TOPIC_SCENE, self._scene(t0, tr), t0, t0)
+            w(TOPIC_TRIALS, self._log(t0, tr), t0, t0)
+            a, b = bounds[j], bounds[j + 1]
+            for n_, s_, u_, z_, w_, th_, om_, ac_, tq_, p_ in zip(*(c[a:b] for c in cols)):
+                tf_ts.seconds = s_
+                tf_ts.nanos = u_
+                rot.z = z_
+                rot.w = w_
+                w(TOPIC_TF, tf, n_, n_)
+                js_ts.seconds = s_
+                js_ts.nanos = u_
+                el.position = th_
+                el.velocity = om_
+                el.acceleration = ac_
+                el.effort = tq_
+                ph.position = p_
+                w(TOPIC_STATE, js, n_, n_)
+        self.count += int(ends[-1])
+
+    def close(self):
+        try:
+            self._w.finish()
+            self._file.close()
+        except BaseException:
+            self.abort()
+            raise
+        self.atomic.commit()
+
+    def abort(self):
+        if self._file is not None:
+            try:
+                self._file.close()
+            except Exception:
+                pass
+        self.atomic.abort()
+
+
+class MCAPExporter:
+    """``MCAPExporter(link_length=None, gap=None)``; ``None`` takes ``DNAPGEN_MCAP_LINK_LENGTH``
+    / ``DNAPGEN_MCAP_GAP`` or the defaults 0.3 m and 0.5 s."""
+
+    name = "mcap"
+    topics = (TOPIC_TF, TOPIC_STATE, TOPIC_SCENE, TOPIC_TRIALS)
+
+    def __init__(self, link_length=None, gap=None):
+        self.link_length = link_length
+        self.gap = gap
+
+    def open(self, path, manifest, force=False):
+        return MCAPWriter(path, manifest, force, self.link_length, self.gap)
+
+
+@dnapgen.hookimpl
+def dnapgen_register_exporters(register):
+    register.exporter("mcap", MCAPExporter, suffixes=(".mcap",))

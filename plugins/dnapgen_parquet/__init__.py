@@ -1,0 +1,303 @@
+"""Built-in exporter ``parquet``: a partitioned Parquet dataset directory (``--out run.parquet``).
+
+Layout (one part per population chunk, in trial order)::
+
+    run.parquet/
+        samples/part-00000.parquet   samples of the trials of chunk 0
+        samples/part-00001.parquet
+        trials/part-00000.parquet    trials of chunk 0
+        trials/part-00001.parquet
+        manifest.json                written last: the population manifest + "dataset"
+
+``samples`` schema: ``trial`` int64, ``t`` float64 (s), ``theta`` float64 (profile unit, rad
+for the rotary default), ``omega`` float64 (unit/s), ``accel`` float64 (unit/s^2),
+``torque`` float64 (N m for a rotary plant), ``phase`` dictionary<int8, string> with the
+fixed dictionary ``["ballistic", "corrective"]``.
+
+``trials`` schema: ``trial``, ``subject``, ``task`` int64; ``D``, ``W``, ``ID``, ``alpha``,
+``lam``, ``eps_alpha``, ``eps_lambda``, ``t_ballistic`` (s), ``mt`` (s), ``theta_end``
+float64; ``hit`` bool; ``status`` dictionary<int8, string> with the fixed dictionary
+``dnapgen.engine.STATUS`` (``ok``, ``miss``, ``stalled``, ``timeout``).
+
+Each ``samples`` or ``trials`` directory is a plain Parquet dataset: ``pandas.read_parquet``,
+``polars.scan_parquet("run.parquet/samples/*.parquet")``, ``pyarrow.dataset`` and Spark's
+``spark.read.parquet("run.parquet/samples")`` read it directly (files whose names start with
+``.`` or ``_`` are ignored by all of them; part files are written as ``.part-*.tmp`` and
+renamed). Row groups hold at most :data:`ROW_GROUP_ROWS` rows (about 50 MB of samples
+uncompressed); compression is Snappy by default (``DNAPGEN_PARQUET_COMPRESSION`` =
+``snappy``, ``zstd``, ``gzip``, ``lz4``, ``brotli`` or ``none``). Float values are stored as
+IEEE doubles, so the dataset round-trips exactly.
+
+``manifest.json`` holds the population manifest (as the CSV exporter writes it) plus a key
+``"dataset"``: format name and version, the two schemas, total rows and a list of partitions
+``{"index", "files", "rows", "sha256"}``. A dataset without ``manifest.json`` is incomplete.
+
+Partition API (stable; used for parallel writers such as the Dask backend):
+:meth:`ParquetExporter.write_partition` writes one chunk's two part files atomically and
+returns its partition record; :meth:`ParquetExporter.finalize` writes ``manifest.json``
+last. The serial writer is these two calls inside an :class:`~dnapgen.export.AtomicPath`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+import dnapgen
+from dnapgen.engine import STATUS
+from dnapgen.errors import DnapgenError
+from dnapgen.export import AtomicPath
+from dnapgen.population import PHASES, SAMPLE_COLUMNS, TRIAL_COLUMNS
+
+__version__ = dnapgen.__version__
+
+FORMAT = "dnapgen-parquet"
+FORMAT_VERSION = 1
+ROW_GROUP_ROWS = 1 << 20
+"""Largest row group (rows): 1,048,576 sample rows is about 50 MB uncompressed."""
+ENV_COMPRESSION = "DNAPGEN_PARQUET_COMPRESSION"
+COMPRESSIONS = ("snappy", "zstd", "gzip", "lz4", "brotli", "none")
+
+_DICT_TYPE = pa.dictionary(pa.int8(), pa.string())
+_PHASE_DICT = pa.array(list(PHASES), pa.string())
+_STATUS_DICT = pa.array(list(STATUS), pa.string())
+
+SAMPLES_SCHEMA = pa.schema(
+    [("trial", pa.int64()), ("t", pa.float64()), ("theta", pa.float64()),
+     ("omega", pa.float64()), ("accel", pa.float64()), ("torque", pa.float64()),
+     ("phase", _DICT_TYPE)])
+TRIALS_SCHEMA = pa.schema(
+    [("trial", pa.int64()), ("subject", pa.int64()), ("task", pa.int64())]
+    + [(k, pa.float64()) for k in ("D", "W", "ID", "alpha", "lam", "eps_alpha", "eps_lambda",
+                                   "t_ballistic", "mt", "theta_end")]
+    + [("hit", pa.bool_()), ("status", _DICT_TYPE)])
+assert tuple(SAMPLES_SCHEMA.names) == SAMPLE_COLUMNS and tuple(TRIALS_SCHEMA.names) == TRIAL_COLUMNS
+
+
+def _compression() -> str:
+    c = os.environ.get(ENV_COMPRESSION, "snappy").strip().lower() or "snappy"
+    if c not in COMPRESSIONS:
+        raise DnapgenError(f"{ENV_COMPRESSION}={c!r} is not a Parquet compression; use one of "
+                           f"{', '.join(COMPRESSIONS)}")
+    return c
+
+
+def _codes(values, n_categories: int, what: str) -> pa.Array:
+    codes = np.asarray(values)
+    if codes.size and (codes.min() < 0 or codes.max() >= n_categories):
+        raise DnapgenError(f"{what} code out of range 0..{n_categories - 1} in a chunk; "
+                           "chunks must come from dnapgen.generate or Population.chunks")
+    return pa.array(codes.astype(np.int8, copy=False), pa.int8())
+
+
+def _column(values, typ, name):
+    try:
+        return pa.array(np.asarray(values), typ)
+    except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError, ValueError) as exc:
+        raise DnapgenError(f"chunk column {name!r} cannot be stored as {typ}: {exc}; "
+                           "chunks must come from dnapgen.generate or Population.chunks") from None
+
+
+def samples_table(chunk) -> pa.Table:
+    """The ``samples`` table of a :class:`~dnapgen.population.Chunk` (zero-copy for floats)."""
+    s = chunk.samples
+    cols = [_column(s[f.name], f.type, f.name) for f in SAMPLES_SCHEMA if f.name != "phase"]
+    cols.append(pa.DictionaryArray.from_arrays(_codes(s["phase"], len(PHASES), "phase"),
+                                               _PHASE_DICT))
+    return pa.Table.from_arrays(cols, schema=SAMPLES_SCHEMA)
+
+
+def trials_table(chunk) -> pa.Table:
+    """The ``trials`` table of a :class:`~dnapgen.population.Chunk`."""
+    t = chunk.trials
+    cols = [_column(t[f.name], f.type, f.name) for f in TRIALS_SCHEMA if f.name != "status"]
+    cols.append(pa.DictionaryArray.from_arrays(_codes(t["status"], len(STATUS), "status"),
+                                               _STATUS_DICT))
+    return pa.Table.from_arrays(cols, schema=TRIALS_SCHEMA)
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _write_atomic(table: pa.Table, final: Path, compression: str):
+    tmp = final.parent / f".{final.stem}.{os.getpid()}.tmp"
+    try:
+        pq.write_table(table, tmp, row_group_size=ROW_GROUP_ROWS, compression=compression,
+                       use_dictionary=["phase", "status"], write_statistics=True)
+        os.replace(tmp, final)
+    except BaseException:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        raise
+
+
+def _schema_doc(schema: pa.Schema) -> list:
+    return [{"name": f.name, "type": str(f.type)} for f in schema]
+
+
+class ParquetWriter:
+    """Serial writer: one partition per chunk, manifest last, directory renamed on close."""
+
+    def __init__(self, path, manifest, force=False):
+        self.compression = _compression()
+        self.atomic = AtomicPath(path, is_dir=True, force=force)
+        self.manifest = manifest
+        self.partitions = []
+
+    def write(self, chunk):
+        self.partitions.append(ParquetExporter.write_partition(
+            self.atomic.tmp, len(self.partitions), chunk, compression=self.compression))
+
+    def close(self):
+        if not self.partitions:  # an empty population still has both tables and schemas
+            from dnapgen.population import Chunk
+            empty = Chunk({k: np.zeros(0, np.int8 if k == "status" else float)
+                           for k in TRIAL_COLUMNS},
+                          {k: np.zeros(0, np.int8 if k == "phase" else float)
+                           for k in SAMPLE_COLUMNS})
+            self.write(empty)
+        ParquetExporter.finalize(self.atomic.tmp, self.manifest, self.partitions)
+        self.atomic.commit()
+
+    def abort(self):
+        self.atomic.abort()
+
+
+class ParquetExporter:
+    name = "parquet"
+    samples_schema = SAMPLES_SCHEMA
+    trials_schema = TRIALS_SCHEMA
+
+    def open(self, path, manifest, force=False):
+        return ParquetWriter(path, manifest, force)
+
+    @staticmethod
+    def write_partition(directory, index, chunk, *, compression=None) -> dict:
+        """Write ``chunk`` as partition ``index`` of the dataset in ``directory``.
+
+        Creates ``samples/part-{index:05d}.parquet`` and ``trials/part-{index:05d}.parquet``,
+        each written under a hidden temporary name and renamed when complete (safe to call
+        from parallel workers on distinct indices). Returns the partition record
+        ``{"index", "files", "rows", "sha256"}`` that :meth:`finalize` expects; ``files`` are
+        relative to ``directory``, ``rows`` and ``sha256`` are keyed by table name.
+        """
+        try:
+            index = int(index)
+        except (TypeError, ValueError):
+            raise DnapgenError(f"partition index must be a whole number, got {index!r}") from None
+        if not 0 <= index <= 99_999:
+            raise DnapgenError(f"partition index {index} is outside 0..99999; "
+                               "use a larger chunk size")
+        compression = compression or _compression()
+        d = Path(directory)
+        if not d.is_dir():
+            raise DnapgenError(f"dataset directory {str(d)!r} does not exist; create it first")
+        tables = {"samples": samples_table(chunk), "trials": trials_table(chunk)}
+        rec = {"index": index, "files": {}, "rows": {}, "sha256": {}}
+        for name, table in tables.items():
+            sub = d / name
+            sub.mkdir(exist_ok=True)
+            rel = f"{name}/part-{index:05d}.parquet"
+            _write_atomic(table, d / rel, compression)
+            rec["files"][name] = rel
+            rec["rows"][name] = table.num_rows
+            rec["sha256"][name] = _sha256(d / rel)
+        return rec
+
+    @staticmethod
+    def finalize(directory, manifest, partitions) -> dict:
+        """Write ``manifest.json`` (last, atomically) for the partitions written into
+        ``directory``; returns the manifest written. ``partitions`` are the records returned
+        by :meth:`write_partition`, in any order; their indices must be 0..n-1 and their files
+        must exist. Does not rename ``directory`` (the caller's AtomicPath does)."""
+        d = Path(directory)
+        parts = sorted(partitions, key=lambda p: p["index"])
+        idx = [p["index"] for p in parts]
+        if idx != list(range(len(parts))):
+            raise DnapgenError(f"partition indices {idx} are not 0..{len(parts) - 1}; "
+                               "write every chunk with write_partition before finalize")
+        for p in parts:
+            for rel in p["files"].values():
+                if not (d / rel).is_file():
+                    raise DnapgenError(f"partition file {rel!r} is missing from {str(d)!r}; "
+                                       "rewrite that partition before finalize")
+        out = dict(manifest)
+        out["dataset"] = {
+            "format": FORMAT, "format_version": FORMAT_VERSION,
+            "layout": "samples/part-NNNNN.parquet and trials/part-NNNNN.parquet, one pair per chunk",
+            "row_group_rows": ROW_GROUP_ROWS,
+            "schemas": {"samples": _schema_doc(SAMPLES_SCHEMA), "trials": _schema_doc(TRIALS_SCHEMA)},
+            "rows": {k: int(sum(p["rows"][k] for p in parts)) for k in ("samples", "trials")},
+            "partitions": parts,
+        }
+        tmp = d / f".manifest.json.{os.getpid()}.tmp"
+        try:
+            with open(tmp, "w") as f:
+                json.dump(out, f, indent=1, allow_nan=False)
+                f.write("\n")
+            os.replace(tmp, d / "manifest.json")
+        except BaseException:
+            try:
+                tmp.unlink()
+            except OSError:
+                pass
+            raise
+        return out
+
+    @staticmethod
+    def read(path, *, verify=False):
+        """(trials, samples, manifest) of a Parquet population directory, as pandas frames
+        equal to :class:`~dnapgen.population.Population`'s (``phase``/``status``
+        categorical). ``verify`` checks each part's sha256 against the manifest."""
+        return read(path, verify=verify)
+
+
+def read(path, *, verify=False):
+    """Read a Parquet population directory back: (trials, samples, manifest)."""
+    import pandas as pd
+
+    d = Path(path)
+    mpath = d / "manifest.json"
+    if not mpath.is_file():
+        raise DnapgenError(f"{str(d)!r} has no manifest.json: not a complete dnapgen Parquet "
+                           "dataset (interrupted export?); regenerate it")
+    manifest = json.loads(mpath.read_text())
+    ds = manifest.get("dataset", {})
+    if ds.get("format") != FORMAT:
+        raise DnapgenError(f"{str(mpath)!r} is not a {FORMAT} manifest; point at a directory "
+                           "written by the parquet exporter")
+    frames = {}
+    for name, schema, cat_col, cats in (("trials", TRIALS_SCHEMA, "status", STATUS),
+                                        ("samples", SAMPLES_SCHEMA, "phase", PHASES)):
+        tables = []
+        for p in ds["partitions"]:
+            f = d / p["files"][name]
+            if verify and _sha256(f) != p["sha256"][name]:
+                raise DnapgenError(f"{str(f)!r} does not match its sha256 in the manifest; "
+                                   "the dataset is corrupt, regenerate it")
+            tables.append(pq.read_table(f, schema=schema))
+        df = pa.concat_tables(tables).to_pandas()
+        if not isinstance(df[cat_col].dtype, pd.CategoricalDtype):
+            df[cat_col] = df[cat_col].astype("category")
+        if list(df[cat_col].cat.categories) != list(cats):
+            df[cat_col] = df[cat_col].cat.set_categories(list(cats))
+        frames[name] = df
+    return frames["trials"], frames["samples"], manifest
+
+
+@dnapgen.hookimpl
+def dnapgen_register_exporters(register):
+    register.exporter("parquet", ParquetExporter, suffixes=(".parquet",))
