@@ -193,7 +193,8 @@ class Manager:
         try:
             self.pm.check_pending()
         except pluggy.PluginValidationError as exc:
-            self._fail(exc.plugin_name, f"plugin {exc.plugin_name!r}: {exc}")
+            name = self.pm.get_name(exc.plugin) or "?"
+            self._fail(name, f"plugin {name!r}: {exc}")
         for hook_name in self.hook_names():
             caller = getattr(self.pm.hook, hook_name)
             for impl in caller.get_hookimpls():
