@@ -96,6 +96,16 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--format", help="exporter name, overriding the --out suffix")
     g.add_argument("--force", action="store_true", help="replace an existing output")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
+    dg = g.add_mutually_exclusive_group()  # distributed runs (dnapgen.distributed, [dask] extra)
+    dg.add_argument("--workers", type=_posint, metavar="N",
+                    help="generate on a local Dask cluster of N worker processes, one "
+                         "partition per --chunk-size trials (partitioned format, e.g. .parquet)")
+    dg.add_argument("--scheduler", metavar="ADDRESS",
+                    help="generate on a running Dask cluster (e.g. tcp://HOST:8786); --out "
+                         "must be on a filesystem shared with the workers")
+    g.add_argument("--resume", action="store_true",
+                   help="with --workers/--scheduler: continue an interrupted run, reusing "
+                        "partitions already written with the same seed and parameters")
 
     f = sub.add_parser("fit", help="fit a subject profile from recordings")
     f.add_argument("recordings", nargs="+", metavar="RECORDING")
@@ -126,7 +136,10 @@ def _on_signal(signum, frame):
 
 def main(argv=None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse: usage errors exit 2, --help/--version exit 0
+        return int(exc.code or 0)
     if args.command is None:
         parser.print_help()
         return 2
@@ -188,6 +201,8 @@ def _run(args, argv) -> int:
         from .generate import Plan, Progress
         plan = Plan(args.profile, args.task, args.trials, args.seed, args.rate, args.plant,
                     dict(args.plant_param), args.corrector, args.allow_plant_mismatch, manager)
+        if args.workers or args.scheduler or args.resume:
+            return _generate_distributed(args, plan, command, manager)
         prog = Progress(enabled=not args.quiet)
         name = write_chunks(plan.iter_chunks(args.chunk_size, prog), args.out,
                             plan.manifest(command), fmt=args.format, force=args.force,
@@ -196,6 +211,31 @@ def _run(args, argv) -> int:
             print(f"dnapgen: wrote {plan.n_trials} trials ({name}) to {args.out}", file=sys.stderr)
         return 0
     return 2
+
+
+def _generate_distributed(args, plan, command, manager) -> int:
+    from .distributed import generate_distributed, partial_dir
+    if not (args.workers or args.scheduler):
+        raise DnapgenError("--resume continues a distributed run; give --workers N or "
+                           "--scheduler ADDRESS as well")
+    try:
+        rep = generate_distributed(plan, args.out, workers=args.workers,
+                                   scheduler=args.scheduler, chunk_size=args.chunk_size,
+                                   fmt=args.format, force=args.force, resume=args.resume,
+                                   plugins_dir=args.plugins_dir, command=command,
+                                   quiet=args.quiet, manager=manager)
+    except KeyboardInterrupt as exc:
+        sig = exc.args[0] if exc.args and isinstance(exc.args[0], int) else signal.SIGINT
+        part = partial_dir(str(args.out).rstrip("/") or args.out)
+        kept = (f"; partitions written so far are kept in {str(part)!r}: rerun with --resume"
+                if part.exists() else "")
+        print(f"dnapgen: interrupted{kept}", file=sys.stderr)
+        return 128 + int(sig)
+    if not args.quiet:
+        print(f"dnapgen: wrote {rep.n_trials} trials ({rep.exporter}, {rep.partitions} "
+              f"partitions: {len(rep.computed)} computed, {len(rep.reused)} reused) to "
+              f"{args.out} in {rep.seconds:.1f} s", file=sys.stderr)
+    return 0
 
 
 def _lenient_manager(plugins_dir):
