@@ -1,0 +1,150 @@
+"""Parquet exporter: exact round trip, pandas/polars/pyarrow readers, partition API, abort."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+
+import dnapgen
+from dnapgen.errors import DnapgenError
+from dnapgen.export import write_chunks
+from dnapgen_parquet import ROW_GROUP_ROWS, SAMPLES_SCHEMA, TRIALS_SCHEMA, ParquetExporter
+
+DNAPGEN = Path(sys.executable).with_name("dnapgen")
+
+
+@pytest.fixture(scope="module")
+def pop():
+    return dnapgen.generate("default", tasks=[(0.5, 0.1), (1.0, 0.05)], trials=3, seed=1)
+
+
+@pytest.fixture(scope="module")
+def ds(pop, tmp_path_factory):
+    path = tmp_path_factory.mktemp("pq") / "run.parquet"
+    assert dnapgen.export(pop, path, chunk_size=4) == "parquet"
+    return path
+
+
+def test_round_trip_exact(pop, ds):
+    trials, samples, manifest = ParquetExporter.read(ds, verify=True)
+    pd.testing.assert_frame_equal(trials, pop.trials, check_exact=True)
+    pd.testing.assert_frame_equal(samples, pop.samples, check_exact=True)
+    m = dict(manifest)
+    dset = m.pop("dataset")
+    assert m == json.loads(json.dumps(pop.manifest))
+    assert dset["rows"] == {"samples": len(pop.samples), "trials": len(pop.trials)}
+    assert [p["index"] for p in dset["partitions"]] == [0, 1]  # 6 trials in chunks of 4
+    assert sorted(os.listdir(ds)) == ["manifest.json", "samples", "trials"]
+    assert sorted(os.listdir(ds / "samples")) == ["part-00000.parquet", "part-00001.parquet"]
+
+
+def test_schema_and_row_groups(ds):
+    for name, schema in (("samples", SAMPLES_SCHEMA), ("trials", TRIALS_SCHEMA)):
+        for f in sorted((ds / name).iterdir()):
+            pf = pq.ParquetFile(f)
+            assert pf.schema_arrow == schema
+            assert all(pf.metadata.row_group(i).num_rows <= ROW_GROUP_ROWS
+                       for i in range(pf.metadata.num_row_groups))
+    ds_doc = json.loads((ds / "manifest.json").read_text())["dataset"]["schemas"]
+    assert [c["name"] for c in ds_doc["samples"]] == SAMPLES_SCHEMA.names
+
+
+def test_pandas_polars_pyarrow_read_directly(pop, ds):
+    import polars as pl
+    import pyarrow.dataset as pads
+
+    s = pd.read_parquet(ds / "samples")
+    pd.testing.assert_frame_equal(s, pop.samples, check_exact=True, check_categorical=False)
+    t = pd.read_parquet(ds / "trials")
+    assert t["status"].astype(str).tolist() == pop.trials["status"].astype(str).tolist()
+    pls = pl.read_parquet(str(ds / "samples" / "*.parquet"))
+    assert pls.height == len(pop.samples)
+    np.testing.assert_array_equal(pls["theta"].to_numpy(), pop.samples["theta"].to_numpy())
+    assert pls["phase"].cast(pl.String).to_list() == pop.samples["phase"].astype(str).tolist()
+    plt = pl.scan_parquet(str(ds / "trials" / "*.parquet")).collect()
+    np.testing.assert_array_equal(plt["mt"].to_numpy(), pop.trials["mt"].to_numpy())
+    assert pads.dataset(ds / "samples", format="parquet").count_rows() == len(pop.samples)
+
+
+def test_partition_api_out_of_order(pop, tmp_path):
+    d = tmp_path / "par"
+    d.mkdir()
+    chunks = list(pop.chunks(2))
+    recs = [ParquetExporter.write_partition(d, i, c) for i, c in reversed(list(enumerate(chunks)))]
+    assert set(recs[0]) == {"index", "files", "rows", "sha256"}
+    assert recs[0]["files"] == {"samples": "samples/part-00002.parquet",
+                                "trials": "trials/part-00002.parquet"}
+    assert not (d / "manifest.json").exists()
+    with pytest.raises(DnapgenError, match="not a complete"):
+        ParquetExporter.read(d)
+    with pytest.raises(DnapgenError, match="not 0..1"):
+        ParquetExporter.finalize(d, pop.manifest, recs[:2])
+    ParquetExporter.finalize(d, pop.manifest, recs)
+    trials, samples, _ = ParquetExporter.read(d, verify=True)
+    pd.testing.assert_frame_equal(samples, pop.samples, check_exact=True)
+    pd.testing.assert_frame_equal(trials, pop.trials, check_exact=True)
+    assert not [p for p in d.rglob(".*")]  # no temporary left
+    (d / "samples" / "part-00001.parquet").write_bytes(b"corrupt")
+    with pytest.raises(DnapgenError, match="sha256"):
+        ParquetExporter.read(d, verify=True)
+
+
+def test_empty_and_bad_options(pop, tmp_path, monkeypatch):
+    w = ParquetExporter().open(tmp_path / "empty.parquet", pop.manifest)
+    w.close()
+    trials, samples, m = ParquetExporter.read(tmp_path / "empty.parquet")
+    assert len(trials) == 0 and len(samples) == 0 and list(samples.columns) == SAMPLES_SCHEMA.names
+    monkeypatch.setenv("DNAPGEN_PARQUET_COMPRESSION", "zip")
+    with pytest.raises(DnapgenError, match="DNAPGEN_PARQUET_COMPRESSION"):
+        dnapgen.export(pop, tmp_path / "bad.parquet")
+    assert not (tmp_path / "bad.parquet").exists()
+
+
+def test_interrupt_leaves_nothing(pop, tmp_path):
+    def chunks():
+        it = pop.chunks(2)
+        yield next(it)
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        write_chunks(chunks(), tmp_path / "int.parquet", pop.manifest)
+    assert list(tmp_path.iterdir()) == []
+
+
+def _start(tmp_path, name):
+    cmd = [str(DNAPGEN), "generate", "--task", "0.5,0.1", "--trials", "200000",
+           "--chunk-size", "50", "--out", name, "--quiet"]
+    proc = subprocess.Popen(cmd, cwd=tmp_path, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 20
+    part = None
+    while time.monotonic() < deadline:  # wait until partitions are being written
+        hits = list(tmp_path.glob(f".{name}.partial-*/samples/part-*.parquet"))
+        if hits:
+            part = hits[0]
+            break
+        time.sleep(0.05)
+    assert part is not None, "export never started"
+    return proc
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
+def test_killed_cli_leaves_no_final_output(tmp_path, sig):
+    proc = _start(tmp_path, "k.parquet")
+    proc.send_signal(sig)
+    proc.wait(timeout=20)
+    assert not (tmp_path / "k.parquet").exists()
+    if sig == signal.SIGTERM:  # handled: temporary removed too
+        assert proc.returncode == 143
+        assert list(tmp_path.iterdir()) == []
+    else:  # the hidden partial has no manifest, so nothing looks complete
+        left = list(tmp_path.iterdir())
+        assert all(p.name.startswith(".k.parquet.partial-") for p in left)
+        assert not any((p / "manifest.json").exists() for p in left)
