@@ -111,6 +111,10 @@ def _write_json_atomic(path: Path, obj) -> None:
 
 
 def _rel_files(data_dir: Path, files) -> list[str]:
+    if isinstance(files, dict):  # e.g. {"samples": "samples/part-00003.parquet", ...}
+        files = list(files.values())
+    elif isinstance(files, (str, os.PathLike)):
+        files = [files]
     out = []
     for f in files:
         p = Path(f)
@@ -233,21 +237,57 @@ def _prune(data_dir: Path, keep: set[str]):
             os.rmdir(root)
 
 
-def _connect(distributed, workers, scheduler, timeout, quiet):
+def _probe_scheduler(address: str, timeout: float) -> None:
+    """Raise DnapgenError unless a Dask scheduler answers at ``address`` within ``timeout``.
+
+    Done on a private event loop in a thread, before any Client exists, so that a failed
+    connection leaves no half-built Client behind (whose finalizer would hang for 10 s)."""
+    import asyncio
+    import concurrent.futures
+
+    from distributed.comm import connect
+
+    async def probe():
+        comm = await connect(address, timeout=timeout)
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    def run():
+        return asyncio.run(asyncio.wait_for(probe(), timeout + 1.0))
+
+    hint = ("check the address (tcp://HOST:8786) and that `dask scheduler` is running there, "
+            "or use --workers N for a local cluster")
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        try:
+            ident = pool.submit(run).result()
+        except (OSError, TimeoutError, asyncio.TimeoutError, ValueError) as exc:
+            first = (str(exc).strip().splitlines() or [""])[0] or type(exc).__name__
+            raise DnapgenError(f"cannot reach a Dask scheduler at {address!r} within "
+                               f"{timeout:g} s ({first[:200]}); {hint}") from None
+        except (Exception, MemoryError) as exc:  # something answered, garbage came back
+            raise DnapgenError(f"{address!r} answered but does not speak the Dask protocol "
+                               f"({type(exc).__name__}); {hint}") from None
+    if not (isinstance(ident, dict) and ident.get("type") == "Scheduler"):
+        raise DnapgenError(f"{address!r} answered but is not a Dask scheduler; {hint}")
+
+
+def _connect(distributed, workers, scheduler, timeout):
     """(client, cluster or None)."""
     if scheduler:
+        _probe_scheduler(scheduler, timeout)
         try:
             client = distributed.Client(scheduler, timeout=timeout, set_as_default=False)
-        except (OSError, TimeoutError, ValueError, TypeError) as exc:
+        except Exception as exc:
             first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-            raise DnapgenError(
-                f"cannot reach the Dask scheduler at {scheduler!r} within {timeout:g} s "
-                f"({first}); check the address (tcp://HOST:8786) and that `dask scheduler` "
-                "is running, or use --workers N for a local cluster") from None
+            raise DnapgenError(f"cannot connect to the Dask scheduler at {scheduler!r} "
+                               f"({first[:200]})") from None
         return client, None
     cluster = distributed.LocalCluster(
         n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-        dashboard_address=None, silence_logs=logging.ERROR)
+        dashboard_address=None, silence_logs=logging.CRITICAL)
     try:
         client = distributed.Client(cluster, set_as_default=False)
     except BaseException:
@@ -316,6 +356,7 @@ def generate_distributed(plan, out, *, workers=None, scheduler=None, client=None
                 "chunk_size": chunk_size, "n_trials": n, "partitions": len(ranges),
                 "seed": manifest.get("seed"), "parameters": {k: v for k, v in manifest.items()
                                                              if k != "command"}}
+    discard = False
     if part.exists():
         if resume:
             try:
@@ -332,21 +373,14 @@ def generate_distributed(plan, out, *, workers=None, scheduler=None, client=None
                     f"{', '.join(diff)}; rerun with the same options to resume it, or pass "
                     "--force (without --resume) to discard it")
         elif force:
-            _remove(part)
+            discard = True
         else:
             raise DnapgenError(
                 f"an interrupted distributed run of {str(out)!r} left {str(part)!r}; pass "
                 "--resume to continue it or --force to discard it")
-    if not part.exists():
-        try:
-            data_dir.mkdir(parents=True)
-            done_dir.mkdir()
-        except OSError as exc:
-            raise DnapgenError(f"cannot create {str(part)!r}: {exc.strerror}") from None
-        _write_json_atomic(run_file, run_info)
 
     records: dict[int, dict] = {}
-    if resume:
+    if resume and part.exists():
         for i, a, b in ranges:
             rec = _valid_sidecar(done_dir / sidecar_name(i), key, i, a, b, data_dir)
             if rec is not None:
@@ -359,9 +393,18 @@ def generate_distributed(plan, out, *, workers=None, scheduler=None, client=None
         distributed = _import_distributed()
         cluster = None
         own_client = client is None
-        if own_client:
-            client, cluster = _connect(distributed, workers, scheduler, timeout, quiet)
+        if own_client:  # connect before touching the disk: an unreachable scheduler leaves nothing
+            client, cluster = _connect(distributed, workers, scheduler, timeout)
         try:
+            if discard:
+                _remove(part)
+            if not part.exists():
+                try:
+                    data_dir.mkdir(parents=True)
+                    done_dir.mkdir()
+                except OSError as exc:
+                    raise DnapgenError(f"cannot create {str(part)!r}: {exc.strerror}") from None
+                _write_json_atomic(run_file, run_info)
             _run_tasks(distributed, client, plan, plugins_dir, key, chunk_size, comp.name,
                        todo, data_dir, done_dir, records, report, part, n, retries, quiet,
                        stream, Progress, scheduler)
