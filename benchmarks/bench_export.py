@@ -1,0 +1,215 @@
+"""Export benchmarks (run by hand, not a test).
+
+1. Peak RSS of ``dnapgen generate ... --out x.parquet --quiet`` for two population sizes,
+   each in its own subprocess (``resource.getrusage(RUSAGE_CHILDREN).ru_maxrss`` of a
+   fresh wrapper process, so the runs do not share a maximum). Streaming holds when the
+   larger run's peak is within 1.5x of the smaller's.
+2. Throughput (samples/s) of each exporter on one in-memory population, next to the bare
+   library writing the same table (pyarrow ``write_table``, pandas ``to_csv``,
+   ``mcap_protobuf`` ``Writer.write_message`` of the same two messages per sample, and
+   ``numpy.savetxt`` of the BVH frame matrix).
+
+Usage::
+
+    /work/venv/bin/python benchmarks/bench_export.py                 # 20k vs 200k, 100/task
+    /work/venv/bin/python benchmarks/bench_export.py --rss-trials 2000 20000 --throughput-trials 50
+    /work/venv/bin/python benchmarks/bench_export.py --skip-rss
+
+Outputs go to a temporary directory (``--workdir`` to choose) and are deleted after each
+run; 200,000 trials of the default profile at 500 Hz are about 1.6e8 samples (~4 GB of
+Parquet, a few minutes on 2 cores).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+RSS_WRAPPER = (
+    "import resource, subprocess, sys, time\n"
+    "t = time.perf_counter()\n"
+    "r = subprocess.run(sys.argv[1:])\n"
+    "dt = time.perf_counter() - t\n"
+    "print(r.returncode, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, dt)\n"
+)
+TASK = "0.5,0.1"
+
+
+def dnapgen_exe() -> str:
+    exe = Path(sys.executable).with_name("dnapgen")
+    return str(exe) if exe.exists() else "dnapgen"
+
+
+def peak_rss(trials: int, workdir: Path) -> dict:
+    out = workdir / f"rss-{trials}.parquet"
+    cmd = [dnapgen_exe(), "generate", "--task", TASK, "--trials", str(trials), "--out",
+           str(out), "--quiet"]
+    res = subprocess.run([sys.executable, "-c", RSS_WRAPPER, *cmd], capture_output=True,
+                         text=True, check=True)
+    rc, kb, wall = res.stdout.split()
+    if int(rc) != 0:
+        raise SystemExit(f"dnapgen failed ({rc}): {res.stderr}")
+    man = json.loads((out / "manifest.json").read_text())
+    size = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
+    shutil.rmtree(out)
+    rows = man["dataset"]["rows"]
+    return {"trials": trials, "samples": rows["samples"], "peak_rss_mb": int(kb) / 1024,
+            "wall_s": float(wall), "bytes": size, "partitions": len(man["dataset"]["partitions"]),
+            "command": " ".join(cmd[1:]).replace(str(workdir) + "/", "")}
+
+
+def best(fn, repeat):
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return min(times), statistics.median(times)
+
+
+def throughput(trials_per_task: int, workdir: Path, repeat: int) -> list[dict]:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    import dnapgen
+    from dnapgen_bvh import ELBOW_CHANNEL, N_CHANNELS, grid_mask
+    from dnapgen_parquet import ROW_GROUP_ROWS
+
+    pop = dnapgen.generate("default", tasks=[(0.5, 0.1), (1.0, 0.05)], trials=trials_per_task,
+                           seed=1)
+    n = len(pop.samples)
+    rows = []
+
+    def fresh(name):
+        p = workdir / name
+        if p.is_dir():
+            shutil.rmtree(p)
+        elif p.exists():
+            p.unlink()
+        return p
+
+    def exporter(name, suffix):
+        return lambda: dnapgen.export(pop, fresh(f"exp{suffix}"), format=name, chunk_size=2000)
+
+    def bare_parquet():
+        d = fresh("bare.parquet")
+        d.mkdir()
+        for name, df in (("samples", pop.samples), ("trials", pop.trials)):
+            pq.write_table(pa.Table.from_pandas(df, preserve_index=False), d / f"{name}.parquet",
+                           row_group_size=ROW_GROUP_ROWS, compression="snappy")
+
+    def bare_csv():
+        d = fresh("bare.csv")
+        d.mkdir()
+        pop.samples.to_csv(d / "samples.csv", index=False)
+        pop.trials.to_csv(d / "trials.csv", index=False)
+
+    def bare_mcap():
+        from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+        from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
+        from mcap_protobuf.writer import Writer
+
+        s = pop.samples
+        ns = np.rint(s["t"].to_numpy() * 1e9).astype(np.int64) + \
+            np.repeat(np.arange(len(pop.trials)) * 10**10, s.groupby("trial").size().to_numpy())
+        half = 0.5 * s["theta"].to_numpy()
+        with open(fresh("bare.mcap"), "wb") as f:
+            w = Writer(f)
+            tf = FrameTransform(parent_frame_id="world", child_frame_id="link")
+            js = JointStates()
+            el = js.joints.add(name="elbow")
+            ph = js.joints.add(name="phase")
+            for n_, z, c, th, om, ac, tq, p in zip(
+                    ns.tolist(), np.sin(half).tolist(), np.cos(half).tolist(),
+                    s["theta"].tolist(), s["omega"].tolist(), s["accel"].tolist(),
+                    s["torque"].tolist(), s["phase"].cat.codes.astype(float).tolist()):
+                sec, nsec = divmod(n_, 1_000_000_000)
+                tf.timestamp.seconds, tf.timestamp.nanos = sec, nsec
+                tf.rotation.z, tf.rotation.w = z, c
+                w.write_message("/tf", tf, n_, n_)
+                js.timestamp.seconds, js.timestamp.nanos = sec, nsec
+                el.position, el.velocity, el.acceleration, el.effort = th, om, ac, tq
+                ph.position = p
+                w.write_message("/arm/joint_states", js, n_, n_)
+            w.finish()
+
+    def bare_bvh():
+        s = pop.samples
+        keep = grid_mask(s["trial"].to_numpy(), s["t"].to_numpy(), pop.manifest["rate"])
+        m = np.zeros((int(keep.sum()), N_CHANNELS))
+        m[:, ELBOW_CHANNEL] = np.degrees(s["theta"].to_numpy()[keep])
+        np.savetxt(fresh("bare.bvh"), m, fmt="%.17g")
+
+    cases = [("parquet", ".parquet", bare_parquet, "pyarrow.parquet.write_table"),
+             ("csv", "/", bare_csv, "pandas.DataFrame.to_csv"),
+             ("bvh", ".bvh", bare_bvh, "numpy.savetxt (15 channels)"),
+             ("mcap", ".mcap", bare_mcap, "mcap_protobuf Writer.write_message, 2 msgs/sample")]
+    for name, suffix, bare, bare_name in cases:
+        rep = 1 if name in ("mcap", "csv") else repeat
+        e_best, e_med = best(exporter(name, suffix if suffix != "/" else ".csvdir"), rep)
+        b_best, b_med = best(bare, rep)
+        rows.append({"exporter": name, "samples": n, "exporter_samples_per_s": n / e_best,
+                     "bare": bare_name, "bare_samples_per_s": n / b_best,
+                     "ratio": b_best / e_best, "repeats": rep})
+    gen_t, _ = best(lambda: dnapgen.generate("default", tasks=[(0.5, 0.1), (1.0, 0.05)],
+                                             trials=trials_per_task, seed=1), 1)
+    rows.append({"exporter": "(generation only)", "samples": n,
+                 "exporter_samples_per_s": n / gen_t, "bare": "", "bare_samples_per_s": math.nan,
+                 "ratio": math.nan, "repeats": 1})
+    return rows
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rss-trials", type=int, nargs="+", default=[20_000, 200_000])
+    ap.add_argument("--throughput-trials", type=int, default=100, help="trials per task (2 tasks)")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--skip-rss", action="store_true")
+    ap.add_argument("--skip-throughput", action="store_true")
+    ap.add_argument("--workdir", default=None)
+    args = ap.parse_args(argv)
+    own = args.workdir is None
+    workdir = Path(args.workdir or tempfile.mkdtemp(prefix="bench_export-"))
+    workdir.mkdir(parents=True, exist_ok=True)
+    result = {}
+    try:
+        if not args.skip_rss:
+            result["rss"] = []
+            for n in args.rss_trials:
+                r = peak_rss(n, workdir)
+                result["rss"].append(r)
+                print(f"peak RSS {r['trials']:>7} trials ({r['samples']:,} samples, "
+                      f"{r['partitions']} parts, {r['bytes'] / 1e9:.2f} GB): "
+                      f"{r['peak_rss_mb']:.0f} MB in {r['wall_s']:.1f} s   [{r['command']}]",
+                      flush=True)
+            lo, hi = result["rss"][0], result["rss"][-1]
+            ratio = hi["peak_rss_mb"] / lo["peak_rss_mb"]
+            result["rss_ratio"] = ratio
+            print(f"peak RSS ratio {hi['trials']} / {lo['trials']} trials: {ratio:.3f} "
+                  f"({'within' if ratio <= 1.5 else 'NOT within'} 1.5x)", flush=True)
+        if not args.skip_throughput:
+            result["throughput"] = throughput(args.throughput_trials, workdir, args.repeat)
+            print(f"\n{'exporter':<18} {'samples':>9} {'samples/s':>12}   {'bare library':<52}"
+                  f"{'samples/s':>12} {'exp/bare speed':>15}")
+            for r in result["throughput"]:
+                print(f"{r['exporter']:<18} {r['samples']:>9,} {r['exporter_samples_per_s']:>12,.0f}   "
+                      f"{r['bare']:<52}{r['bare_samples_per_s']:>12,.0f} {r['ratio']:>15.2f}")
+    finally:
+        if own:
+            shutil.rmtree(workdir, ignore_errors=True)
+    print("\n" + json.dumps(result, indent=1, default=float))
+    return result
+
+
+if __name__ == "__main__":
+    main()
