@@ -41,9 +41,26 @@ def test_round_trip_exact(pop, ds):
     dset = m.pop("dataset")
     assert m == json.loads(json.dumps(pop.manifest))
     assert dset["rows"] == {"samples": len(pop.samples), "trials": len(pop.trials)}
-    assert [p["index"] for p in dset["partitions"]] == [0, 1]  # 6 trials in chunks of 4
+    assert [p["index"] for p in dset["partitions"]] == [0]  # small chunks gathered
     assert sorted(os.listdir(ds)) == ["manifest.json", "samples", "trials"]
-    assert sorted(os.listdir(ds / "samples")) == ["part-00000.parquet", "part-00001.parquet"]
+    assert sorted(os.listdir(ds / "samples")) == ["part-00000.parquet"]
+
+
+def test_small_chunks_gathered_into_partitions(pop, tmp_path, monkeypatch):
+    import dnapgen_parquet
+
+    monkeypatch.setattr(dnapgen_parquet, "PART_ROWS", 2500)
+    path = tmp_path / "g.parquet"
+    dnapgen.export(pop, path, chunk_size=1)
+    trials, samples, m = ParquetExporter.read(path, verify=True)
+    pd.testing.assert_frame_equal(samples, pop.samples, check_exact=True)
+    pd.testing.assert_frame_equal(trials, pop.trials, check_exact=True)
+    parts = m["dataset"]["partitions"]
+    rows = [p["rows"]["samples"] for p in parts]
+    assert len(parts) >= 2 and all(r >= 2500 for r in rows[:-1]) and sum(rows) == len(samples)
+    per_trial = pop.samples.groupby("trial").size().to_numpy()
+    assert all(r - 2500 < per_trial.max() for r in rows[:-1])  # flushed as soon as reached
+    assert sorted(os.listdir(path / "trials")) == [f"part-{i:05d}.parquet" for i in range(len(parts))]
 
 
 def test_schema_and_row_groups(ds):
@@ -121,7 +138,7 @@ def test_interrupt_leaves_nothing(pop, tmp_path):
 
 def _start(tmp_path, name):
     cmd = [str(DNAPGEN), "generate", "--task", "0.5,0.1", "--trials", "200000",
-           "--chunk-size", "50", "--out", name, "--quiet"]
+           "--chunk-size", "1500", "--out", name, "--quiet"]
     proc = subprocess.Popen(cmd, cwd=tmp_path, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 20
     part = None

@@ -1,13 +1,18 @@
 """Built-in exporter ``parquet``: a partitioned Parquet dataset directory (``--out run.parquet``).
 
-Layout (one part per population chunk, in trial order)::
+Layout (partitions of consecutive trials, in trial order)::
 
     run.parquet/
-        samples/part-00000.parquet   samples of the trials of chunk 0
+        samples/part-00000.parquet   samples of the trials of partition 0
         samples/part-00001.parquet
-        trials/part-00000.parquet    trials of chunk 0
+        trials/part-00000.parquet    trials of partition 0
         trials/part-00001.parquet
         manifest.json                written last: the population manifest + "dataset"
+
+A partition is one generation chunk, or several consecutive small chunks gathered until it
+holds at least :data:`PART_ROWS` (1,048,576) samples, so that tiny ``--chunk-size`` values
+do not produce thousands of tiny files. Beyond 99,999 partitions the index simply gets more
+digits; :func:`read` follows the manifest's order, not file-name order.
 
 ``samples`` schema: ``trial`` int64, ``t`` float64 (s), ``theta`` float64 (profile unit, rad
 for the rotary default), ``omega`` float64 (unit/s), ``accel`` float64 (unit/s^2),
@@ -43,6 +48,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import socket
 from pathlib import Path
 
 import numpy as np
@@ -61,6 +67,8 @@ FORMAT = "dnapgen-parquet"
 FORMAT_VERSION = 1
 ROW_GROUP_ROWS = 1 << 20
 """Largest row group (rows): 1,048,576 sample rows is about 50 MB uncompressed."""
+PART_ROWS = ROW_GROUP_ROWS
+"""The serial writer gathers consecutive chunks until a partition holds this many samples."""
 ENV_COMPRESSION = "DNAPGEN_PARQUET_COMPRESSION"
 COMPRESSIONS = ("snappy", "zstd", "gzip", "lz4", "brotli", "none")
 
@@ -131,7 +139,7 @@ def _sha256(path: Path) -> str:
 
 
 def _write_atomic(table: pa.Table, final: Path, compression: str):
-    tmp = final.parent / f".{final.stem}.{os.getpid()}.tmp"
+    tmp = final.parent / f".{final.stem}.{socket.gethostname()}-{os.getpid()}.tmp"
     try:
         pq.write_table(table, tmp, row_group_size=ROW_GROUP_ROWS, compression=compression,
                        use_dictionary=["phase", "status"], write_statistics=True)
@@ -149,26 +157,48 @@ def _schema_doc(schema: pa.Schema) -> list:
 
 
 class ParquetWriter:
-    """Serial writer: one partition per chunk, manifest last, directory renamed on close."""
+    """Serial writer: consecutive chunks are gathered into partitions of at least
+    :data:`PART_ROWS` samples (a default 2000-trial chunk, ~1.6e6 samples, already is), manifest
+    last, directory renamed on close. Memory: at most one partition's worth of chunks."""
 
     def __init__(self, path, manifest, force=False):
         self.compression = _compression()
         self.atomic = AtomicPath(path, is_dir=True, force=force)
         self.manifest = manifest
         self.partitions = []
+        self._buf = []
+        self._rows = 0
 
     def write(self, chunk):
+        self._buf.append(chunk)
+        self._rows += chunk.n_samples
+        if self._rows >= PART_ROWS:
+            self._flush()
+
+    def _flush(self):
+        if not self._buf:
+            return
+        if len(self._buf) == 1:
+            chunk = self._buf[0]
+        else:
+            from dnapgen.population import Chunk
+            b = self._buf
+            chunk = Chunk({k: np.concatenate([c.trials[k] for c in b]) for k in TRIAL_COLUMNS},
+                          {k: np.concatenate([c.samples[k] for c in b]) for k in SAMPLE_COLUMNS})
+        self._buf, self._rows = [], 0
         self.partitions.append(ParquetExporter.write_partition(
             self.atomic.tmp, len(self.partitions), chunk, compression=self.compression))
 
     def close(self):
+        self._flush()
         if not self.partitions:  # an empty population still has both tables and schemas
             from dnapgen.population import Chunk
             empty = Chunk({k: np.zeros(0, np.int8 if k == "status" else float)
                            for k in TRIAL_COLUMNS},
                           {k: np.zeros(0, np.int8 if k == "phase" else float)
                            for k in SAMPLE_COLUMNS})
-            self.write(empty)
+            self._buf = [empty]
+            self._flush()
         ParquetExporter.finalize(self.atomic.tmp, self.manifest, self.partitions)
         self.atomic.commit()
 
@@ -198,9 +228,8 @@ class ParquetExporter:
             index = int(index)
         except (TypeError, ValueError):
             raise DnapgenError(f"partition index must be a whole number, got {index!r}") from None
-        if not 0 <= index <= 99_999:
-            raise DnapgenError(f"partition index {index} is outside 0..99999; "
-                               "use a larger chunk size")
+        if index < 0:
+            raise DnapgenError(f"partition index must be >= 0, got {index}")
         compression = compression or _compression()
         d = Path(directory)
         if not d.is_dir():
@@ -237,13 +266,13 @@ class ParquetExporter:
         out = dict(manifest)
         out["dataset"] = {
             "format": FORMAT, "format_version": FORMAT_VERSION,
-            "layout": "samples/part-NNNNN.parquet and trials/part-NNNNN.parquet, one pair per chunk",
+            "layout": "samples/part-NNNNN.parquet and trials/part-NNNNN.parquet, one pair per partition of consecutive trials",
             "row_group_rows": ROW_GROUP_ROWS,
             "schemas": {"samples": _schema_doc(SAMPLES_SCHEMA), "trials": _schema_doc(TRIALS_SCHEMA)},
             "rows": {k: int(sum(p["rows"][k] for p in parts)) for k in ("samples", "trials")},
             "partitions": parts,
         }
-        tmp = d / f".manifest.json.{os.getpid()}.tmp"
+        tmp = d / f".manifest.json.{socket.gethostname()}-{os.getpid()}.tmp"
         try:
             with open(tmp, "w") as f:
                 json.dump(out, f, indent=1, allow_nan=False)
@@ -289,7 +318,8 @@ def read(path, *, verify=False):
                 raise DnapgenError(f"{str(f)!r} does not match its sha256 in the manifest; "
                                    "the dataset is corrupt, regenerate it")
             tables.append(pq.read_table(f, schema=schema))
-        df = pa.concat_tables(tables).to_pandas()
+        table = pa.concat_tables(tables) if tables else schema.empty_table()
+        df = table.to_pandas()
         if not isinstance(df[cat_col].dtype, pd.CategoricalDtype):
             df[cat_col] = df[cat_col].astype("category")
         if list(df[cat_col].cat.categories) != list(cats):
