@@ -101,6 +101,10 @@ def test_rate_60(tmp_path):
 def test_bad_manifest_and_interrupt(pop, tmp_path):
     with pytest.raises(DnapgenError, match="rate"):
         dnapgen.export(dnapgen.Population(pop.trials, pop.samples, {"seed": 1}), tmp_path / "x.bvh")
+    with pytest.warns(UserWarning, match="not 'rad'"):
+        dnapgen.export(dnapgen.Population(pop.trials, pop.samples,
+                                          {**pop.manifest, "unit": "m"}), tmp_path / "m.bvh")
+    (tmp_path / "m.bvh").unlink()
 
     def chunks():
         it = pop.chunks(2)
@@ -110,3 +114,15 @@ def test_bad_manifest_and_interrupt(pop, tmp_path):
     with pytest.raises(KeyboardInterrupt):
         write_chunks(chunks(), tmp_path / "int.bvh", pop.manifest)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_cli_suffix_and_format(tmp_path):
+    from dnapgen.cli import main
+
+    base = ["generate", "--task", "0.5,0.1", "--trials", "1", "--rate", "120", "--quiet"]
+    assert main(base + ["--out", str(tmp_path / "a.bvh")]) == 0
+    assert main(base + ["--out", str(tmp_path / "b.anim"), "--format", "bvh"]) == 0
+    for name in ("a.bvh", "b.anim"):
+        _, frame_time, frames = parse_bvh((tmp_path / name).read_text())
+        assert frame_time == pytest.approx(1 / 120, rel=1e-15) and len(frames) > 10
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.bvh", "b.anim"]

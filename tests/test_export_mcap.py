@@ -166,3 +166,18 @@ def test_interrupt_leaves_nothing(pop, tmp_path):
     with pytest.raises(KeyboardInterrupt):
         write_chunks(chunks(), final, pop.manifest)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_cli_writes_mcap_by_suffix(tmp_path):
+    from dnapgen.cli import main
+
+    out = tmp_path / "cli.mcap"
+    assert main(["generate", "--task", "0.5,0.1", "--trials", "1", "--out", str(out),
+                 "--quiet"]) == 0
+    with open(out, "rb") as f:
+        r = make_reader(f)
+        counts = {r.get_summary().channels[c].topic: n
+                  for c, n in r.get_summary().statistics.channel_message_counts.items()}
+        md = next(r.iter_metadata()).metadata
+    assert counts["/trials"] == 1 and counts["/tf"] == counts["/arm/joint_states"] > 100
+    assert md["command"].startswith("dnapgen generate")

@@ -48,6 +48,8 @@ import json
 import math
 import os
 
+import warnings
+
 import numpy as np
 
 import dnapgen
@@ -97,6 +99,13 @@ def _num(x):
     return x if math.isfinite(x) else None
 
 
+def _check_unit(manifest):
+    unit = manifest.get("unit")
+    if unit not in (None, "rad"):
+        warnings.warn(f"profile unit is {unit!r}, not 'rad': the MCAP rotation shows theta "
+                      "as if it were radians", stacklevel=4)
+
+
 class MCAPWriter:
     def __init__(self, path, manifest, force=False, link_length=None, gap=None):
         from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
@@ -106,6 +115,7 @@ class MCAPWriter:
         self.link = _setting(link_length, ENV_LINK, DEFAULT_LINK, "link length (m)", 1e-6, 1e6)
         self.gap = _setting(gap, ENV_GAP, DEFAULT_GAP, "gap between trials (s)", 0.0, 1e6)
         self.gap_ns = int(round(self.gap * _NS))
+        _check_unit(manifest)
         self.manifest = manifest
         self.atomic = AtomicPath(path, is_dir=False, force=force)
         self._file = None
