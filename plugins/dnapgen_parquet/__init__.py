@@ -14,7 +14,7 @@ holds at least :data:`PART_ROWS` (1,048,576) samples, so that tiny ``--chunk-siz
 do not produce thousands of tiny files. Beyond 99,999 partitions the index simply gets more
 digits; :func:`read` follows the manifest's order, not file-name order.
 
-``samples`` schema: ``trial`` int64, ``t`` float64 (s), ``theta`` float64 (profile unit, rad
+All columns are non-null (Parquet ``required``). ``samples`` schema: ``trial`` int64, ``t`` float64 (s), ``theta`` float64 (profile unit, rad
 for the rotary default), ``omega`` float64 (unit/s), ``accel`` float64 (unit/s^2),
 ``torque`` float64 (N m for a rotary plant), ``phase`` dictionary<int8, string> with the
 fixed dictionary ``["ballistic", "corrective"]``.
@@ -76,15 +76,19 @@ _DICT_TYPE = pa.dictionary(pa.int8(), pa.string())
 _PHASE_DICT = pa.array(list(PHASES), pa.string())
 _STATUS_DICT = pa.array(list(STATUS), pa.string())
 
+def _f(name, typ):
+    return pa.field(name, typ, nullable=False)
+
+
 SAMPLES_SCHEMA = pa.schema(
-    [("trial", pa.int64()), ("t", pa.float64()), ("theta", pa.float64()),
-     ("omega", pa.float64()), ("accel", pa.float64()), ("torque", pa.float64()),
-     ("phase", _DICT_TYPE)])
+    [_f("trial", pa.int64()), _f("t", pa.float64()), _f("theta", pa.float64()),
+     _f("omega", pa.float64()), _f("accel", pa.float64()), _f("torque", pa.float64()),
+     _f("phase", _DICT_TYPE)])
 TRIALS_SCHEMA = pa.schema(
-    [("trial", pa.int64()), ("subject", pa.int64()), ("task", pa.int64())]
-    + [(k, pa.float64()) for k in ("D", "W", "ID", "alpha", "lam", "eps_alpha", "eps_lambda",
-                                   "t_ballistic", "mt", "theta_end")]
-    + [("hit", pa.bool_()), ("status", _DICT_TYPE)])
+    [_f("trial", pa.int64()), _f("subject", pa.int64()), _f("task", pa.int64())]
+    + [_f(k, pa.float64()) for k in ("D", "W", "ID", "alpha", "lam", "eps_alpha", "eps_lambda",
+                                     "t_ballistic", "mt", "theta_end")]
+    + [_f("hit", pa.bool_()), _f("status", _DICT_TYPE)])
 assert tuple(SAMPLES_SCHEMA.names) == SAMPLE_COLUMNS and tuple(TRIALS_SCHEMA.names) == TRIAL_COLUMNS
 
 
