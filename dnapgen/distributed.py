@@ -195,6 +195,8 @@ class RunReport:
     partitions: int
     computed: list[int] = field(default_factory=list)
     reused: list[int] = field(default_factory=list)
+    ran_on: dict[int, str] = field(default_factory=dict)
+    """partition index -> "host pid" of the worker process that wrote it (this run)"""
     workers: int = 0
     seconds: float = 0.0
 
@@ -299,7 +301,7 @@ def _connect(distributed, workers, scheduler, timeout):
 def generate_distributed(plan, out, *, workers=None, scheduler=None, client=None,
                          chunk_size=2000, fmt=None, force=False, resume=False,
                          retries=DEFAULT_RETRIES, plugins_dir=None, command=None,
-                         quiet=False, timeout=DEFAULT_TIMEOUT, manager=None,
+                         quiet=False, timeout=None, manager=None,
                          stream=None) -> RunReport:
     """Generate ``plan`` on Dask into the partitioned dataset ``out``.
 
@@ -314,6 +316,7 @@ def generate_distributed(plan, out, *, workers=None, scheduler=None, client=None
 
     t0 = time.monotonic()
     stream = stream or sys.stderr
+    timeout = DEFAULT_TIMEOUT if timeout is None else float(timeout)
     manager = manager or plan.manager or get_manager(plugins_dir)
     try:
         chunk_size = int(chunk_size)
@@ -489,6 +492,7 @@ def _run_tasks(distributed, client, plan, plugins_dir, key, chunk_size, exporter
                     f"{str(part)!r} for --resume") from None
             records[rec["index"]] = rec
             report.computed.append(rec["index"])
+            report.ran_on[rec["index"]] = f"{rec['host']} {rec['pid']}"
             done_trials += rec["stop"] - rec["start"]
             progress.update(done_trials, n)
     except BaseException:

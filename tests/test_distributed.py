@@ -1,0 +1,244 @@
+"""Distributed generation on Dask (issue 7): identical output, worker death, resume, errors.
+
+One local cluster of 2 worker processes (1 thread each) on 127.0.0.1 serves every test.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pandas.testing as pdt
+import pytest
+
+distributed = pytest.importorskip("distributed")
+
+from dnapgen import distributed as dd  # noqa: E402
+from dnapgen.cli import main  # noqa: E402
+from dnapgen.errors import DnapgenError  # noqa: E402
+from dnapgen.export import write_chunks  # noqa: E402
+from dnapgen.generate import Plan  # noqa: E402
+from dnapgen.plugins import get_manager  # noqa: E402
+
+SEED = 11
+TRIALS = 40  # per task; the default profile has 9 tasks -> 360 trials
+
+
+@pytest.fixture(scope="module")
+def client():
+    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                       host="127.0.0.1", dashboard_address=None,
+                                       silence_logs=logging.CRITICAL)
+    c = distributed.Client(cluster, set_as_default=False)
+    c.wait_for_workers(2, timeout=60)
+    yield c
+    c.close()
+    cluster.close()
+
+
+@pytest.fixture(scope="module")
+def exporter():
+    return get_manager().components["exporter"]["parquet"].obj
+
+
+@pytest.fixture(scope="module")
+def plan():
+    return Plan("default", None, TRIALS, SEED)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory, plan, exporter):
+    """Single-process Parquet output (the path `dnapgen generate --out x.parquet` takes)."""
+    out = tmp_path_factory.mktemp("ref") / "ref.parquet"
+    write_chunks(plan.iter_chunks(40), out, plan.manifest(), fmt="parquet")
+    return out, exporter.read(out)
+
+
+def assert_same_data(a, b):
+    tr_a, sa_a, _ = a
+    tr_b, sa_b, _ = b
+    assert len(tr_a) == TRIALS * 9 and len(sa_a) > 100 * len(tr_a)
+    pdt.assert_frame_equal(tr_a, tr_b, check_exact=True)
+    pdt.assert_frame_equal(sa_a, sa_b, check_exact=True)
+
+
+def sidecars(out: Path) -> list[Path]:
+    return sorted((dd.partial_dir(out) / "done").glob("part-*.json"))
+
+
+def test_two_workers_identical_to_single_process(client, plan, exporter, reference, tmp_path):
+    ref_path, ref = reference
+    for cs in (13, 1000):
+        out = tmp_path / f"cs{cs}.parquet"
+        rep = dd.generate_distributed(plan, out, client=client, chunk_size=cs, quiet=True)
+        n_parts = -(-plan.n_trials // cs)
+        assert rep.partitions == n_parts and rep.computed == list(range(n_parts))
+        assert not rep.reused
+        got = exporter.read(out, verify=True)
+        assert_same_data(got, ref)
+        # the manifest is written last and is the single-process one plus the partitions
+        m, mref = got[2], ref[2]
+        assert {k: v for k, v in m.items() if k not in ("command", "dataset")} == \
+               {k: v for k, v in mref.items() if k not in ("command", "dataset")}
+        assert len(m["dataset"]["partitions"]) == n_parts
+        # both workers took part when there is more than one partition per worker
+        if n_parts >= 10:
+            assert len({v.split()[1] for v in rep.ran_on.values()}) == 2
+        # nothing left behind: no partial directory, no temporaries in the dataset
+        assert not dd.partial_dir(out).exists()
+        assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith("."))  == []
+        assert not [p for p in out.rglob(".*")]
+
+
+def test_resume_reuses_written_partitions(client, plan, exporter, reference, tmp_path):
+    """Interrupt a CLI run (SIGINT) after some partitions, then resume: written partitions
+    (same seed and parameters, matching checksums) are reused, not recomputed."""
+    addr = client.scheduler_info()["address"]
+    out = tmp_path / "run.parquet"
+    cmd = [sys.executable, "-m", "dnapgen.cli", "generate", "--trials", str(TRIALS), "--seed",
+           str(SEED), "--chunk-size", "12", "--scheduler", addr, "--out", str(out)]
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 30
+    while len(sidecars(out)) < 2 and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.005)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130, err
+    assert "rerun with --resume" in err
+    assert not out.exists()
+    # tasks already running finish on the workers; wait until the partial directory is quiet
+    last, stable_since = -1, time.monotonic()
+    while time.monotonic() - stable_since < 1.0:
+        n = len(sidecars(out))
+        if n != last:
+            last, stable_since = n, time.monotonic()
+        time.sleep(0.05)
+    n_parts = -(-plan.n_trials // 12)
+    written = sorted(int(p.stem.split("-")[1]) for p in sidecars(out))
+    assert 2 <= len(written) < n_parts, "the run was not interrupted mid-way"
+
+    # without --resume the partial run is not silently discarded
+    with pytest.raises(DnapgenError, match="--resume"):
+        dd.generate_distributed(plan, out, client=client, chunk_size=12, quiet=True)
+    # other parameters cannot resume it
+    with pytest.raises(DnapgenError, match="seed"):
+        dd.generate_distributed(Plan("default", None, TRIALS, SEED + 1), out, client=client,
+                                chunk_size=12, resume=True, quiet=True)
+    with pytest.raises(DnapgenError, match="chunk_size"):
+        dd.generate_distributed(plan, out, client=client, chunk_size=13, resume=True, quiet=True)
+
+    data = dd.partial_dir(out) / "data"
+    recs = {i: json.loads((dd.partial_dir(out) / "done" / dd.sidecar_name(i)).read_text())
+            for i in written}
+    stats = {f: (data / f).stat() for r in recs.values() for f in r["sha256"]}
+    # corrupt one written partition: its checksum no longer matches, so it is recomputed
+    bad = written[0]
+    bad_file = data / sorted(recs[bad]["sha256"])[0]
+    raw = bytearray(bad_file.read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    bad_file.write_bytes(bytes(raw))
+
+    err = io.StringIO()
+    rep = dd.generate_distributed(plan, out, client=client, chunk_size=12, resume=True,
+                                  stream=err)
+    assert rep.reused == written[1:]
+    assert rep.computed == sorted(set(range(n_parts)) - set(written[1:]))
+    assert f"{len(written) - 1} already written" in err.getvalue()
+    for i in written[1:]:  # reused part files were not rewritten
+        for f in recs[i]["sha256"]:
+            st = (out / f).stat()
+            assert (st.st_ino, st.st_mtime_ns) == (stats[f].st_ino, stats[f].st_mtime_ns)
+    got = exporter.read(out, verify=True)
+    assert_same_data(got, reference[1])
+    assert not dd.partial_dir(out).exists()
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_unreachable_scheduler_is_one_line_error(monkeypatch, capsys, tmp_path):
+    monkeypatch.setattr(dd, "DEFAULT_TIMEOUT", 1.0)
+    addr = f"tcp://127.0.0.1:{_free_port()}"
+    out = tmp_path / "x.parquet"
+    t0 = time.monotonic()
+    rc = main(["generate", "--trials", "2", "--scheduler", addr, "--out", str(out), "--quiet"])
+    elapsed = time.monotonic() - t0
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert err.count("\n") == 1 and err.startswith("dnapgen: error: cannot reach a Dask scheduler")
+    assert addr in err and "Traceback" not in err
+    assert elapsed < 8
+    assert not out.exists() and not dd.partial_dir(out).exists()
+
+
+def test_distributed_needs_a_partitioned_exporter(client, plan, tmp_path):
+    with pytest.raises(DnapgenError, match="cannot write partitions"):
+        dd.generate_distributed(plan, tmp_path / "run", client=client, quiet=True)
+    with pytest.raises(DnapgenError, match="--workers N or --scheduler"):
+        main_rc = main(["generate", "--trials", "2", "--resume", "--out",
+                        str(tmp_path / "r.parquet")])
+        raise DnapgenError("--workers N or --scheduler") if main_rc == 2 else AssertionError
+
+
+def test_missing_dask_is_a_clear_error(monkeypatch):
+    monkeypatch.setitem(sys.modules, "distributed", None)
+    with pytest.raises(DnapgenError, match=r"pip install 'dnapgen\[dask\]'"):
+        dd._import_distributed()
+
+
+def test_core_does_not_import_dask():
+    code = ("import sys, dnapgen.cli, dnapgen.distributed; from dnapgen.generate import Plan; "
+            "Plan('default', None, 1, 0).chunk(0, 3); "
+            "bad = [m for m in sys.modules if m.split('.')[0] in ('dask', 'distributed')]; "
+            "assert not bad, bad")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
+def test_worker_killed_mid_run(client, plan, exporter, reference, tmp_path):
+    """SIGKILL a worker process that has partitions in flight: they are recomputed on the
+    other worker (and the nanny's restarted one), the result is complete and identical."""
+    pids = client.run(os.getpid)  # worker address -> pid
+    out = tmp_path / "kill.parquet"
+    killed = {}
+
+    def killer():
+        deadline = time.monotonic() + 30
+        while not sidecars(out) and time.monotonic() < deadline:
+            time.sleep(0.002)
+        for addr, keys in client.processing().items():
+            mine = [k for k in keys if "part-" in str(k)]
+            if mine and addr in pids:
+                os.kill(pids[addr], signal.SIGKILL)
+                killed.update(addr=addr, pid=pids[addr], in_flight=mine,
+                              written=[p.name for p in sidecars(out)])
+                return
+
+    t = threading.Thread(target=killer)
+    t.start()
+    rep = dd.generate_distributed(plan, out, client=client, chunk_size=10, quiet=True)
+    t.join()
+    n_parts = -(-plan.n_trials // 10)
+    assert killed, "no worker had a partition in flight"
+    assert len(killed["written"]) < n_parts
+    assert rep.computed == list(range(n_parts))
+    in_flight = [int(str(k).rsplit("-", 1)[1]) for k in killed["in_flight"]]
+    unfinished = [i for i in in_flight if dd.sidecar_name(i) not in killed["written"]]
+    assert unfinished
+    for i in unfinished:  # recomputed by another process than the killed one
+        assert rep.ran_on[i].split()[1] != str(killed["pid"])
+    assert_same_data(exporter.read(out, verify=True), reference[1])
+    # the nanny restarts the killed worker; the cluster is whole again
+    client.wait_for_workers(2, timeout=30)
+    assert killed["pid"] not in client.run(os.getpid).values()
