@@ -40,6 +40,7 @@ from .errors import DnapgenError, RecordingError
 from .generate import make_plant
 from .plugins import get_manager
 from .profile import AlphaModel, LamModel, Noise, Profile
+from . import knots as knotlib
 
 DEFAULTS = dict(fs=500.0, order=9, cutoff=18.0, onset_frac=0.05, decel_frac=0.2, L=100,
                 zeta_max=1.5, rules="robust", smooth=6)
@@ -188,6 +189,24 @@ def build_dnap(per_trial, L, smooth=6):
     if bad:
         raise DnapgenError("the recordings do not give a valid DNAP: " + "; ".join(bad))
     return psi, P, smoothed
+
+
+KNOTS_SOURCE = ("bootstrap over trials (one subject): covariance of the knots of 400 "
+                "resampled-trial DNAPs; the uncertainty of this subject's mean DNAP, not the "
+                "spread between people (see knots.between)")
+
+
+def fit_knots(psi, P, smoothed, n_trials):
+    """Knot statistics of one recorded subject (dnapgen.knots): bootstrap over its trials,
+    each resampled DNAP built like the DNAP itself (peak 1, the same smoothing passes), plus
+    the default between-subject covariance calibrated to the issue-3 reference."""
+    boot = knotlib.bootstrap_means(P)
+    boot = boot / boot.max(axis=1, keepdims=True)
+    for _ in range(smoothed):
+        boot = np.apply_along_axis(smooth_pass, 1, boot)
+    k = knotlib.knot_statistics(psi, boot, n_trials=n_trials, source=KNOTS_SOURCE)
+    k["between"] = knotlib.calibrate_between(k["mean"], k["cov"], L=psi.size - 1)
+    return k
 
 
 def ballistic_time(plant, psi, alpha, lam, t_max):
@@ -425,6 +444,7 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
                                         "samples after the filter, relative to the trial's peak"},
         "recorded_hit_rate": float(np.mean([abs(p["end"] - p["target"]) <= p["W"] / 2 for p in per])),
     }
+    knots = fit_knots(psi, P, smoothed, len(per))
     provenance = {
         "command": command or "dnapgen.fit_profile(...)",
         "dnapgen_version": __version__,
@@ -432,7 +452,7 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
                     "trials": len(f[2])} for f in files],
         "plant": plant, "scale": scale,
         "options": {k: opts[k] for k in sorted(opts)},
-        "knots_source": None,
+        "knots_source": knots["source"],
     }
     unit = unit or ("rad" if scale != 1.0 else "recording unit")
     lin = bool(getattr(plant_obj, "linear", False))
@@ -448,7 +468,7 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
                "D_range": [min(t[0] for t in tasks), max(t[0] for t in tasks)],
                "ID_range": [min(IDs), max(IDs)]},
         max_duration=float(max(10.0, 3 * mt.max())),
-        provenance=provenance, diagnostics=diagnostics)
+        provenance=provenance, diagnostics=diagnostics, knots=knots)
 
 
 def _handover(plant, psi, alpha, lam):

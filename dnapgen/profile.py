@@ -249,8 +249,12 @@ class Profile:
         for key in ("provenance", "diagnostics"):
             if not isinstance(d.get(key, {}), dict):
                 raise ProfileError(f"{where}: field {key} must be an object")
-        if d.get("knots") is not None and not isinstance(d["knots"], dict):
-            raise ProfileError(f"{where}: field knots must be an object")
+        if d.get("knots") is not None:
+            from .knots import check_knots_field
+            try:
+                check_knots_field(d["knots"])
+            except ProfileError as exc:
+                raise ProfileError(f"{where}: {exc}") from None
         return cls(
             name=d["name"], unit=d["unit"], description=str(d.get("description", "")),
             plant={"name": plant["name"], "params": {k: float(v) for k, v in params.items()},

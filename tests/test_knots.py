@@ -1,0 +1,243 @@
+"""Eight-knot landmarks, the shape-preserving spline and knot statistics (issue 3)."""
+
+import json
+
+import numpy as np
+import pytest
+from scipy.interpolate import PchipInterpolator
+
+import dnapgen
+from dnapgen import knots
+from dnapgen.dnap import problems
+from dnapgen.errors import DnapgenError, ProfileError
+
+
+@pytest.fixture(scope="module")
+def prof():
+    return dnapgen.load_profile("default")
+
+
+@pytest.fixture(scope="module")
+def stats(prof):
+    k = prof.knots
+    return np.array(k["mean"]), np.array(k["cov"]), np.array(k["between"]["cov"])
+
+
+def test_landmarks_of_the_default_dnap(prof):
+    psi = prof.dnap.psi
+    X, ok = knots.extract(psi)
+    assert ok
+    z, p = X[:8], X[8:]
+    assert np.all(np.diff(z) > 0) and z[0] == 0 and z[7] == 1
+    assert p[0] == psi[0] and p[7] == psi[-1]
+    assert p[2] == 1.0 and z[2] == prof.dnap.zeta[np.argmax(psi)]
+    assert p[4] == 0.0 and abs(prof.dnap(z[4])) < 1e-12          # zero crossing on the DNAP
+    assert p[6] == psi.min()
+    for k in (1, 3, 5):                                          # level points lie on the DNAP
+        assert abs(prof.dnap(z[k]) - p[k]) < 1e-12
+    assert p[1] == pytest.approx((1 + psi[0]) / 2) and p[3] == 0.5
+    assert p[5] == pytest.approx(0.9 * psi.min())
+    # the stored statistics are the DNAP's own knots
+    assert np.allclose(prof.knots["mean"], X, atol=1e-12)
+
+
+def test_spline_is_scipy_pchip_and_passes_through_knots(prof, stats):
+    mean, _, B = stats
+    X, _ = knots.draw(mean, B, 50, np.random.default_rng(3))
+    zq = np.linspace(0, 1, 1001)
+    S = knots.spline(X, zq)
+    for x, s in zip(X, S):
+        ref = PchipInterpolator(x[:8], x[8:])(zq)
+        assert np.max(np.abs(s - ref)) < 1e-12
+        assert np.allclose(knots.spline(x, x[:8]), x[8:], atol=1e-12)
+
+
+def test_spline_has_no_wiggles(stats):
+    """Shape preservation: monotone between consecutive knots, never above the peak."""
+    mean, _, B = stats
+    X, _ = knots.draw(mean, B, 200, np.random.default_rng(4))
+    for x in X:
+        zq = np.linspace(x[0], x[7], 4001)
+        s = knots.spline(x, zq)
+        assert s.max() <= 1 + 1e-12
+        k = np.searchsorted(x[:8], zq, side="right") - 1
+        for i in range(7):
+            seg = s[(k == i) & (zq <= x[i + 1])]
+            d = np.diff(seg) * np.sign(x[9 + i] - x[8 + i])
+            assert np.all(d >= -1e-12)
+
+
+def test_spline_error_on_the_default_dnap(prof):
+    err = knots.spline_error(prof.dnap.psi)
+    assert err == pytest.approx(prof.knots["spline_max_abs_error"], abs=1e-12)
+    # achieved: 0.103; the best any 8-knot PCHIP can do on this DNAP (all 14 knot
+    # coordinates optimised) is about 0.087, so the issue's 0.05 is not reachable (below)
+    assert err < 0.11
+
+
+@pytest.mark.xfail(strict=True, reason="issue 3 asks 0.05; the shipped DNAP has ~11 shape "
+                   "features (two-stage negative lobe), no 8-knot PCHIP gets below ~0.087")
+def test_spline_error_within_issue_tolerance(prof):
+    assert knots.spline_error(prof.dnap.psi) <= 0.05
+
+
+def test_spline_error_on_a_smooth_dnap():
+    """On a smooth two-lobe DNAP the eight knots reproduce it within 0.05."""
+    z = np.linspace(0, 1, 101)
+    rise = 0.1 + 0.9 * np.sin(0.5 * np.pi * z / 0.08)
+    fall = np.cos(0.5 * np.pi * (z - 0.08) / 0.52)
+    neg = -0.8 * np.sin(np.pi * (z - 0.6) / 0.45)
+    psi = np.where(z < 0.08, rise, np.where(z < 0.6, fall, neg))
+    psi = psi / psi.max()
+    assert not problems(psi)
+    assert knots.spline_error(psi) < 0.05
+
+
+def test_extraction_is_vectorised_and_robust_on_bootstrap_dnaps(prof):
+    k = prof.knots
+    assert k["n_boot_valid"] == k["n_boot"] == 400
+    assert k["source"].startswith("bootstrap over trials")
+    assert prof.provenance["knots_source"] == k["source"]
+    psi = np.tile(prof.dnap.psi, (5, 1))
+    X, ok = knots.extract(psi)
+    assert X.shape == (5, 16) and ok.all()
+    with pytest.raises(DnapgenError, match="landmarks"):
+        knots.extract(np.linspace(1.0, 0.2, 101))  # no zero crossing
+
+
+def test_10000_draws_match_the_statistics(stats):
+    """Sample mean and covariance of 10,000 accepted knot vectors, against the statistics
+    (acceptance ~99.7 %, so truncation moves them by less than the sampling error) and,
+    with the spread doubled (acceptance ~88 %), against the truncated target estimated
+    from an independent 200,000 draws."""
+    mean, _, B = stats
+    n = 10_000
+    X, acc = knots.draw(mean, B, n, np.random.default_rng(11))
+    assert X.shape == (n, 16)
+    assert acc > 0.99
+    ok, g = knots.valid_knots(X)
+    assert ok.all()
+    F = knots.FREE
+    sd = np.sqrt(np.diag(B))[F]
+    assert np.all(np.abs(X.mean(0)[F] - mean[F]) <= 4 * sd / np.sqrt(n))
+    C = np.cov(X[:, F], rowvar=False)
+    Bf = B[np.ix_(F, F)]
+    se = np.sqrt((np.outer(np.diag(Bf), np.diag(Bf)) + Bf**2) / n)
+    assert np.all(np.abs(C - Bf) <= 5 * se)
+    # fixed and dependent coordinates exactly as defined
+    assert np.all(X[:, 0] == 0) and np.all(X[:, 7] == 1) and np.all(X[:, 10] == 1)
+    assert np.allclose(X[:, 9], 0.5 + 0.5 * X[:, 8]) and np.allclose(X[:, 13], 0.9 * X[:, 14])
+
+    X2, acc2 = knots.draw(mean, B, n, np.random.default_rng(12), factor=2.0)
+    assert 0.5 < acc2 < 0.99
+    T, _ = knots.draw(mean, B, 200_000, np.random.default_rng(13), factor=2.0)
+    sdT = T[:, F].std(0)
+    assert np.all(np.abs(X2[:, F].mean(0) - T[:, F].mean(0)) <= 4 * sdT * np.sqrt(1 / n + 1 / 2e5))
+    CT = np.cov(T[:, F], rowvar=False)
+    seT = np.sqrt((np.outer(np.diag(CT), np.diag(CT)) + CT**2) * (1 / n + 1 / 2e5))
+    assert np.all(np.abs(np.cov(X2[:, F], rowvar=False) - CT) <= 5 * seT)
+
+
+def test_every_synthetic_dnap_is_valid(stats):
+    mean, _, B = stats
+    X, _ = knots.draw(mean, B, 2000, np.random.default_rng(5), factor=2.5)
+    G = knots.grid_dnap(X)
+    for g in G:
+        assert problems(g) == []
+        assert g.max() == 1.0
+
+
+def test_vectorised_validity_agrees_with_problems(stats):
+    mean, _, B = stats
+    rng = np.random.default_rng(6)
+    Z = rng.standard_normal((3000, knots.FREE.size))
+    Xc = knots.transform(Z, mean, 4 * np.linalg.cholesky(B[np.ix_(knots.FREE, knots.FREE)]))
+    ok, g = knots.valid_knots(Xc)
+    assert 0.05 < ok.mean() < 0.95  # both outcomes exercised
+    G = knots.grid_dnap(Xc[ok])
+    assert all(problems(x) == [] for x in G)
+    mask = knots.grid_problems_mask(G)
+    assert not mask.any()
+    # on arbitrary grid curves the vectorised mask equals dnap.problems
+    curves = np.cumsum(rng.normal(0, 0.3, (500, 41)), 1) + 0.5
+    curves = curves / curves.max(1, keepdims=True)
+    m = knots.grid_problems_mask(curves)
+    assert np.array_equal(m, np.array([bool(problems(c)) for c in curves]))
+
+
+def test_rare_valid_draws_are_a_clear_error(stats):
+    mean, _, B = stats
+    with pytest.raises(DnapgenError, match="too rarely"):
+        knots.draw(mean, B, 100, np.random.default_rng(0), factor=60.0)
+
+
+@pytest.mark.parametrize("mutate, field", [
+    (lambda m, c: (m[:15], c), "knots.mean"),
+    (lambda m, c: (np.r_[m[:3], np.nan, m[4:]], c), "knots.mean"),
+    (lambda m, c: (m, c[:15, :15]), "knots.cov"),
+    (lambda m, c: (m, np.where(np.eye(16, dtype=bool), np.nan, c)), "knots.cov"),
+    (lambda m, c: (m, c - 2 * np.abs(np.linalg.eigvalsh(c[np.ix_(knots.FREE, knots.FREE)])).max()
+                   * knots.full_cov(np.eye(9))), "knots.cov"),
+    (lambda m, c: (m, c + np.diag(np.r_[1e-4, np.zeros(15)])), "knots.cov"),
+    (lambda m, c: (np.r_[0.01, m[1:]], c), "knots.mean"),
+])
+def test_bad_statistics_are_rejected_naming_the_field(prof, stats, mutate, field):
+    mean, cov, _ = stats
+    m, c = mutate(mean.copy(), cov.copy())
+    d = dict(prof.knots, mean=m.tolist(), cov=c.tolist())
+    d.pop("between")
+    with pytest.raises(ProfileError, match=field.replace(".", r"\.")):
+        knots.check_knots_field(d)
+    with pytest.raises(ProfileError, match="knots"):
+        dnapgen.Profile.from_dict(dict(prof.to_dict(), knots=d))
+
+
+def test_not_positive_definite_message(stats):
+    mean, cov, _ = stats
+    c = cov.copy()
+    c[1, 1] = -1e-6
+    c = knots.full_cov(np.diag(np.r_[-1e-6, np.ones(8)]))
+    with pytest.raises(ProfileError, match="not positive definite"):
+        knots.check_stats(mean, c)
+
+
+def test_pool_two_subjects(prof, stats):
+    mean, cov, _ = stats
+    other = dict(prof.knots)
+    m2 = mean.copy()
+    m2[2] += 0.01   # peak 0.01 later
+    m2[14] -= 0.1   # deeper minimum
+    m2[13] = 0.9 * m2[14]
+    other["mean"] = m2.tolist()
+    P = knots.pool([prof.knots, other], ["a", "b"])
+    pm, pc = knots.check_stats(P["mean"], P["cov"])
+    assert np.allclose(pm, (mean + m2) / 2)
+    # between (sample cov of the two means) + within (both bootstrap covs are equal)
+    assert pc[2, 2] == pytest.approx(cov[2, 2] + 0.01**2 / 2)
+    assert pc[14, 14] == pytest.approx(cov[14, 14] + 0.1**2 / 2)
+    assert P["n"] == 2 and "pooled across 2" in P["source"]
+    with pytest.raises(DnapgenError, match="at least 2"):
+        knots.pool([prof.knots])
+
+
+def test_between_calibration_meets_the_reference(prof):
+    b = prof.knots["between"]
+    ref, got = b["reference"], b["achieved"]
+    assert got["curve_rms_between"] == pytest.approx(ref["curve_rms_between"], rel=1e-3)
+    for key in ("peak_zeta_sd", "zero_zeta_sd", "min_psi_sd"):
+        assert got[key] == pytest.approx(ref[key], rel=0.1), key
+    assert got["neg_area_sd"] == pytest.approx(ref["neg_area_sd"], rel=0.3)
+    assert b["acceptance_rate"] > 0.99
+    # and the figures hold for an independent population
+    mean, B = np.array(prof.knots["mean"]), np.array(b["cov"])
+    X, _ = knots.draw(mean, B, 4000, np.random.default_rng(21))
+    fig = knots.population_figures(knots.grid_dnap(X))
+    assert fig["curve_rms_between"] == pytest.approx(ref["curve_rms_between"], rel=0.05)
+    assert fig["zero_zeta_sd"] == pytest.approx(ref["zero_zeta_sd"], rel=0.1)
+
+
+def test_profile_round_trip_keeps_knots(prof, tmp_path):
+    p = tmp_path / "p.json"
+    p.write_text(prof.to_json())
+    q = dnapgen.load_profile(p)
+    assert q.knots == json.loads(prof.to_json())["knots"]
