@@ -1,4 +1,4 @@
-"""Command-line interface: ``dnapgen generate | fit | profiles | plugins``.
+"""Command-line interface: ``dnapgen generate | fit | profiles | plugins | report``.
 
 Bad input: one line on stderr naming the problem and the fix, exit status 2, no traceback.
 SIGINT / SIGTERM: outputs under temporary names are removed, exit status 130 / 143.
@@ -127,7 +127,29 @@ def build_parser() -> argparse.ArgumentParser:
 
     sub.add_parser("profiles", help="list shipped profiles")
     sub.add_parser("plugins", help="JSON of plugins, their hooks and components")
+    _add_report_parser(sub)
     return p
+
+
+def _add_report_parser(sub):
+    r = sub.add_parser("report", help="validation report: metrics C1-C6, figures, summary")
+    r.add_argument("run", nargs="?", metavar="RUN",
+                   help="exported population (CSV dir, .parquet, ...) or a profile name/path")
+    r.add_argument("--out", required=True, help="output directory (metrics.json, report.md, PNGs)")
+    r.add_argument("--recordings", nargs="+", default=[], metavar="FILE",
+                   help="recorded trials to report side by side (or alone, without RUN)")
+    r.add_argument("--trials", type=_posint, default=200, help="trials per task when RUN is a profile")
+    r.add_argument("--seed", type=_nonneg, default=0, help="seed when RUN is a profile")
+    r.add_argument("--task", action="append", type=_task, metavar="D,W",
+                   help="tasks when RUN is a profile (default: its calibrated tasks)")
+    r.add_argument("--rate", type=_rate, default=500.0, help="rate when RUN is a profile, Hz")
+    r.add_argument("--format", help="exporter that wrote RUN (default: by suffix)")
+    r.add_argument("--reader", help="recording reader (default: by file suffix)")
+    r.add_argument("--scale", type=float, default=None,
+                   help="multiply recorded displacements by this (default: the profile's fit scale)")
+    r.add_argument("--fig-trials", type=_nonneg, default=2000,
+                   help="simulated trials for the variance figure (default 2000)")
+    r.add_argument("--force", action="store_true", help="replace an existing report directory")
 
 
 def _on_signal(signum, frame):
@@ -209,6 +231,17 @@ def _run(args, argv) -> int:
                             manager=manager)
         if not args.quiet:
             print(f"dnapgen: wrote {plan.n_trials} trials ({name}) to {args.out}", file=sys.stderr)
+        return 0
+    if args.command == "report":
+        from .report import make_report
+        res = make_report(args.out, args.run, recordings=args.recordings, trials=args.trials,
+                          seed=args.seed, tasks=args.task, rate=args.rate, fmt=args.format,
+                          reader=args.reader, scale=args.scale, fig_trials=args.fig_trials,
+                          force=args.force, manager=manager, command=command)
+        s = res.get("summary")
+        verdict = ("every characteristic passes" if s["population_pass"] else
+                   "fails " + ", ".join(s["failed"])) if s else "recorded trials only"
+        print(f"dnapgen: report in {args.out}: {verdict}", file=sys.stderr)
         return 0
     return 2
 
