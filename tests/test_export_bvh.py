@@ -126,3 +126,28 @@ def test_cli_suffix_and_format(tmp_path):
         _, frame_time, frames = parse_bvh((tmp_path / name).read_text())
         assert frame_time == pytest.approx(1 / 120, rel=1e-15) and len(frames) > 10
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.bvh", "b.anim"]
+
+
+def test_terminated_cli_leaves_nothing(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    exe = Path(sys.executable).with_name("dnapgen")
+    proc = subprocess.Popen([str(exe), "generate", "--task", "0.5,0.1", "--trials", "200000",
+                             "--chunk-size", "100", "--out", "k.bvh", "--quiet"],
+                            cwd=tmp_path, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline:  # wait until frames are being written
+        part = list(tmp_path.glob(".k.bvh.partial-*"))
+        if part and part[0].stat().st_size > 100_000:
+            break
+        time.sleep(0.05)
+    else:
+        proc.kill()
+        raise AssertionError("export never started")
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=20) == 143
+    assert list(tmp_path.iterdir()) == []

@@ -181,3 +181,29 @@ def test_cli_writes_mcap_by_suffix(tmp_path):
         md = next(r.iter_metadata()).metadata
     assert counts["/trials"] == 1 and counts["/tf"] == counts["/arm/joint_states"] > 100
     assert md["command"].startswith("dnapgen generate")
+
+
+def test_killed_cli_leaves_no_final_output(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    exe = Path(sys.executable).with_name("dnapgen")
+    proc = subprocess.Popen([str(exe), "generate", "--task", "0.5,0.1", "--trials", "200000",
+                             "--chunk-size", "100", "--out", "k.mcap", "--quiet"],
+                            cwd=tmp_path, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline:  # wait until message chunks are being written
+        part = list(tmp_path.glob(".k.mcap.partial-*"))
+        if part and part[0].stat().st_size > 50_000:
+            break
+        time.sleep(0.05)
+    else:
+        proc.kill()
+        raise AssertionError("export never started")
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=20)
+    assert not (tmp_path / "k.mcap").exists()
+    assert all(p.name.startswith(".k.mcap.partial-") for p in tmp_path.iterdir())
