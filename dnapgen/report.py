@@ -162,6 +162,19 @@ class TraceSet:
             tasks = keys
         self.tasks = [tuple(map(float, t)) for t in tasks]
         self.task = task_index(self.tasks, self.D, self.W)
+        self.timing = (self.task, self.mt)
+
+    def set_timing(self, D, W, mt):
+        """MT observations for the timing metrics (C5, C6, MT tests) when they cover more
+        trials than the trajectories (recorded trials whose k_f was not found still have a
+        valid movement time)."""
+        self.timing = (task_index(self.tasks, np.asarray(D, float), np.asarray(W, float)),
+                       np.asarray(mt, float))
+
+    def mts(self, k):
+        """Movement times of task ``k`` (s)."""
+        task, mt = self.timing
+        return mt[task == k]
 
     @property
     def n(self):
@@ -328,9 +341,10 @@ def recorded_traceset(files, plant, *, scale=1.0, unit="recording unit", options
     opts = {**DEFAULTS, **(options or {})}
     if float(opts["fs"]) != RATE:
         opts["fs"] = RATE
-    rows, skipped, per = [], [], []
+    rows, skipped, per, timing = [], [], [], []
     for _path, _reader, trials in files:
         for tr in trials:
+            timing.append((tr.D * scale, tr.W * scale, tr.duration))
             try:
                 p = preprocess(tr, plant, scale=scale, **opts)
             except RecordingError as exc:
@@ -357,6 +371,8 @@ def recorded_traceset(files, plant, *, scale=1.0, unit="recording unit", options
                   theta_end=get("end"), skipped=len(skipped), offset=get("D") - get("target"),
                   extra={"index": get("index"), "target": get("target"), "t_on": get("t_on")})
     ts.per_trial = per
+    D_all, W_all, mt_all = np.array(timing).T
+    ts.set_timing(D_all, W_all, mt_all)
     ts.skipped_messages = skipped
     return ts
 
@@ -552,7 +568,8 @@ def metric_c3(ts, th=THRESHOLDS["C3"]):
         end = float(np.var(ts.theta_end[sel] + ts.offset[sel]))
         ip = int(np.argmax(var))
         peak = float(var[ip])
-        ratio = peak / end if end > 0 else (np.inf if peak > 0 else np.nan)
+        floor = (1e-9 * ts.tasks[k][0]) ** 2  # below this, variance is rounding noise
+        ratio = peak / max(end, floor) if peak > floor else 0.0
         loc = (ip / RATE) / float(np.median(ts.mt[sel]))
         ok = bool(ratio >= th["peak_endpoint_ratio_min"] and
                   th["peak_location"][0] <= loc <= th["peak_location"][1])
@@ -590,11 +607,11 @@ def metric_c4(ts, th=THRESHOLDS["C4"]):
 
 
 def fitts(ts):
-    ks = [k for k in range(len(ts.tasks)) if np.any(ts.task == k)]
+    ks = [k for k in range(len(ts.tasks)) if ts.mts(k).size]
     ID = np.array([np.log2(2 * ts.tasks[k][0] / ts.tasks[k][1]) for k in ks])
     D = np.array([ts.tasks[k][0] for k in ks])
-    mt = np.array([ts.mt[ts.task == k].mean() for k in ks])
-    sd = np.array([ts.mt[ts.task == k].std(ddof=1) if np.sum(ts.task == k) > 1 else np.nan for k in ks])
+    mt = np.array([ts.mts(k).mean() for k in ks])
+    sd = np.array([ts.mts(k).std(ddof=1) if ts.mts(k).size > 1 else np.nan for k in ks])
     if len(ks) >= 2 and np.ptp(ID) > 0:
         b, a = np.polyfit(ID, mt, 1)
         ss = np.sum((mt - mt.mean()) ** 2)
@@ -631,10 +648,10 @@ def metric_c5(ts, th=THRESHOLDS["C5"]):
 def metric_c6(ts, th=THRESHOLDS["C6"]):
     lo, hi = th["cv_range"]
 
-    def judge(sel, _k):
-        x = ts.mt[sel]
+    def judge(sel, k):
+        x = ts.mts(k)
         cv = float(x.std(ddof=1) / x.mean()) if x.size > 1 else np.nan
-        return {"cv": _f(cv), "mt": _stat(x),
+        return {"cv": _f(cv), "n_mt": int(x.size), "mt": _stat(x),
                 "skewness": _f(stats.skew(x)) if x.size > 2 and np.ptp(x) > 0 else None,
                 "pass": bool(lo <= cv <= hi)}
 
@@ -642,7 +659,7 @@ def metric_c6(ts, th=THRESHOLDS["C6"]):
     cvs = [e["cv"] for e in per if e["cv"] is not None]
     ok = bool(per) and all(e["pass"] for e in per)
     return {"overall": {"cv_min": min(cvs) if cvs else None, "cv_max": max(cvs) if cvs else None,
-                        "mt": _stat(ts.mt), "pass": ok},
+                        "mt": _stat(ts.timing[1]), "pass": ok},
             "per_task": per, "pass": ok}
 
 
@@ -747,14 +764,15 @@ def comparison(sim: TraceSet, rec: TraceSet) -> dict:
         mr = np.nanmean(rec.held(rec.theta)[rr][:, :n200], axis=0)
         m = min(ms.size, mr.size)
         err = float(np.mean(np.abs(ms[:m] - mr[:m])))
-        ks = stats.ks_2samp(sim.mt[s], rec.mt[rr])
+        ms_, mr_ = sim.mts(k), rec.mts(r)
+        ks = stats.ks_2samp(ms_, mr_)
         vs, vr = variance_curve(sim, s), variance_curve(rec, rr)
         ps, pr = c4_per_trial(sim.select(s)), c4_per_trial(rec.select(rr))
         out.append({"task": task_label(D, W), "D": D, "W": W, "ID": float(np.log2(2 * D / W)),
                     "n_sim": int(s.sum()), "n_rec": int(rr.sum()),
                     "mean_abs_displacement_error_200ms": err,
                     "mean_abs_displacement_error_200ms_rel_D": err / D,
-                    "mt_mean_sim": float(sim.mt[s].mean()), "mt_mean_rec": float(rec.mt[rr].mean()),
+                    "mt_mean_sim": float(ms_.mean()), "mt_mean_rec": float(mr_.mean()),
                     "mt_ks_statistic": float(ks.statistic), "mt_ks_pvalue": float(ks.pvalue),
                     "variance_peak_sim": float(vs.max()), "variance_peak_rec": float(vr.max()),
                     "variance_peak_time_sim": float(np.argmax(vs) / RATE),
@@ -762,7 +780,7 @@ def comparison(sim: TraceSet, rec: TraceSet) -> dict:
                     "peak_velocity_median_sim": float(np.median(ps["peak_velocity"])),
                     "peak_velocity_median_rec": float(np.median(pr["peak_velocity"]))})
         # pooled test on MT relative to each task's recorded mean (tasks weigh alike)
-        ks_all.append((sim.mt[s] / rec.mt[rr].mean(), rec.mt[rr] / rec.mt[rr].mean()))
+        ks_all.append((ms_ / mr_.mean(), mr_ / mr_.mean()))
     pooled = None
     if ks_all:
         a = np.concatenate([x[0] for x in ks_all])
@@ -1029,8 +1047,8 @@ def fig_mt_hist(plt, path, sim=None, rec=None):
             if ts is None:
                 continue
             kk = task_index(ts.tasks, np.array([D]), np.array([W]))[0]
-            if kk >= 0 and np.any(ts.task == kk):
-                data.append((ts.mt[ts.task == kk], color, name))
+            if kk >= 0 and ts.mts(kk).size:
+                data.append((ts.mts(kk), color, name))
         lo = min(d[0].min() for d in data)
         hi = max(d[0].max() for d in data)
         bins = np.linspace(lo, hi if hi > lo else lo + 1e-3, 25)
