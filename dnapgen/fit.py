@@ -390,6 +390,7 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
 
     T_own, _ = ballistic_time(plant_obj, psi, alpha, lam_alt, 10.0)
     handover_sim = _handover(plant_obj, psi, alpha, lam)
+    handover_alt = _handover(plant_obj, psi, alpha, lam_alt)
 
     # corrector calibration
     mt = np.array([p["duration"] for p in per])
@@ -419,6 +420,9 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
             "recorded_median": float(np.median(ratio_rec)),
             "recorded_iqr": [float(np.percentile(ratio_rec, 25)), float(np.percentile(ratio_rec, 75))],
             "simulated_median": float(np.median(handover_sim)),
+            "simulated_median_max_tau_lambda": (float(np.median(handover_alt))
+                                                if handover_alt.size else None),
+            "simulated_stalled_share_max_tau_lambda": float(1 - handover_alt.size / len(per)),
         },
         "alpha_model": {"r2_even": _r2(alpha[even], a_pred[even]), "r2_odd": _r2(alpha[odd], a_pred[odd]),
                         "median_abs_rel_error_odd": float(np.median(np.abs(res_a[odd])))},
