@@ -1,4 +1,4 @@
-"""Command-line interface: ``dnapgen generate | fit | profiles | plugins | report``.
+"""Command-line interface: ``dnapgen generate | fit | subjects | pool-knots | profiles | plugins | report``.
 
 Bad input: one line on stderr naming the problem and the fix, exit status 2, no traceback.
 SIGINT / SIGTERM: outputs under temporary names are removed, exit status 130 / 143.
@@ -103,6 +103,12 @@ def build_parser() -> argparse.ArgumentParser:
     dg.add_argument("--scheduler", metavar="ADDRESS",
                     help="generate on a running Dask cluster (e.g. tcp://HOST:8786); --out "
                          "must be on a filesystem shared with the workers")
+    g.add_argument("--subjects", type=_posint, default=None, metavar="N",
+                   help="generate over N synthetic subjects drawn from the profile's knot "
+                        "statistics (subject seeds derive from --seed); trials per subject per task")
+    g.add_argument("--source", default="spline8", help="subject source with --subjects (default spline8)")
+    g.add_argument("--spread", type=float, default=1.0,
+                   help="with --subjects: factor on the between-subject knot SDs (default 1)")
     g.add_argument("--resume", action="store_true",
                    help="with --workers/--scheduler: continue an interrupted run, reusing "
                         "partitions already written with the same seed and parameters")
@@ -125,10 +131,32 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--strict", action="store_true", help="a bad trial is an error, not a skip")
     f.add_argument("--force", action="store_true", help="replace an existing profile")
 
+    _add_subject_parsers(sub)
     sub.add_parser("profiles", help="list shipped profiles")
     sub.add_parser("plugins", help="JSON of plugins, their hooks and components")
     _add_report_parser(sub)
     return p
+
+
+def _add_subject_parsers(sub):
+    s = sub.add_parser("subjects", help="write N synthetic subject profiles")
+    s.add_argument("--from", dest="from_profile", default="default", metavar="PROFILE",
+                   help="profile with knot statistics (shipped name or JSON path)")
+    s.add_argument("--n", type=_posint, required=True, help="number of subjects")
+    s.add_argument("--seed", type=_nonneg, default=0, help="population seed (default 0)")
+    s.add_argument("--first", type=_nonneg, default=0, help="index of the first subject (default 0)")
+    s.add_argument("--out", required=True, help="directory to write subject-KKK.json into")
+    s.add_argument("--source", default="spline8", help="subject source (default spline8)")
+    s.add_argument("--spread", type=float, default=1.0,
+                   help="factor on the knot SDs (widen > 1, narrow < 1; default 1)")
+    s.add_argument("--stats", choices=("between", "bootstrap"), default="between",
+                   help="knot covariance: calibrated between-subject (default) or the bootstrap")
+    s.add_argument("--force", action="store_true", help="replace an existing directory")
+    k = sub.add_parser("pool-knots", help="pool profiles' knot statistics across subjects")
+    k.add_argument("profiles", nargs="+", metavar="PROFILE")
+    k.add_argument("--out", required=True, help="pooled profile JSON to write")
+    k.add_argument("--name", default=None, help="profile name (default: the --out stem)")
+    k.add_argument("--force", action="store_true", help="replace an existing file")
 
 
 def _add_report_parser(sub):
@@ -221,8 +249,14 @@ def _run(args, argv) -> int:
     if args.command == "generate":
         from .export import write_chunks
         from .generate import Plan, Progress
+        subs = None
+        if args.subjects:
+            from .subjects import make_subjects
+            subs = make_subjects(args.profile, args.subjects, args.seed, source=args.source,
+                                 manager=manager, spread=args.spread)
         plan = Plan(args.profile, args.task, args.trials, args.seed, args.rate, args.plant,
-                    dict(args.plant_param), args.corrector, args.allow_plant_mismatch, manager)
+                    dict(args.plant_param), args.corrector, args.allow_plant_mismatch, manager,
+                    subject_profiles=subs)
         if args.workers or args.scheduler or args.resume:
             return _generate_distributed(args, plan, command, manager)
         prog = Progress(enabled=not args.quiet)
@@ -231,6 +265,30 @@ def _run(args, argv) -> int:
                             manager=manager)
         if not args.quiet:
             print(f"dnapgen: wrote {plan.n_trials} trials ({name}) to {args.out}", file=sys.stderr)
+        return 0
+    if args.command == "subjects":
+        from .subjects import make_subjects, write_subjects
+        subs = make_subjects(args.from_profile, args.n, args.seed, source=args.source,
+                             manager=manager, spread=args.spread, stats=args.stats,
+                             first=args.first)
+        paths = write_subjects(subs, args.out, force=args.force)
+        print(f"dnapgen: wrote {len(paths)} subject profiles to {args.out}", file=sys.stderr)
+        return 0
+    if args.command == "pool-knots":
+        from pathlib import Path
+        from .export import AtomicPath
+        from .subjects import pool_profiles
+        out = Path(args.out)
+        atomic = AtomicPath(out, is_dir=False, force=args.force)
+        try:
+            pooled = pool_profiles(args.profiles, name=args.name or out.stem, command=command)
+            atomic.tmp.write_text(pooled.to_json())
+            atomic.commit()
+        except BaseException:
+            atomic.abort()
+            raise
+        print(f"dnapgen: pooled knot statistics of {len(args.profiles)} profiles into {out}",
+              file=sys.stderr)
         return 0
     if args.command == "report":
         from .report import make_report

@@ -384,18 +384,23 @@ def _rare_msg(got, drawn, factor):
             f"(spread factor {factor:g}); narrow the spread or check the profile's knots.cov")
 
 
-def draw_streams(mean, cov, rngs, *, factor=1.0, L=100, batch=16, max_draws=4096):
+def draw_streams(mean, cov, rngs, *, factor=1.0, L=100, batch=16, max_draws=4096,
+                 min_acceptance=0.01):
     """One valid knot vector per Generator in ``rngs`` (one per subject): each Generator
     proposes ``batch`` candidates per round and its first valid one is kept, so a subject's
     draw depends on its own Generator only. Candidates of all subjects are transformed and
     checked in one vectorised call per round. Returns ``(X (N, 16), grid psi (N, L+1),
-    acceptance rate)``; :class:`DnapgenError` if a subject finds no valid draw within
-    ``max_draws``."""
+    tries (N,))``, ``tries`` the number of candidates each subject drew up to its accepted
+    one (its own, whatever the other subjects); :class:`DnapgenError` if a subject finds no valid draw within
+    ``max_draws``, or when fewer than ``min_acceptance`` of the first 1000+ draws are valid
+    (rare valid draws end in an error, never in a different subject: a returned subject
+    never depends on the others)."""
     mean, cov = check_stats(mean, cov)
     _, chol = _affine(mean, cov, float(factor))
     N = len(rngs)
     X = np.full((N, N_COORDS), np.nan)
     G = np.full((N, L + 1), np.nan)
+    tries = np.zeros(N, np.int64)
     todo = np.arange(N)
     drawn = accepted = 0
     rounds = max(1, max_draws // batch)
@@ -413,11 +418,14 @@ def draw_streams(mean, cov, rngs, *, factor=1.0, L=100, batch=16, max_draws=4096
         sel = np.flatnonzero(has) * batch + first[has]
         X[todo[has]] = C[sel]
         G[todo[has]] = g[sel]
+        tries[todo] += np.where(has, first + 1, batch)
         todo = todo[~has]
+        if todo.size and drawn >= 1000 and accepted / drawn < min_acceptance:
+            raise DnapgenError(_rare_msg(accepted, drawn, factor))
     if todo.size:
         raise DnapgenError(_rare_msg(accepted, drawn, factor) +
                            f" ({todo.size} subject(s) found none in {max_draws} draws)")
-    return X, G, accepted / drawn
+    return X, G, tries
 
 
 # -- statistics from data ------------------------------------------------------------------------

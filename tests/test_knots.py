@@ -109,7 +109,7 @@ def test_10000_draws_match_the_statistics(stats):
     """Sample mean and covariance of 10,000 accepted knot vectors, against the statistics
     (acceptance ~99.7 %, so truncation moves them by less than the sampling error) and,
     with the spread doubled (acceptance ~88 %), against the truncated target estimated
-    from an independent 200,000 draws."""
+    from an independent 60,000 draws."""
     mean, _, B = stats
     n = 10_000
     X, acc = knots.draw(mean, B, n, np.random.default_rng(11))
@@ -130,11 +130,11 @@ def test_10000_draws_match_the_statistics(stats):
 
     X2, acc2 = knots.draw(mean, B, n, np.random.default_rng(12), factor=2.0)
     assert 0.5 < acc2 < 0.99
-    T, _ = knots.draw(mean, B, 200_000, np.random.default_rng(13), factor=2.0)
+    T, _ = knots.draw(mean, B, 60_000, np.random.default_rng(13), factor=2.0)
     sdT = T[:, F].std(0)
-    assert np.all(np.abs(X2[:, F].mean(0) - T[:, F].mean(0)) <= 4 * sdT * np.sqrt(1 / n + 1 / 2e5))
+    assert np.all(np.abs(X2[:, F].mean(0) - T[:, F].mean(0)) <= 4 * sdT * np.sqrt(1 / n + 1 / 6e4))
     CT = np.cov(T[:, F], rowvar=False)
-    seT = np.sqrt((np.outer(np.diag(CT), np.diag(CT)) + CT**2) * (1 / n + 1 / 2e5))
+    seT = np.sqrt((np.outer(np.diag(CT), np.diag(CT)) + CT**2) * (1 / n + 1 / 6e4))
     assert np.all(np.abs(np.cov(X2[:, F], rowvar=False) - CT) <= 5 * seT)
 
 

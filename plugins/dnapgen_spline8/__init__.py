@@ -1,0 +1,265 @@
+"""Built-in source ``spline8``: synthetic subjects from eight-knot spline DNAPs (issue 3).
+
+A synthetic subject is a full profile derived from a parent profile that carries knot
+statistics (``dnapgen fit`` stores them; ``dnapgen pool-knots`` pools several subjects):
+
+DNAP shape
+    A knot vector drawn from ``N(mean, spread^2 cov)`` (``knots.between.cov``, the
+    between-subject covariance calibrated to the Balabit reference, by default;
+    ``stats="bootstrap"`` uses ``knots.cov``, the uncertainty of the parent's own mean
+    DNAP), rejected until valid (:func:`dnapgen.knots.valid_knots`: knot order,
+    ``psi(0) > 0``, one + to - zero crossing, positive lobe larger than negative, peak
+    renormalised to 1), then the PCHIP spline on the parent's grid.
+Speed
+    A tempo ``k = exp(speed_sd z)``, z standard normal, ``speed_sd = 0.15`` (assumption: the
+    one recorded subject cannot show between-subject spread; 0.15 gives subjects whose mean
+    movement times differ by about 15 %, the order of between-participant differences in
+    Fitts' law studies). The selection-time law and the corrective submovement durations
+    (``mt_a``, ``mt_b``, ``sub_a``, ``sub_b``, ``sub_min``) are multiplied by ``k``; the
+    difficulty factor by ``m = (lam_stall_subject / lam_stall_parent) k^-2`` (the ballistic
+    time scales as ``lam^-1/2``; relative to its own stall threshold, as a DNAP with a weaker
+    positive lobe needs more drive to reach ``zeta = 1``), floored so that
+    ``lam_hat >= stall_margin (1.05) x lam_stall`` at every corner of the calibrated task box.
+Trial-to-trial sigmas
+    ``sigma_alpha``, ``sigma_lambda`` and the corrector's ``mt_sigma`` are the parent's times
+    ``exp(sigma_sd z)`` (``sigma_sd = 0.2``, assumption), ``aim_sd`` times
+    ``exp(aim_sd_sd z)`` (``aim_sd_sd = 0.1``), each z independent standard normal; then
+    capped: ``sigma_alpha <= 0.4`` (alpha stays > 0.2 alpha_hat, as in fit), ``mt_sigma <=
+    0.3``, ``aim_sd <= 0.255`` (expected hit rate >= 95 %), and ``sigma_lambda`` by
+    :func:`dnapgen.fit.sigma_for_stall_share` so that at most 2 % of the trials of the
+    hardest calibrated task stall.
+
+Seeds: subject ``k`` of population ``seed`` uses ``SeedSequence(subject_key(seed, k))``
+(:func:`dnapgen.rng.subject_key`, the key its trials use too), spawned into one Generator
+for its knots and one for its scalars; so subject ``k`` is identical whether drawn alone
+(``first=k, n=1``) or among N. Knot candidates of all subjects are transformed and checked
+in one vectorised call per round (:func:`dnapgen.knots.draw_streams`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import attrs
+import numpy as np
+
+import dnapgen
+from dnapgen import knots as knotlib
+from dnapgen.dnap import DNAP, lookup
+from dnapgen.errors import DnapgenError, ProfileError
+from dnapgen.profile import LamModel, Noise
+from dnapgen.rng import subject_key
+
+__version__ = dnapgen.__version__
+
+DEFAULTS = dict(spread=1.0, stats="between", speed_sd=0.15, sigma_sd=0.2, aim_sd_sd=0.1,
+                stall_margin=1.05, stall_share=0.02, sigma_alpha_max=0.4, mt_sigma_max=0.3,
+                aim_sd_max=0.255)
+TIME_SETTINGS = ("mt_a", "mt_b", "sub_a", "sub_b", "sub_min")
+N_SCALARS = 5  # speed, sigma_alpha, sigma_lambda, mt_sigma, aim_sd
+
+
+def lam_stall(plant, psi_rows, alpha=(1.0,), rounds=4, k=24, lo=1e-3, hi=1e4, dx_per_cell=4):
+    """Smallest ``lam`` whose ballistic phase reaches ``zeta = 1`` from rest, per DNAP row
+    and ballistic limit ``alpha`` (shape ``(rows, len(alpha))``).
+
+    Integrates ``u = omega^2`` against displacement (``du/dx = 2 alpha a``, ``x = theta /
+    alpha``, RK4 with ``dx_per_cell`` steps per grid cell): no time stepping, a fixed number
+    of steps, all rows and all candidate ``lam`` at once. A stall is ``u`` reaching 0 before
+    ``x = 1``. ``rounds`` of ``k`` log-spaced candidates narrow the bracket (precision
+    ``(hi/lo)^(1/(k-1)^rounds)``)."""
+    psi_rows = np.atleast_2d(np.asarray(psi_rows, float))
+    alpha = np.asarray(alpha, float)
+    R, n = psi_rows.shape
+    L = n - 1
+    A = alpha.size
+    llo = np.full((R, A), math.log(lo))
+    lhi = np.full((R, A), math.log(hi))
+    steps = dx_per_cell * L
+    dx = 1.0 / steps
+    rows = np.repeat(np.arange(R), A * k)
+    al = np.tile(np.repeat(alpha, k), R)
+
+    def psi_at(x):
+        xx = np.clip(x, 0.0, 1.0) * L
+        i = np.minimum(xx.astype(np.int64), L - 1)
+        f = xx - i
+        p0 = psi_rows[rows, i]
+        return p0 + f * (psi_rows[rows, i + 1] - p0)
+
+    for _ in range(rounds):
+        grid = llo[..., None] + (lhi - llo)[..., None] * np.linspace(0, 1, k)
+        lam = np.exp(grid).ravel()
+
+        def du(x, u):
+            om = np.sqrt(np.maximum(u, 0.0))
+            return 2 * al * plant.forward(al * x, om, lam * al * psi_at(x))
+
+        u = np.zeros(lam.size)
+        alive = np.ones(lam.size, bool)
+        for s in range(steps):
+            x = s * dx
+            k1 = du(x, u)
+            k2 = du(x + dx / 2, u + dx / 2 * k1)
+            k3 = du(x + dx / 2, u + dx / 2 * k2)
+            k4 = du(x + dx, u + dx * k3)
+            u = u + dx / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            alive &= u > 0
+        ok = alive.reshape(R, A, k)
+        # first candidate that reaches zeta = 1 (reaching is monotone in lam)
+        first = np.where(ok.any(-1), np.argmax(ok, -1), k - 1)
+        hi_new = np.take_along_axis(grid, first[..., None], -1)[..., 0]
+        lo_new = np.take_along_axis(grid, np.maximum(first - 1, 0)[..., None], -1)[..., 0]
+        llo, lhi = np.where(first > 0, lo_new, llo), hi_new
+    return np.exp(lhi)
+
+
+def _opts(options):
+    unknown = sorted(set(options) - set(DEFAULTS) - {"first", "manager"})
+    if unknown:
+        raise DnapgenError(f"source spline8: unknown option(s) {', '.join(unknown)}; "
+                           f"known: {', '.join(sorted(DEFAULTS))}, first")
+    o = {**DEFAULTS, **{k: v for k, v in options.items() if k in DEFAULTS}}
+    for k, v in o.items():
+        if k == "stats":
+            if v not in ("between", "bootstrap"):
+                raise DnapgenError(f"source spline8: stats must be 'between' or 'bootstrap', got {v!r}")
+            continue
+        try:
+            o[k] = float(v)
+        except (TypeError, ValueError):
+            raise DnapgenError(f"source spline8: option {k} must be a number, got {v!r}") from None
+        if not (math.isfinite(o[k]) and o[k] >= 0):
+            raise DnapgenError(f"source spline8: option {k} must be a finite number >= 0, got {v!r}")
+    if not o["spread"] > 0:
+        raise DnapgenError("source spline8: spread must be > 0")
+    return o
+
+
+def statistics(profile, stats="between"):
+    """(mean, cov, label) of the profile's knot statistics used for drawing."""
+    k = profile.knots
+    if not k:
+        raise ProfileError(f"profile {profile.name!r} has no knot statistics (field knots); "
+                           "refit it with `dnapgen fit` or pool profiles with "
+                           "`dnapgen pool-knots`")
+    knotlib.check_knots_field(k)
+    if stats == "between" and k.get("between"):
+        return np.array(k["mean"]), np.array(k["between"]["cov"]), "knots.between.cov"
+    return np.array(k["mean"]), np.array(k["cov"]), "knots.cov"
+
+
+def corner_tasks(profile):
+    t = profile.tasks
+    if "D_range" in t and "ID_range" in t:
+        D = np.array([t["D_range"][0], t["D_range"][0], t["D_range"][1], t["D_range"][1]], float)
+        ID = np.array([t["ID_range"][0], t["ID_range"][1], t["ID_range"][0], t["ID_range"][1]], float)
+        return D, ID
+    cal = np.array(profile.calibrated_tasks, float)
+    if not cal.size:
+        raise ProfileError(f"profile {profile.name!r} has no calibrated tasks (field tasks)")
+    return cal[:, 0], np.log2(2 * cal[:, 0] / cal[:, 1])
+
+
+class Spline8Source:
+    """Synthetic subjects (see the module docstring)."""
+
+    name = "spline8"
+
+    def subjects(self, profile, n, seed, **options):
+        """Subjects ``first .. first + n - 1`` of population ``seed``, derived from
+        ``profile``. Options: ``spread`` (factor on the knot SDs), ``stats``
+        (``"between"``/``"bootstrap"``), ``speed_sd``, ``sigma_sd``, ``aim_sd_sd``,
+        ``stall_margin``, ``stall_share``, ``first``, ``manager``."""
+        from dnapgen.fit import sigma_for_stall_share
+        from dnapgen.generate import make_plant
+        from dnapgen.plugins import get_manager
+
+        o = _opts(options)
+        n = int(n)
+        first = int(options.get("first", 0))
+        if n < 1 or first < 0:
+            raise DnapgenError(f"source spline8: need n >= 1 and first >= 0, got n={n}, first={first}")
+        seed = int(seed)
+        mean, cov, used = statistics(profile, o["stats"])
+        idx = np.arange(first, first + n)
+        seqs = [np.random.SeedSequence(int(subject_key(seed, int(k)))).spawn(2) for k in idx]
+        rng_knots = [np.random.default_rng(s[0]) for s in seqs]
+        Zs = np.stack([np.random.default_rng(s[1]).standard_normal(N_SCALARS) for s in seqs])
+        L = profile.dnap.L
+        X, G, tries = knotlib.draw_streams(mean, cov, rng_knots, factor=o["spread"], L=L)
+
+        manager = options.get("manager") or get_manager()
+        plant = make_plant(manager, profile.plant["name"], profile.plant.get("params", {}))
+        Dc, IDc = corner_tasks(profile)
+        linear = bool(profile.plant.get("linear", getattr(plant, "linear", False)))
+        alphas = np.array([1.0]) if linear else np.asarray(profile.alpha_model(Dc, IDc), float)
+        stall = lam_stall(plant, np.vstack([profile.dnap.psi[None, :], G]), alphas)  # (1+n, A)
+        lam_c = np.asarray(profile.lam_model(Dc, IDc), float)
+        if not np.all(lam_c > 0):
+            raise ProfileError(f"profile {profile.name!r}: lambda model is not positive over the "
+                               "calibrated task box")
+        if linear:
+            ratio_parent = float(lam_c.min() / stall[0, 0])
+            stall_subj = stall[1:, 0]
+            rel = stall_subj / stall[0, 0]
+        else:  # per corner: the same alpha for parent and subject
+            ratio_parent = float(np.min(lam_c / stall[0]))
+            rel = np.max(stall[1:] / stall[0], axis=1)
+            stall_subj = stall[1:].max(1)
+        tempo = np.exp(o["speed_sd"] * Zs[:, 0])
+        m = rel * tempo**-2.0
+        ratio = ratio_parent * tempo**-2.0
+        floor = ratio < o["stall_margin"]
+        m = np.where(floor, m * o["stall_margin"] / ratio, m)
+        ratio = np.maximum(ratio, o["stall_margin"])
+        nz = profile.noise
+        sa = np.minimum(nz.sigma_alpha * np.exp(o["sigma_sd"] * Zs[:, 1]), o["sigma_alpha_max"])
+        sl_raw = nz.sigma_lambda * np.exp(o["sigma_sd"] * Zs[:, 2])
+        sl_cap = np.array([sigma_for_stall_share(r, *nz.lambda_bounds, o["stall_share"]) for r in ratio])
+        sl = np.minimum(sl_raw, sl_cap)
+        settings = dict(profile.corrector.get("settings", {}))
+        out = []
+        for j, k in enumerate(idx):  # one loop over subjects: build the profile objects
+            st = dict(settings)
+            for key in TIME_SETTINGS:
+                if key in st:
+                    st[key] = float(st[key] * tempo[j])
+            if "mt_sigma" in st:
+                st["mt_sigma"] = float(min(st["mt_sigma"] * math.exp(o["sigma_sd"] * Zs[j, 3]),
+                                           o["mt_sigma_max"]))
+            if "aim_sd" in st:
+                st["aim_sd"] = float(min(st["aim_sd"] * math.exp(o["aim_sd_sd"] * Zs[j, 4]),
+                                         o["aim_sd_max"]))
+            subject = {
+                "source": "spline8", "index": int(k), "population_seed": seed,
+                "parent": profile.name, "statistics": used, "spread": o["spread"],
+                "knot_vector": [float(v) for v in X[j]],
+                "tempo": float(tempo[j]), "lam_factor": float(m[j]),
+                "lam_stall": float(stall_subj[j]), "stall_ratio": float(ratio[j]),
+                "lam_floored": bool(floor[j]),
+                "sigma_lambda_capped": bool(sl_raw[j] > sl_cap[j]),
+                "knot_draws": int(tries[j]),
+                "distributions": {k2: o[k2] for k2 in ("speed_sd", "sigma_sd", "aim_sd_sd",
+                                                        "stall_margin", "stall_share")},
+            }
+            lm = profile.lam_model
+            out.append(attrs.evolve(
+                profile,
+                name=f"{profile.name}-spline8-s{seed}-{int(k)}",
+                description=f"synthetic subject {int(k)} of population seed {seed} "
+                            f"(spline8 from {profile.name!r})",
+                dnap=DNAP(psi=G[j]),
+                lam_model=LamModel(d=lm.d * float(m[j]), e=lm.e, f=lm.f * float(m[j])),
+                noise=Noise(sigma_alpha=float(sa[j]), alpha_bounds=nz.alpha_bounds,
+                            sigma_lambda=float(sl[j]), lambda_bounds=nz.lambda_bounds),
+                corrector={"name": profile.corrector["name"], "settings": st},
+                provenance={"source": "spline8", "dnapgen_version": dnapgen.__version__,
+                            "parent_provenance": profile.provenance},
+                diagnostics={}, knots=None, subject=subject))
+        return out
+
+
+@dnapgen.hookimpl
+def dnapgen_register_sources(register):
+    register.source("spline8", Spline8Source())
