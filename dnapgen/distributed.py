@@ -289,7 +289,7 @@ def _connect(distributed, workers, scheduler, timeout):
         return client, None
     cluster = distributed.LocalCluster(
         n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-        dashboard_address=None, silence_logs=logging.CRITICAL)
+        dashboard_address="127.0.0.1:0", silence_logs=logging.CRITICAL)
     try:
         client = distributed.Client(cluster, set_as_default=False)
     except BaseException:
@@ -401,13 +401,17 @@ def generate_distributed(plan, out, *, workers=None, scheduler=None, client=None
         try:
             if discard:
                 _remove(part)
-            if not part.exists():
-                try:
-                    data_dir.mkdir(parents=True)
-                    done_dir.mkdir()
-                except OSError as exc:
-                    raise DnapgenError(f"cannot create {str(part)!r}: {exc.strerror}") from None
-                _write_json_atomic(run_file, run_info)
+            elif resume and not part.exists() and not quiet:
+                stream.write(f"dnapgen: no partial run of {str(out)!r} to resume; "
+                             "starting from the beginning\n")
+            try:  # run.json first: a partial directory always says which run it belongs to
+                part.mkdir(exist_ok=True)
+                if not run_file.exists():
+                    _write_json_atomic(run_file, run_info)
+                data_dir.mkdir(exist_ok=True)
+                done_dir.mkdir(exist_ok=True)
+            except OSError as exc:
+                raise DnapgenError(f"cannot create {str(part)!r}: {exc.strerror}") from None
             _run_tasks(distributed, client, plan, plugins_dir, key, chunk_size, comp.name,
                        todo, data_dir, done_dir, records, report, part, n, retries, quiet,
                        stream, Progress, scheduler)

@@ -36,7 +36,7 @@ TRIALS = 40  # per task; the default profile has 9 tasks -> 360 trials
 @pytest.fixture(scope="module")
 def client():
     cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                       host="127.0.0.1", dashboard_address=None,
+                                       host="127.0.0.1", dashboard_address="127.0.0.1:0",
                                        silence_logs=logging.CRITICAL)
     c = distributed.Client(cluster, set_as_default=False)
     c.wait_for_workers(2, timeout=60)
@@ -97,6 +97,22 @@ def test_two_workers_identical_to_single_process(client, plan, exporter, referen
         assert not dd.partial_dir(out).exists()
         assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith("."))  == []
         assert not [p for p in out.rglob(".*")]
+
+
+def test_several_subjects(client, exporter, tmp_path):
+    """Subject profiles travel with the plan: a 2-subject population is identical too."""
+    from dnapgen.profile import load_profile
+    subs = [load_profile("default"), load_profile("default")]
+    plan2 = Plan("default", [(0.5, 0.1), (0.3, 0.02)], 15, 3, subject_profiles=subs)
+    ref = tmp_path / "ref.parquet"
+    write_chunks(plan2.iter_chunks(2000), ref, plan2.manifest(), fmt="parquet")
+    out = tmp_path / "two.parquet"
+    rep = dd.generate_distributed(plan2, out, client=client, chunk_size=8, quiet=True)
+    assert rep.partitions == 8  # 2 subjects x 2 tasks x 15 trials in chunks of 8
+    got, want = exporter.read(out), exporter.read(ref)
+    assert sorted(set(got[0]["subject"])) == [0, 1]
+    pdt.assert_frame_equal(got[0], want[0], check_exact=True)
+    pdt.assert_frame_equal(got[1], want[1], check_exact=True)
 
 
 def test_resume_reuses_written_partitions(client, plan, exporter, reference, tmp_path):

@@ -1,0 +1,109 @@
+"""Scaling of distributed generation (issue 7), run by hand:
+
+    /work/venv/bin/python benchmarks/bench_dask.py [--trials 1000] [--chunk-size 500]
+                                                   [--workers 1,2] [--repeat 3]
+
+For the default profile (9 tasks, so 9 * --trials trials) it times
+
+* ``serial``: the single-process Parquet path of ``dnapgen generate --out x.parquet``
+  (``Plan.iter_chunks`` -> ``write_chunks``), in this process;
+* ``dask N``: :func:`dnapgen.distributed.generate_distributed` on a local cluster of N
+  worker processes (1 thread each, loopback), the cluster started once per N and timed
+  separately (``startup``), so that ``run`` is the generation + writing + finalize time;
+
+and checks that every output is row-for-row identical to the serial one. Prints one line
+per configuration (median and min of ``--repeat`` runs) and the speed-up of the medians
+against ``dask 1`` and against ``serial``. Wall-clock numbers depend on what else the
+machine is doing: run it on a quiet machine and report ``os.cpu_count()`` with them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--trials", type=int, default=1000, help="trials per task (9 tasks)")
+    ap.add_argument("--chunk-size", type=int, default=500, help="trials per partition")
+    ap.add_argument("--workers", default="1,2", help="comma-separated worker counts")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=7)
+    args = ap.parse_args(argv)
+
+    import distributed
+    import pandas.testing as pdt
+
+    from dnapgen.distributed import generate_distributed
+    from dnapgen.export import write_chunks
+    from dnapgen.generate import Plan
+    from dnapgen.plugins import get_manager
+
+    reader = get_manager().components["exporter"]["parquet"].obj.read
+    plan = Plan("default", None, args.trials, args.seed)
+    n = plan.n_trials
+    print(f"# {n} trials (default profile, {len(plan.tasks)} tasks x {args.trials}), "
+          f"chunk size {args.chunk_size}, cpu_count {os.cpu_count()}, "
+          f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}", flush=True)
+    tmp = Path(tempfile.mkdtemp(prefix="bench_dask_"))
+    results = {}
+
+    times = []
+    for r in range(args.repeat):
+        out = tmp / f"serial-{r}.parquet"
+        t0 = time.perf_counter()
+        write_chunks(plan.iter_chunks(args.chunk_size), out, plan.manifest(), fmt="parquet")
+        times.append(time.perf_counter() - t0)
+    ref = reader(tmp / "serial-0.parquet")
+    n_samples = len(ref[1])
+    results["serial"] = times
+    print(f"serial          run median {statistics.median(times):7.2f} s  min {min(times):7.2f} s"
+          f"  ({n / statistics.median(times):7.0f} trials/s, {n_samples} samples)", flush=True)
+
+    for w in (int(x) for x in args.workers.split(",")):
+        t0 = time.perf_counter()
+        cluster = distributed.LocalCluster(n_workers=w, threads_per_worker=1, processes=True,
+                                           host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                                           silence_logs=logging.CRITICAL)
+        client = distributed.Client(cluster, set_as_default=False)
+        client.wait_for_workers(w)
+        startup = time.perf_counter() - t0
+        times = []
+        try:
+            for r in range(args.repeat):
+                out = tmp / f"dask{w}-{r}.parquet"
+                t0 = time.perf_counter()
+                generate_distributed(plan, out, client=client, chunk_size=args.chunk_size,
+                                     quiet=True)
+                times.append(time.perf_counter() - t0)
+                got = reader(out)
+                pdt.assert_frame_equal(got[0], ref[0], check_exact=True)
+                pdt.assert_frame_equal(got[1], ref[1], check_exact=True)
+        finally:
+            client.close()
+            cluster.close()
+        results[f"dask {w}"] = times
+        print(f"dask {w} workers  run median {statistics.median(times):7.2f} s  min "
+              f"{min(times):7.2f} s  ({n / statistics.median(times):7.0f} trials/s)  "
+              f"startup {startup:5.2f} s  identical to serial: yes", flush=True)
+
+    med = {k: statistics.median(v) for k, v in results.items()}
+    base = med.get("dask 1")
+    for k, v in med.items():
+        if k.startswith("dask"):
+            vs1 = f"{base / v:5.2f}x vs dask 1" if base else ""
+            print(f"speed-up {k}: {med['serial'] / v:5.2f}x vs serial  {vs1}")
+    import shutil
+    shutil.rmtree(tmp, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
