@@ -60,7 +60,9 @@ THRESHOLDS = {
         "accel_decel_ratio_median": [0.5, 2.0],
         "why": "acceleration jumps between 500 Hz samples no larger than the recorded trials "
                "show after the paper's filter (15-25 % of peak on the shipped recording, "
-               "issue 2): the largest over all trials <= 0.25; a one-period sine fits the "
+               "issue 2): the largest over all trials <= the largest recorded one (the "
+               "recordings given, else the profile's fit diagnostics, else 0.25); a "
+               "one-period sine fits the "
                "ballistic acceleration (median r >= 0.9; a square or trapezoidal profile "
                "reaches about 0.9 only with a discontinuity, which the jump test catches); "
                "'about equal' acceleration and deceleration periods: median ratio in "
@@ -503,8 +505,17 @@ def _task_entries(ts, fn):
     return out
 
 
-def metric_c1(ts, th=THRESHOLDS["C1"]):
+def metric_c1(ts, th=THRESHOLDS["C1"], jump_reference=None, jump_source=None):
+    """``jump_reference``: the largest acceleration jump of recorded trials (relative to
+    peak); when given it replaces the fixed ``max_jump_rel`` bound ("no jump larger than the
+    recorded trials show")."""
     p = c1_per_trial(ts)
+    th = dict(th)
+    if jump_reference is not None and np.isfinite(jump_reference):
+        th["max_jump_rel"] = float(jump_reference)
+        th["max_jump_rel_source"] = jump_source or "recordings"
+    else:
+        th["max_jump_rel_source"] = "fixed (recorded 15-25 % of peak, issue 2)"
 
     def judge(sel, _k=None):
         j, r, q = p["max_jump_rel"][sel], p["sine_r"][sel], p["accel_decel_ratio"][sel]
@@ -517,7 +528,8 @@ def metric_c1(ts, th=THRESHOLDS["C1"]):
                 "pass": bool(ok)}
 
     overall = judge(np.ones(ts.n, bool))
-    return {"overall": overall, "per_task": _task_entries(ts, judge), "pass": overall["pass"]}
+    return {"overall": overall, "per_task": _task_entries(ts, judge), "pass": overall["pass"],
+            "threshold": th}
 
 
 def pairwise_min_distance(X):
@@ -743,10 +755,20 @@ def metric_handover(ts, reference_iqr=None, reference_source=None, th=THRESHOLDS
     return out
 
 
-def characteristics(ts: TraceSet, population=None, reference_iqr=None, reference_source=None):
-    return {"C1": metric_c1(ts), "C2": metric_c2(ts), "C3": metric_c3(ts), "C4": metric_c4(ts),
-            "C5": metric_c5(ts), "C6": metric_c6(ts), "energy": metric_energy(population),
-            "handover": metric_handover(ts, reference_iqr, reference_source)}
+def characteristics(ts: TraceSet, population=None, reference_iqr=None, reference_source=None,
+                    jump_reference=None, jump_source=None):
+    """Every characteristic of ``ts``: one object each with its figures (``overall`` and
+    ``per_task`` where it applies), its ``threshold`` and ``pass``. ``population`` =
+    (trials, samples, manifest) enables the energy balance; the references are the recorded
+    hand-over IQR and largest acceleration jump."""
+    out = {"C1": metric_c1(ts, jump_reference=jump_reference, jump_source=jump_source),
+           "C2": metric_c2(ts), "C3": metric_c3(ts), "C4": metric_c4(ts), "C5": metric_c5(ts),
+           "C6": metric_c6(ts), "energy": metric_energy(population),
+           "handover": metric_handover(ts, reference_iqr, reference_source)}
+    for k, v in out.items():
+        v.setdefault("threshold", dict(THRESHOLDS[k]))
+    out["handover"]["threshold"]["median_in"] = reference_iqr
+    return out
 
 
 def comparison(sim: TraceSet, rec: TraceSet) -> dict:
@@ -988,7 +1010,11 @@ def fig_variance(plt, path, task, sim_var=None, n_sim=0, rec=None, sim=None):
 def fig_velocity(plt, path, task, traces=None, rec=None, unit="unit"):
     """``traces``: list of (t, omega, label, is_extreme)."""
     D, W = task
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
+    if not traces:
+        fig, a2 = plt.subplots(figsize=(6.5, 4.2))
+        a1 = a2
+    else:
+        fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
     n_ext = 0
     for t, om, label, ext in traces or ():
         if ext:
@@ -1006,12 +1032,14 @@ def fig_velocity(plt, path, task, traces=None, rec=None, unit="unit"):
                     label="recorded trials" if j == 0 else None)
         a2.set_title(f"recorded, {task_label(D, W)} ({len(idx)} trials)", fontsize=10)
         a2.legend(fontsize=8)
-    for a in (a1, a2):
+    for a in {a1, a2}:
         a.set_xlabel("time from onset (s)")
         a.axhline(0, color="0.5", lw=0.6)
     a1.set_ylabel(f"velocity ω ({unit}/s)")
-    a1.legend(fontsize=7)
-    fig.suptitle("Velocity traces, extremes at ε = ±2σ (cf. paper Fig. 8)")
+    if traces:
+        a1.legend(fontsize=7)
+    fig.suptitle("Velocity traces" + (", extremes at ε = ±2σ" if traces else "") +
+                 " (cf. paper Fig. 8)")
     _save(fig, path)
 
 
@@ -1143,12 +1171,14 @@ def key_figures(name, m):
     return ""
 
 
-def threshold_text(name, ref_iqr=None):
+def threshold_text(name, ref_iqr=None, c1=None):
     T = THRESHOLDS
     if name == "C1":
-        t = T["C1"]
-        return (f"max jump ≤ {t['max_jump_rel']}; sine r ≥ {t['sine_r_median']}; ratio in "
-                f"{t['accel_decel_ratio_median']}")
+        t = c1 or T["C1"]
+        src = (" (recorded max)" if t.get("max_jump_rel_source") in
+               ("recordings", "profile fit diagnostics") else "")
+        return (f"max jump ≤ {_fmt(t['max_jump_rel'])}{src}; sine r ≥ {t['sine_r_median']}; "
+                f"ratio in {t['accel_decel_ratio_median']}")
     if name == "C2":
         return "no identical pair; min distance > 0"
     if name == "C3":
@@ -1192,6 +1222,7 @@ def write_markdown(path, result, figures):
                      f"**Verdict: fails {', '.join(failed)}.**")
         lines.append("")
     ref = (pop or {}).get("handover", {}).get("reference_iqr")
+    c1t = ((pop or rec or {}).get("C1") or {}).get("threshold")
     head = "| | characteristic | threshold |"
     sep = "|---|---|---|"
     if pop is not None:
@@ -1202,7 +1233,7 @@ def write_markdown(path, result, figures):
         sep += "---|---|"
     lines += [head, sep]
     for k in CHARACTERISTICS:
-        row = f"| {k} | {CHARACTERISTICS[k]} | {threshold_text(k, ref)} |"
+        row = f"| {k} | {CHARACTERISTICS[k]} | {threshold_text(k, ref, c1t)} |"
         if pop is not None:
             row += f" {key_figures(k, pop[k])} | {_verdict(pop[k].get('pass'))} |"
         if rec is not None:
@@ -1303,17 +1334,23 @@ def make_report(out, run=None, *, recordings=(), trials=200, seed=0, tasks=None,
 
         result = {"dnapgen_version": __version__, "command": command, "run": desc,
                   "recordings": rec_info, "grid_rate_hz": RATE, "thresholds": THRESHOLDS}
-        ref_iqr = ref_src = None
+        ref_iqr = ref_src = jump_ref = jump_src = None
         rec_metrics = None
         if rec is not None:
-            rec_metrics = characteristics(rec)
+            jump_ref = float(np.nanmax(c1_per_trial(rec)["max_jump_rel"]))
+            jump_src = "recordings"
+            rec_metrics = characteristics(rec, None, None, None, jump_ref, jump_src)
             ref_iqr, ref_src = rec_metrics["handover"]["iqr"], "recordings"
         elif prof is not None:
             h = prof.diagnostics.get("handover_velocity_ratio", {})
             if h.get("recorded_iqr"):
                 ref_iqr, ref_src = list(h["recorded_iqr"]), "profile fit diagnostics"
+            j = prof.diagnostics.get("recorded_accel_jump", {})
+            if isinstance(j, dict) and j.get("max") is not None:
+                jump_ref, jump_src = float(j["max"]), "profile fit diagnostics"
         if sim is not None:
-            result["population"] = characteristics(sim, (tr_df, sa_df, manifest), ref_iqr, ref_src)
+            result["population"] = characteristics(sim, (tr_df, sa_df, manifest), ref_iqr, ref_src,
+                                                   jump_ref, jump_src)
         result["recorded"] = rec_metrics
         result["comparison"] = comparison(sim, rec) if (sim is not None and rec is not None) else None
         if sim is not None:

@@ -37,10 +37,14 @@ def test_default_profile_passes_every_characteristic(default_report):
     assert set(KEYS) <= set(pop)
     for k in KEYS:
         assert pop[k]["pass"] is True, (k, pop[k].get("overall", pop[k]))
-        assert k in m["thresholds"]
+        assert k in m["thresholds"] and pop[k]["threshold"]
     assert m["summary"] == {"population_pass": True, "failed": []}
     # figures behind the verdicts, with the thresholds they are held to
-    assert pop["C1"]["overall"]["max_jump_rel"]["max"] <= R.THRESHOLDS["C1"]["max_jump_rel"]
+    c1 = pop["C1"]
+    assert c1["threshold"]["max_jump_rel_source"] == "profile fit diagnostics"
+    ref = dnapgen.load_profile("default").diagnostics["recorded_accel_jump"]["max"]
+    assert c1["threshold"]["max_jump_rel"] == ref
+    assert c1["overall"]["max_jump_rel"]["max"] <= min(ref, 0.25)
     assert pop["C2"]["overall"]["identical_pairs"] == 0
     assert pop["C2"]["overall"]["min_distance_rel_D"] > 0
     for e in pop["C3"]["per_task"]:
