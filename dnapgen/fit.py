@@ -202,9 +202,12 @@ def fit_knots(psi, P, smoothed, n_trials):
     the default between-subject covariance calibrated to the issue-3 reference."""
     boot = knotlib.bootstrap_means(P)
     boot = boot / boot.max(axis=1, keepdims=True)
+    trials = P / P.max(axis=1, keepdims=True)
     for _ in range(smoothed):
         boot = np.apply_along_axis(smooth_pass, 1, boot)
-    k = knotlib.knot_statistics(psi, boot, n_trials=n_trials, source=KNOTS_SOURCE)
+        trials = np.apply_along_axis(smooth_pass, 1, trials)
+    k = knotlib.knot_statistics(psi, boot, n_trials=n_trials, source=KNOTS_SOURCE,
+                                trial_psi=trials)
     k["between"] = knotlib.calibrate_between(k["mean"], k["cov"], L=psi.size - 1)
     return k
 

@@ -453,12 +453,18 @@ def bootstrap_means(P, n_boot=400, seed=20140):
     return means
 
 
-def knot_statistics(psi, boot_psi, *, n_trials, source, smooth=None):
+TRIAL_REFERENCE = {"zero_zeta_sd": 0.09, "min_psi_sd": 0.34}
+"""Trial-to-trial SDs on the Balabit users (issue 3), for comparison with a fitted subject."""
+
+
+def knot_statistics(psi, boot_psi, *, n_trials, source, trial_psi=None):
     """Knot statistics of one subject: ``mean`` = the knots of its DNAP ``psi``; ``cov`` =
     covariance of the knots of the bootstrap DNAPs ``boot_psi`` (rows, already smoothed like
     ``psi``), plus the grid quantisation variance ``(1/L)^2 / 12`` on the free zeta
     coordinates of grid-point landmarks (peak, min), so that the covariance stays positive
-    definite when a landmark never leaves its grid point."""
+    definite when a landmark never leaves its grid point. With ``trial_psi`` (per-trial
+    profiles, built like ``psi``) the trial-to-trial SDs of the landmarks are reported too
+    (``trial_to_trial``; a diagnostic, not used for drawing)."""
     psi = np.asarray(psi, float)
     L = psi.size - 1
     mean, _ = extract(psi)
@@ -489,7 +495,16 @@ def knot_statistics(psi, boot_psi, *, n_trials, source, smooth=None):
         "ridge": ridge,
         "spline_max_abs_error": spline_error(psi),
         "levels": {"rise": RISE_LEVEL, "fall": FALL_LEVEL, "brake": BRAKE_LEVEL},
+        **({"trial_to_trial": _trial_sds(trial_psi)} if trial_psi is not None else {}),
     }
+
+
+def _trial_sds(trial_psi):
+    Xt, ok = extract(trial_psi, strict=False)
+    Xt = Xt[ok]
+    sd = lambda i: float(np.std(Xt[:, i], ddof=1)) if Xt.shape[0] > 1 else float("nan")
+    return {"share_with_landmarks": float(ok.mean()), "peak_zeta_sd": sd(2),
+            "zero_zeta_sd": sd(4), "min_psi_sd": sd(14), "reference": dict(TRIAL_REFERENCE)}
 
 
 def full_cov(cf):

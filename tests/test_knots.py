@@ -241,3 +241,16 @@ def test_profile_round_trip_keeps_knots(prof, tmp_path):
     p.write_text(prof.to_json())
     q = dnapgen.load_profile(p)
     assert q.knots == json.loads(prof.to_json())["knots"]
+
+
+def test_trial_to_trial_spread_is_far_larger_than_the_bootstrap(prof):
+    """Issue 3: bootstrap over trials gives the (small) uncertainty of the subject's mean
+    DNAP, per-trial profiles the (large) trial-to-trial spread; both are in the profile,
+    the latter next to the Balabit trial-to-trial reference."""
+    k = prof.knots
+    t = k["trial_to_trial"]
+    assert t["share_with_landmarks"] > 0.6
+    cov = np.array(k["cov"])
+    for i, key in ((2, "peak_zeta_sd"), (4, "zero_zeta_sd"), (14, "min_psi_sd")):
+        assert t[key] > 3 * np.sqrt(cov[i, i]), key
+    assert t["reference"] == {"zero_zeta_sd": 0.09, "min_psi_sd": 0.34}
