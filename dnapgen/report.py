@@ -52,6 +52,7 @@ from . import __version__
 from .errors import DnapgenError, RecordingError
 
 RATE = 500.0  # Hz: the grid every metric is measured on (the paper's and the filter's rate)
+MAX_PER_TASK = 2000  # trajectories kept per task (timing metrics use every trial)
 
 THRESHOLDS = {
     "C1": {
@@ -220,11 +221,22 @@ REQUIRED_SAMPLE_COLS = ("trial", "t", "theta", "omega", "accel")
 
 
 def from_population(trials: pd.DataFrame, samples: pd.DataFrame, manifest: dict | None = None,
-                    label="population") -> TraceSet:
+                    label="population", max_per_task=None) -> TraceSet:
     """A TraceSet from a population's trials and samples tables (see
     :class:`dnapgen.population.Population`). The engine's extra sample at the exact switch
-    time (off the k / rate grid) gives the hand-over velocity and is left out of the grid."""
+    time (off the k / rate grid) gives the hand-over velocity and is left out of the grid.
+
+    ``max_per_task``: keep the trajectories of at most this many trials per task (the
+    lowest trial ids; bounds memory on large populations); the timing metrics still use the
+    movement times of every trial."""
     manifest = manifest or {}
+    all_trials = trials
+    if max_per_task is not None and len(trials):
+        rank = trials.sort_values("trial", kind="stable").groupby(["D", "W"], sort=False).cumcount()
+        keep = rank.reindex(trials.index) < int(max_per_task)
+        if not keep.all():
+            trials = trials[keep.to_numpy()]
+            samples = samples[samples["trial"].isin(trials["trial"]).to_numpy()]
     for name, df, cols in (("trials", trials, REQUIRED_TRIAL_COLS),
                            ("samples", samples, REQUIRED_SAMPLE_COLS)):
         missing = [c for c in cols if c not in df.columns]
@@ -300,6 +312,10 @@ def from_population(trials: pd.DataFrame, samples: pd.DataFrame, manifest: dict 
         ts = TraceSet(label=label, unit=ts.unit, theta=grids[0], omega=grids[1], accel=grids[2],
                       n_valid=n_valid, D=trials["D"], W=trials["W"], mt=trials["mt"], t_b=t_b,
                       alpha=alpha, v_b=v_b, stalled=stalled, theta_end=theta_end, extra=extra)
+    if len(all_trials) != len(trials):
+        ts.set_timing(all_trials["D"].to_numpy(float), all_trials["W"].to_numpy(float),
+                      all_trials["mt"].to_numpy(float))
+    ts.n_total = len(all_trials)
     return ts
 
 
@@ -428,7 +444,26 @@ def _ballistic_mask(ts: TraceSet):
         (np.arange(t.size)[None, :] < ts.n_valid[:, None])
 
 
+BLOCK = 1024  # trials per block of the per-trial metrics (bounds temporary memory)
+
+
+def _blocked(fn):
+    """Apply a per-trial metric ``fn(ts)`` block by block and concatenate its arrays."""
+    def wrapper(ts, *args, **kw):
+        if ts.n <= BLOCK:
+            return fn(ts, *args, **kw)
+        parts = [fn(ts.select(np.isin(np.arange(ts.n), np.arange(a, min(a + BLOCK, ts.n)))),
+                    *args, **kw) for a in range(0, ts.n, BLOCK)]
+        return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    wrapper.__doc__ = fn.__doc__
+    wrapper.__name__ = fn.__name__
+    return wrapper
+
+
+@_blocked
 def c1_per_trial(ts: TraceSet) -> dict:
+    """Per trial: largest acceleration jump / peak, sine correlation over the ballistic
+    phase, acceleration / deceleration period ratio."""
     a = ts.accel
     jump = np.nanmax(np.abs(np.diff(a, axis=1)), axis=1, initial=0.0, where=np.isfinite(np.diff(a, axis=1)))
     peak = np.nanmax(np.abs(np.nan_to_num(a)), axis=1)
@@ -464,7 +499,10 @@ def c1_per_trial(ts: TraceSet) -> dict:
     return {"max_jump_rel": jump_rel, "sine_r": sine_r, "accel_decel_ratio": ratio}
 
 
+@_blocked
 def c4_per_trial(ts: TraceSet, tol=0.05) -> dict:
+    """Per trial over the ballistic phase: single-peaked (``tol`` of peak), skewness of v(t),
+    time-to-peak / t_b, peak velocity."""
     mb = _ballistic_mask(ts)
     v = np.where(mb, np.nan_to_num(ts.omega), np.nan)
     vneg = np.where(mb, np.nan_to_num(ts.omega), -np.inf)
@@ -727,11 +765,18 @@ def metric_energy(population, th=THRESHOLDS["energy"]):
         return {"applicable": False, "pass": None,
                 "reason": "needs the profile's psi in the manifest (one DNAP), a plant with J "
                           "and beta, per-trial lam and alpha and the sample phase"}
-    _, r = energy_residual(samples, trials, prof["dnap"]["psi"], float(params["J"]),
+    u, r = energy_residual(samples, trials, prof["dnap"]["psi"], float(params["J"]),
                            float(params["beta"]))
     mx = float(np.nanmax(r))
+    tr = trials.set_index("trial").loc[u]
+    per = []
+    for (D, W), g in pd.DataFrame({"D": tr["D"].to_numpy(), "W": tr["W"].to_numpy(), "r": r}).groupby(["D", "W"]):
+        per.append({"task": task_label(D, W), "D": float(D), "W": float(W),
+                    "ID": float(np.log2(2 * D / W)), "n": int(len(g)),
+                    "max_rel_residual": float(g["r"].max()),
+                    "pass": bool(g["r"].max() <= th["max_rel_residual"])})
     return {"applicable": True, "max_rel_residual": mx, "rel_residual": _stat(r),
-            "pass": bool(mx <= th["max_rel_residual"])}
+            "per_task": per, "pass": bool(mx <= th["max_rel_residual"])}
 
 
 def handover_ratio(ts):
@@ -752,6 +797,15 @@ def metric_handover(ts, reference_iqr=None, reference_source=None, th=THRESHOLDS
     if reference_iqr is not None:
         ok = ok and reference_iqr[0] <= med <= reference_iqr[1]
     out["pass"] = bool(ok)
+
+    def judge(sel, _k):
+        x = r[sel]
+        fin = np.isfinite(x)
+        return {"ratio": _stat(x), "stalled_share": float(np.mean(ts.stalled[sel])),
+                "iqr": [float(np.percentile(x[fin], 25)), float(np.percentile(x[fin], 75))]
+                if fin.any() else None}
+
+    out["per_task"] = _task_entries(ts, judge)
     return out
 
 
@@ -1303,7 +1357,8 @@ def make_report(out, run=None, *, recordings=(), trials=200, seed=0, tasks=None,
             tr_df = sa_df = manifest = None
         prof = _manifest_profile(manifest) if manifest else None
         plant_spec = (manifest or {}).get("plant") or {"name": "rotary", "params": {}}
-        sim = from_population(tr_df, sa_df, manifest, label="simulated") if tr_df is not None else None
+        sim = (from_population(tr_df, sa_df, manifest, label="simulated", max_per_task=MAX_PER_TASK)
+               if tr_df is not None else None)
 
         rec = None
         rec_info = None
@@ -1333,7 +1388,10 @@ def make_report(out, run=None, *, recordings=(), trials=200, seed=0, tasks=None,
                               f"(used {scale:g})", stacklevel=2)
 
         result = {"dnapgen_version": __version__, "command": command, "run": desc,
-                  "recordings": rec_info, "grid_rate_hz": RATE, "thresholds": THRESHOLDS}
+                  "recordings": rec_info, "grid_rate_hz": RATE, "thresholds": THRESHOLDS,
+                  "trajectories_per_task_max": MAX_PER_TASK,
+                  "population_trials": getattr(sim, "n_total", None),
+                  "population_trials_with_trajectories": sim.n if sim is not None else None}
         ref_iqr = ref_src = jump_ref = jump_src = None
         rec_metrics = None
         if rec is not None:

@@ -211,3 +211,20 @@ def test_missing_matplotlib_is_a_clear_error(monkeypatch, tmp_path):
     with pytest.raises(DnapgenError, match=r"dnapgen\[report\]"):
         R.make_report(tmp_path / "x", "default", trials=2)
     assert not (tmp_path / "x").exists()
+
+
+def test_blocked_metrics_and_trial_cap_agree_with_direct(monkeypatch):
+    pop = dnapgen.generate("default", tasks=[(0.5, 0.1), (1.0, 0.2)], trials=30, seed=9)
+    full = R.from_population(pop.trials, pop.samples, pop.manifest)
+    ref1, ref4 = R.c1_per_trial(full), R.c4_per_trial(full)
+    monkeypatch.setattr(R, "BLOCK", 7)
+    b1, b4 = R.c1_per_trial(full), R.c4_per_trial(full)
+    for k in ref1:
+        np.testing.assert_allclose(b1[k], ref1[k], rtol=1e-12, atol=1e-15)
+    for k in ref4:
+        np.testing.assert_allclose(b4[k], ref4[k], rtol=1e-12, atol=1e-15)
+    capped = R.from_population(pop.trials, pop.samples, pop.manifest, max_per_task=10)
+    assert capped.n == 20 and capped.n_total == 60
+    # timing metrics still see every trial
+    assert R.metric_c6(capped)["overall"] == R.metric_c6(full)["overall"]
+    assert R.metric_c5(capped)["overall"] == R.metric_c5(full)["overall"]
