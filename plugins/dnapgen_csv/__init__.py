@@ -3,8 +3,9 @@
 ``samples.csv``: ``trial, t, theta, omega, accel, torque, phase`` (SI units: s, rad, rad/s,
 rad/s^2, N m for the rotary default; phase ``ballistic`` or ``corrective``).
 ``trials.csv``: ``trial, subject, task, D, W, ID, alpha, lam, eps_alpha, eps_lambda,
-t_ballistic, mt, theta_end, hit, status``. Floats are written with the shortest repr that
-round-trips exactly. The directory is written under a temporary name and renamed when
+t_ballistic, mt, theta_end, hit, status`` (``hit`` is ``true``/``false``). Floats are written
+with the shortest text that round-trips exactly (pyarrow's CSV writer, streamed chunk by
+chunk). The directory is written under a temporary name and renamed when
 complete.
 """
 
@@ -12,41 +13,72 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
+import pyarrow as pa
+import pyarrow.csv as pacsv
+
 import dnapgen
+from dnapgen.engine import STATUS
 from dnapgen.export import AtomicPath
+from dnapgen.population import PHASES, SAMPLE_COLUMNS, TRIAL_COLUMNS
 
 __version__ = dnapgen.__version__
 
 
+def _table(columns: dict, names, labels: dict):
+    """A pyarrow table of the chunk's columns; int8 codes become their string labels."""
+    arrays = []
+    for n in names:
+        v = np.asarray(columns[n])
+        if n in labels:
+            v = np.asarray(labels[n], dtype=object)[v.astype(np.int64)]
+            arrays.append(pa.array(v, type=pa.string()))
+        else:
+            arrays.append(pa.array(v))
+    return pa.table(arrays, names=list(names))
+
+
 class CSVWriter:
+    """Streams chunks through pyarrow's CSV writer (shortest round-trip float text)."""
+
     def __init__(self, path, manifest, force=False):
         self.atomic = AtomicPath(path, is_dir=True, force=force)
         self.manifest = manifest
-        self._s = open(self.atomic.tmp / "samples.csv", "w", newline="")
-        self._t = open(self.atomic.tmp / "trials.csv", "w", newline="")
-        self._header = True
+        self._s = self._t = None
+        self._files = []
+
+    def _open(self, name, schema):
+        f = open(self.atomic.tmp / name, "wb")
+        self._files.append(f)
+        f.write((",".join(schema.names) + "\n").encode())
+        opts = pacsv.WriteOptions(include_header=False, quoting_style="none")
+        return pacsv.CSVWriter(f, schema, write_options=opts)
 
     def write(self, chunk):
-        s = chunk.samples_frame()
-        t = chunk.trials_frame()
-        s.to_csv(self._s, index=False, header=self._header, lineterminator="\n")
-        t.to_csv(self._t, index=False, header=self._header, lineterminator="\n")
-        self._header = False
+        s = _table(chunk.samples, SAMPLE_COLUMNS, {"phase": PHASES})
+        t = _table(chunk.trials, TRIAL_COLUMNS, {"status": STATUS})
+        if self._s is None:
+            self._s = self._open("samples.csv", s.schema)
+            self._t = self._open("trials.csv", t.schema)
+        self._s.write_table(s)
+        self._t.write_table(t)
 
     def close(self):
-        if self._header:  # no chunk: still write headers
-            from dnapgen.population import SAMPLE_COLUMNS, TRIAL_COLUMNS
-            self._s.write(",".join(SAMPLE_COLUMNS) + "\n")
-            self._t.write(",".join(TRIAL_COLUMNS) + "\n")
-        self._s.close()
-        self._t.close()
+        if self._s is None:  # no chunk: still write the headers
+            for name, cols in (("samples.csv", SAMPLE_COLUMNS), ("trials.csv", TRIAL_COLUMNS)):
+                (self.atomic.tmp / name).write_text(",".join(cols) + "\n")
+        else:
+            self._s.close()
+            self._t.close()
+        for f in self._files:
+            f.close()
         with open(self.atomic.tmp / "manifest.json", "w") as f:
             json.dump(self.manifest, f, indent=1, allow_nan=False)
             f.write("\n")
         self.atomic.commit()
 
     def abort(self):
-        for f in (self._s, self._t):
+        for f in self._files:
             try:
                 f.close()
             except Exception:
