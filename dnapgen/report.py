@@ -18,10 +18,12 @@ C1 acceleration: per trial the largest jump of acceleration between consecutive 
 C2 uniqueness: per task, pairwise RMS distance between displacement trajectories (each held
    at its final value after it ends), the minimum relative to D, and the count of exactly
    identical trials.
-C3 positional variance: per task, the variance over trials of theta(t); its peak over its
-   endpoint value (the variance of the final positions) and the peak time over the task's
-   median MT.
-C4 velocity (primary movement ``[0, t_b]``): share of single-peaked traces (no rise or fall
+C3 positional variance: per task, the variance over trials of the position at time t (each
+   trial held at its end point after it ends; for recordings the position along the axis
+   with the target centre at D, since their start points scatter around the previous
+   target); its peak over its endpoint value (the variance of the final positions) and the
+   peak time over the task's median MT.
+C4 velocity (ballistic phase ``[0, t_b]``): share of single-peaked traces (no rise or fall
    against the trend larger than 5 % of the peak velocity), skewness of v(t) read as a
    distribution over t, time-to-peak over ``t_b``.
 C5 Fitts' law: least squares of the per-task mean MT on ID (a, b, r^2), throughput (mean over
@@ -34,7 +36,13 @@ Hand-over: velocity at the end of the ballistic phase over ``alpha / t_b``; shar
 
 MT is the trial's movement time as the generator defines it (onset to selection, the
 recorded latency before onset included as a dwell) and, for recordings, the trial duration
-(GoFitts: selection to selection), the quantity the profile's timing was calibrated on.
+(GoFitts: selection to selection), the quantity the profile's timing was calibrated on; the
+timing metrics (C5, C6, MT tests) use every recorded trial read, also those whose k_f could
+not be detected. ``t_b`` is the engine's ballistic phase for simulated trials and onset to
+k_f (:func:`dnapgen.fit.preprocess`, robust rules) for recorded ones.
+
+Every threshold, with the reason for its value, is in :data:`THRESHOLDS`; each
+characteristic's object in ``metrics.json`` repeats the threshold it was held to.
 """
 
 from __future__ import annotations
