@@ -228,3 +228,14 @@ def test_blocked_metrics_and_trial_cap_agree_with_direct(monkeypatch):
     # timing metrics still see every trial
     assert R.metric_c6(capped)["overall"] == R.metric_c6(full)["overall"]
     assert R.metric_c5(capped)["overall"] == R.metric_c5(full)["overall"]
+
+
+def test_energy_balance_detects_a_wrong_integrator():
+    pop = dnapgen.generate("default", tasks=[(0.5, 0.1)], trials=20, seed=6)
+    man = pop.manifest
+    ok = R.metric_energy((pop.trials, pop.samples, man))
+    assert ok["pass"] and ok["max_rel_residual"] < 1e-4
+    sa = pop.samples.copy()
+    sa["omega"] = sa["omega"] * 1.01  # 1 % velocity error: kinetic energy off by 2 %
+    bad = R.metric_energy((pop.trials, sa, man))
+    assert bad["pass"] is False and 0.005 < bad["max_rel_residual"] < 0.05
