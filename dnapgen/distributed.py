@@ -87,6 +87,83 @@ def run_key(manifest: dict, n_trials: int, chunk_size: int, exporter: str,
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
+# -- the code that computes the numbers -------------------------------------------------------
+# Same parameters on other code (another build, or an editable install edited since a worker
+# started) would give other numbers. Sources are hashed per file: ``dnapgen/engine.py`` or
+# ``<plugin>/<file>.py`` -> sha256. A worker compares the files of the modules it has loaded
+# with the client's table and refuses to compute on a difference; each sidecar records them,
+# and --resume reuses a partition only if they still match the code on disk.
+
+def _package_files(init: Path, prefix: str) -> dict[str, Path]:
+    if init.name == "__init__.py":
+        base = init.parent
+        return {f"{prefix}/{q.relative_to(base).as_posix()}": q for q in sorted(base.rglob("*.py"))}
+    return {f"{prefix}/{init.name}": init}
+
+
+def _hash_file(path: Path) -> str:
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError:
+        return "unreadable"
+
+
+_CORE_FILES = _package_files(Path(__file__).with_name("__init__.py"), "dnapgen")
+_CODE: dict[str, str] = {rel: _hash_file(p) for rel, p in _CORE_FILES.items()}
+"""Hashes taken when this module is imported (on a worker: with dnapgen, at its first task)."""
+
+
+def _component_plugins(manager, manifest: dict, exporter: str) -> dict[str, Path]:
+    """name -> module file of the plugins providing the run's plant, corrector, exporter."""
+    out = {}
+    for kind, name in (("plant", manifest["plant"]["name"]),
+                       ("corrector", manifest["corrector"]["name"]), ("exporter", exporter)):
+        comp = manager.components[kind].get(name)
+        module = manager.pm.get_plugin(comp.plugin) if comp is not None else None
+        f = getattr(module, "__file__", None)
+        if f:
+            out[comp.plugin] = Path(f)
+    return out
+
+
+def code_table(manager, manifest: dict, exporter: str) -> dict[str, str]:
+    """sha256 per source file of dnapgen and of the plugins the run uses (client side)."""
+    table = dict(_CODE)
+    for plugin, f in _component_plugins(manager, manifest, exporter).items():
+        for rel, p in _package_files(f, plugin).items():
+            table.setdefault(rel, _hash_file(p))
+            _CODE.setdefault(rel, table[rel])
+    return table
+
+
+def loaded_code(manager, manifest: dict, exporter: str) -> dict[str, str]:
+    """sha256 of the source files of the dnapgen and plugin modules loaded in this process."""
+    roots = {"dnapgen": Path(__file__).parent}
+    for plugin, f in _component_plugins(manager, manifest, exporter).items():
+        roots[plugin] = f.parent if f.name == "__init__.py" else f
+    out = {}
+    for mod in list(sys.modules.values()):
+        f = getattr(mod, "__file__", None)
+        if not f:
+            continue
+        f = Path(f)
+        for prefix, root in roots.items():
+            if f == root:
+                rel = f"{prefix}/{f.name}"
+            elif root.is_dir() and root in f.parents:
+                rel = f"{prefix}/{f.relative_to(root).as_posix()}"
+            else:
+                continue
+            if rel not in _CODE:
+                _CODE[rel] = _hash_file(f)
+            out[rel] = _CODE[rel]
+    return out
+
+
+def code_differences(recorded: dict, current: dict) -> list[str]:
+    return sorted(rel for rel, h in recorded.items() if current.get(rel) != h)
+
+
 def _exporter_version(manager, comp) -> str:
     info = manager.infos.get(comp.plugin)
     return info.version if info is not None else ""
@@ -137,10 +214,12 @@ def sidecar_name(index: int) -> str:
 _PLANS: dict = {}  # run key -> Plan, per worker process
 
 
-def _worker_plan(spec, plugins_dir, key, chunk_size, exporter):
-    plan = _PLANS.get(key)
-    if plan is not None:
-        return plan
+def _worker_plan(spec, plugins_dir, key, chunk_size, exporter, client_code):
+    """(plan, code) for this run, rebuilt once per worker process."""
+    cached = _PLANS.get(key)
+    if cached is not None:
+        return cached
+    from . import __version__
     from .generate import Plan
     from .plugins import get_manager
     manager = get_manager(plugins_dir)
@@ -148,24 +227,30 @@ def _worker_plan(spec, plugins_dir, key, chunk_size, exporter):
         warnings.simplefilter("ignore")  # already shown once by the client
         plan = Plan(**spec, manager=manager)
     comp = manager.get("exporter", exporter)
-    mine = run_key(plan.manifest(), plan.n_trials, chunk_size, exporter,
-                   _exporter_version(manager, comp))
+    manifest = plan.manifest()
+    where = f"worker {socket.gethostname()} (pid {os.getpid()}, dnapgen {__version__})"
+    mine = run_key(manifest, plan.n_trials, chunk_size, exporter, _exporter_version(manager, comp))
     if mine != key:
-        from . import __version__
+        raise DnapgenError(f"{where} rebuilds a different plan from the same parameters; "
+                           "install the same dnapgen and plugins on every worker")
+    plan.chunk(0, 1)  # load every module that computing a chunk needs
+    code = loaded_code(manager, manifest, exporter)
+    diff = code_differences(code, client_code)
+    if diff:
         raise DnapgenError(
-            f"worker {socket.gethostname()} (pid {os.getpid()}, dnapgen {__version__}) rebuilds a "
-            "different plan from the same parameters; install the same dnapgen and plugins "
-            "on every worker")
+            f"{where} runs other code than the client ({', '.join(diff[:5])} differ); install "
+            "the same build on every worker (with an editable install, restart the workers "
+            "after editing the code)")
     _PLANS.clear()
-    _PLANS[key] = plan
-    return plan
+    _PLANS[key] = (plan, code)
+    return plan, code
 
 
-def compute_partition(spec, plugins_dir, key, chunk_size, exporter, index, start, stop,
-                      data_dir, done_dir) -> dict:
+def compute_partition(spec, plugins_dir, key, chunk_size, exporter, client_code, index,
+                      start, stop, data_dir, done_dir) -> dict:
     """Dask task: compute trials ``start..stop-1``, write partition ``index`` and its sidecar."""
     from .plugins import get_manager
-    plan = _worker_plan(spec, plugins_dir, key, chunk_size, exporter)
+    plan, code = _worker_plan(spec, plugins_dir, key, chunk_size, exporter, client_code)
     data_dir, done_dir = Path(data_dir), Path(done_dir)
     chunk = plan.chunk(start, stop)
     writer = get_manager(plugins_dir).get("exporter", exporter).obj()
@@ -173,7 +258,7 @@ def compute_partition(spec, plugins_dir, key, chunk_size, exporter, index, start
     files = _rel_files(data_dir, info["files"])
     record = {"run_key": key, "index": index, "start": start, "stop": stop,
               "partition": json.loads(json.dumps(info, default=str)),
-              "sha256": {f: sha256_file(data_dir / f) for f in files},
+              "sha256": {f: sha256_file(data_dir / f) for f in files}, "code": code,
               "host": socket.gethostname(), "pid": os.getpid()}
     _write_json_atomic(done_dir / sidecar_name(index), record)
     return record
@@ -206,13 +291,14 @@ def partial_dir(out) -> Path:
     return out.parent / f".{out.name}.partial"
 
 
-def _valid_sidecar(path: Path, key, index, start, stop, data_dir: Path):
+def _valid_sidecar(path: Path, key, index, start, stop, data_dir: Path, code: dict):
     try:
         rec = json.loads(path.read_text())
     except (OSError, ValueError):
         return None
     if (rec.get("run_key") != key or rec.get("index") != index or rec.get("start") != start
-            or rec.get("stop") != stop or not rec.get("sha256")):
+            or rec.get("stop") != stop or not rec.get("sha256")
+            or not isinstance(rec.get("code"), dict) or code_differences(rec["code"], code)):
         return None
     for f, digest in rec["sha256"].items():
         p = data_dir / f
@@ -351,6 +437,7 @@ def generate_distributed(plan, out, *, workers=None, scheduler=None, client=None
 
     manifest = plan.manifest(command)
     n = plan.n_trials
+    code = code_table(manager, manifest, comp.name)
     key = run_key(manifest, n, chunk_size, comp.name, _exporter_version(manager, comp))
     ranges = [(i, a, min(n, a + chunk_size)) for i, a in enumerate(range(0, n, chunk_size))]
     part = partial_dir(out)
@@ -385,7 +472,7 @@ def generate_distributed(plan, out, *, workers=None, scheduler=None, client=None
     records: dict[int, dict] = {}
     if resume and part.exists():
         for i, a, b in ranges:
-            rec = _valid_sidecar(done_dir / sidecar_name(i), key, i, a, b, data_dir)
+            rec = _valid_sidecar(done_dir / sidecar_name(i), key, i, a, b, data_dir, code)
             if rec is not None:
                 records[i] = rec
     report = RunReport(out=out, exporter=comp.name, n_trials=n, partitions=len(ranges),
@@ -412,7 +499,7 @@ def generate_distributed(plan, out, *, workers=None, scheduler=None, client=None
                 done_dir.mkdir(exist_ok=True)
             except OSError as exc:
                 raise DnapgenError(f"cannot create {str(part)!r}: {exc.strerror}") from None
-            _run_tasks(distributed, client, plan, plugins_dir, key, chunk_size, comp.name,
+            _run_tasks(distributed, client, plan, plugins_dir, key, code, chunk_size, comp.name,
                        todo, data_dir, done_dir, records, report, part, n, retries, quiet,
                        stream, Progress, scheduler)
         finally:
@@ -445,7 +532,7 @@ def generate_distributed(plan, out, *, workers=None, scheduler=None, client=None
     return report
 
 
-def _run_tasks(distributed, client, plan, plugins_dir, key, chunk_size, exporter, todo,
+def _run_tasks(distributed, client, plan, plugins_dir, key, code, chunk_size, exporter, todo,
                data_dir, done_dir, records, report, part, n, retries, quiet, stream,
                Progress, scheduler):
     if scheduler:
@@ -481,7 +568,7 @@ def _run_tasks(distributed, client, plan, plugins_dir, key, chunk_size, exporter
     progress = Progress(label="generating (dask)", after=0.0, stream=stream, enabled=not quiet)
     done_trials = sum(r["stop"] - r["start"] for r in records.values())
     futures = [client.submit(compute_partition, spec, plugins_dir, key, chunk_size, exporter,
-                             i, a, b, str(data_dir), str(done_dir), retries=retries,
+                             code, i, a, b, str(data_dir), str(done_dir), retries=retries,
                              pure=False, key=f"dnapgen-{key[:12]}-part-{i:06d}")
                for i, a, b in todo]
     progress.update(done_trials, n)

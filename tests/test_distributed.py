@@ -124,7 +124,7 @@ def test_resume_reuses_written_partitions(client, plan, exporter, reference, tmp
            str(SEED), "--chunk-size", "12", "--scheduler", addr, "--out", str(out)]
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 30
-    while len(sidecars(out)) < 2 and time.monotonic() < deadline and proc.poll() is None:
+    while len(sidecars(out)) < 3 and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.005)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=30)
@@ -140,7 +140,7 @@ def test_resume_reuses_written_partitions(client, plan, exporter, reference, tmp
         time.sleep(0.05)
     n_parts = -(-plan.n_trials // 12)
     written = sorted(int(p.stem.split("-")[1]) for p in sidecars(out))
-    assert 2 <= len(written) < n_parts, "the run was not interrupted mid-way"
+    assert 3 <= len(written) < n_parts, "the run was not interrupted mid-way"
 
     # without --resume the partial run is not silently discarded
     with pytest.raises(DnapgenError, match="--resume"):
@@ -163,13 +163,22 @@ def test_resume_reuses_written_partitions(client, plan, exporter, reference, tmp
     raw[len(raw) // 2] ^= 0xFF
     bad_file.write_bytes(bytes(raw))
 
+    # a partition written by other code (here: another engine.py) is recomputed too
+    stale = written[1]
+    side = dd.partial_dir(out) / "done" / dd.sidecar_name(stale)
+    rec = json.loads(side.read_text())
+    assert "dnapgen/engine.py" in rec["code"] and "dnapgen/cli.py" not in rec["code"]
+    rec["code"]["dnapgen/engine.py"] = "0" * 64
+    side.write_text(json.dumps(rec))
+
     err = io.StringIO()
     rep = dd.generate_distributed(plan, out, client=client, chunk_size=12, resume=True,
                                   stream=err)
-    assert rep.reused == written[1:]
-    assert rep.computed == sorted(set(range(n_parts)) - set(written[1:]))
-    assert f"{len(written) - 1} already written" in err.getvalue()
-    for i in written[1:]:  # reused part files were not rewritten
+    kept = written[2:]
+    assert rep.reused == kept
+    assert rep.computed == sorted(set(range(n_parts)) - set(kept))
+    assert f"{len(kept)} already written" in err.getvalue()
+    for i in kept:  # reused part files were not rewritten
         for f in recs[i]["sha256"]:
             st = (out / f).stat()
             assert (st.st_ino, st.st_mtime_ns) == (stats[f].st_ino, stats[f].st_mtime_ns)
