@@ -1348,6 +1348,9 @@ def make_report(out, run=None, *, recordings=(), trials=200, seed=0, tasks=None,
     if run is None and population is None and not recordings:
         raise DnapgenError("nothing to report on: give a population/profile RUN and/or "
                            "--recordings FILE")
+    for f in recordings:  # fail before generating anything
+        if not Path(f).is_file():
+            raise RecordingError(f"recording {str(f)!r} does not exist or is not a file")
     try:
         fig_trials = int(fig_trials)
     except (TypeError, ValueError):
