@@ -833,8 +833,9 @@ def characteristics(ts: TraceSet, population=None, reference_iqr=None, reference
     return out
 
 
-def comparison(sim: TraceSet, rec: TraceSet) -> dict:
-    """Simulated against recorded, task by task (tasks matched by D and W)."""
+def comparison(sim: TraceSet, rec: TraceSet, nominal=None) -> dict:
+    """Simulated against recorded, task by task (tasks matched by D and W). ``nominal``:
+    {(D, W): (t, theta)} of the nominal simulation (eps = 0), compared as in paper Fig. 6."""
     out = []
     n200 = int(round(0.2 * RATE)) + 1
     ks_all = []
@@ -848,6 +849,11 @@ def comparison(sim: TraceSet, rec: TraceSet) -> dict:
         mr = np.nanmean(rec.held(rec.theta)[rr][:, :n200], axis=0)
         m = min(ms.size, mr.size)
         err = float(np.mean(np.abs(ms[:m] - mr[:m])))
+        err_nom = None
+        if nominal and (D, W) in nominal:
+            tn, thn = nominal[(D, W)]
+            tt = np.arange(mr.size) / RATE
+            err_nom = float(np.mean(np.abs(np.interp(tt, tn, thn) - mr)))
         ms_, mr_ = sim.mts(k), rec.mts(r)
         ks = stats.ks_2samp(ms_, mr_)
         vs, vr = variance_curve(sim, s), variance_curve(rec, rr)
@@ -856,6 +862,8 @@ def comparison(sim: TraceSet, rec: TraceSet) -> dict:
                     "n_sim": int(s.sum()), "n_rec": int(rr.sum()),
                     "mean_abs_displacement_error_200ms": err,
                     "mean_abs_displacement_error_200ms_rel_D": err / D,
+                    "nominal_mean_abs_displacement_error_200ms_rel_D":
+                        err_nom / D if err_nom is not None else None,
                     "mt_mean_sim": float(ms_.mean()), "mt_mean_rec": float(mr_.mean()),
                     "mt_ks_statistic": float(ks.statistic), "mt_ks_pvalue": float(ks.pvalue),
                     "variance_peak_sim": float(vs.max()), "variance_peak_rec": float(vr.max()),
@@ -1007,7 +1015,7 @@ def fig_dnap(plt, path, psi=None, rec=None, L=100):
     _save(fig, path)
 
 
-def fig_trajectories(plt, path, sim=None, rec=None):
+def fig_trajectories(plt, path, sim=None, rec=None, nominal=None):
     base = sim if sim is not None else rec
     ks = _task_order(base)
     fig, axes = _grid(plt, len(ks))
@@ -1028,6 +1036,9 @@ def fig_trajectories(plt, path, sim=None, rec=None):
             a.plot(t, mu, color=color, lw=1.8, label=f"{name} mean (n={sel.sum()})")
             a.fill_between(t, mu - sd, mu + sd, color=color, alpha=0.2, lw=0)
             tmax = max(tmax, t[-1])
+        if nominal and (D, W) in nominal:
+            tn, thn = nominal[(D, W)]
+            a.plot(tn, thn, "k--", lw=1, label="nominal simulation (ε = 0)")
         a.axvline(0.2, color="0.4", ls=":", lw=1, label="200 ms")
         a.axhspan(D - W / 2, D + W / 2, color="0.9", zorder=0, label="target")
         a.set_title(task_label(D, W) + f" (ID {np.log2(2 * D / W):.2f})", fontsize=9)
@@ -1153,6 +1164,24 @@ def fig_mt_hist(plt, path, sim=None, rec=None):
     _save(fig, path)
 
 
+def nominal_trajectories(profile, plant, corrector, tasks, rate=RATE):
+    """{(D, W): (t, theta)}: one trial per task with eps_alpha = eps_lambda = 0 and nominal
+    corrector draws (uniforms 0.5): the paper's "nominal simulated displacement" (Fig. 6)."""
+    from .engine import simulate
+
+    D = np.array([t[0] for t in tasks])
+    W = np.array([t[1] for t in tasks])
+    u = np.full((D.size, getattr(corrector, "n_uniforms", 4)), 0.5)
+    _, sa = simulate(plant=plant, psi=profile.dnap.psi, corrector=corrector, D=D, W=W,
+                     alpha=profile.alpha_hat(D, W), lam=profile.lam_hat(D, W), uniforms=u,
+                     rate=rate, t_max=profile.max_duration)
+    out = {}
+    for i, task in enumerate(tasks):
+        sel = sa["trial_local"] == i
+        out[tuple(task)] = (sa["t"][sel], sa["theta"][sel])
+    return out
+
+
 def eps_traces(profile, plant, corrector, task, n=10, rate=RATE):
     """Velocity traces of ``n`` trials with eps_alpha = eps_lambda = z sigma, z evenly from -2
     to +2 (each clipped to its truncation bounds), nominal corrector draws (uniforms 0.5)."""
@@ -1193,6 +1222,10 @@ def _fmt(x, nd=3):
     if x != 0 and (abs(x) < 1e-2 or abs(x) >= 1e4):
         return f"{x:.2e}"
     return f"{x:.{nd}g}"
+
+
+def _fmt3(x):
+    return "–" if x is None else f"{x:.3f}"
 
 
 def key_figures(name, m):
@@ -1304,12 +1337,14 @@ def write_markdown(path, result, figures):
     lines.append("")
     cmp_ = result.get("comparison")
     if cmp_ and cmp_["per_task"]:
-        lines += ["| task | ID | mean MT sim / rec (s) | KS D (p) | mean \\|Δθ\\| 0-200 ms / D | "
-                  "var. peak time sim / rec (s) |", "|---|---|---|---|---|---|"]
+        lines += ["| task | ID | mean MT sim / rec (s) | KS D (p) | mean \\|Δθ\\| 0-200 ms / D, "
+                  "population mean (nominal) | var. peak time sim / rec (s) |",
+                  "|---|---|---|---|---|---|"]
         for e in cmp_["per_task"]:
             lines.append(f"| {e['task']} | {e['ID']:.2f} | {e['mt_mean_sim']:.3f} / {e['mt_mean_rec']:.3f} "
                          f"| {e['mt_ks_statistic']:.2f} ({e['mt_ks_pvalue']:.2f}) "
                          f"| {e['mean_abs_displacement_error_200ms_rel_D']:.3f} "
+                         f"({_fmt3(e['nominal_mean_abs_displacement_error_200ms_rel_D'])}) "
                          f"| {e['variance_peak_time_sim']:.2f} / {e['variance_peak_time_rec']:.2f} |")
         p = cmp_["mt_ks_pooled"]
         lines += ["", f"MT distributions, two-sample Kolmogorov-Smirnov, all tasks pooled (MT over "
@@ -1421,7 +1456,13 @@ def make_report(out, run=None, *, recordings=(), trials=200, seed=0, tasks=None,
             result["population"] = characteristics(sim, (tr_df, sa_df, manifest), ref_iqr, ref_src,
                                                    jump_ref, jump_src)
         result["recorded"] = rec_metrics
-        result["comparison"] = comparison(sim, rec) if (sim is not None and rec is not None) else None
+        nominal = plant_obj = corr = None
+        if sim is not None and prof is not None:
+            plant_obj = make_plant(manager, plant_spec["name"], plant_spec.get("params", {}))
+            corr = make_corrector(manager, prof.corrector["name"], prof.corrector.get("settings", {}))
+            nominal = nominal_trajectories(prof, plant_obj, corr, sim.tasks)
+        result["comparison"] = (comparison(sim, rec, nominal)
+                                if (sim is not None and rec is not None) else None)
         if sim is not None:
             failed = [k for k, v in result["population"].items() if v.get("pass") is False]
             result["summary"] = {"population_pass": not failed, "failed": failed}
@@ -1433,7 +1474,7 @@ def make_report(out, run=None, *, recordings=(), trials=200, seed=0, tasks=None,
         if prof is not None or rec is not None:
             fig_dnap(plt, tmp / "dnap.png", prof.dnap.psi if prof is not None else None, rec, L)
             figures.append(("dnap.png", "DNAP"))
-        fig_trajectories(plt, tmp / "trajectories.png", sim, rec)
+        fig_trajectories(plt, tmp / "trajectories.png", sim, rec, nominal)
         figures.append(("trajectories.png", "Mean trajectories per task"))
         base = sim if sim is not None else rec
         # Figs. 7 and 8 on one task: the highest-ID task (recorded too, if any)
@@ -1455,8 +1496,6 @@ def make_report(out, run=None, *, recordings=(), trials=200, seed=0, tasks=None,
                                    allow_plant_mismatch=True, manager=manager)
                 bts = from_population(big.trials, big.samples, big.manifest)
                 sim_var, n_var = variance_curve(bts, np.ones(bts.n, bool)), bts.n
-                plant_obj = make_plant(manager, plant_spec["name"], plant_spec.get("params", {}))
-                corr = make_corrector(manager, prof.corrector["name"], prof.corrector.get("settings", {}))
                 traces = eps_traces(prof, plant_obj, corr, task)
             else:
                 sel = sim.task == kf
