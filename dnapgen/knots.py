@@ -202,7 +202,12 @@ def spline(X, zeta):
     x, y = X[:, :8], X[:, 8:]
     zq = np.asarray(zeta, float)
     d = pchip_slopes(x, y)
-    k = (zq[None, :, None] >= x[:, None, 1:-1]).sum(-1)  # interval 0..6
+    # interval 0..6 = number of inner knots <= zeta: +1 where each knot enters the grid
+    # (zeta is shared by all rows, so one flat searchsorted), then a running sum
+    pos = np.searchsorted(zq, x[:, 1:-1].ravel(), side="left").reshape(x.shape[0], -1)
+    marks = np.zeros((x.shape[0], zq.size + 1), np.int64)
+    np.add.at(marks, (np.arange(x.shape[0])[:, None], pos), 1)
+    k = np.minimum(np.cumsum(marks, axis=1)[:, :-1], 6)
     rows = np.arange(X.shape[0])[:, None]
     x0, x1 = x[rows, k], x[rows, k + 1]
     y0, y1 = y[rows, k], y[rows, k + 1]

@@ -77,35 +77,29 @@ def lam_stall(plant, psi_rows, alpha=(1.0,), rounds=4, k=24, lo=1e-3, hi=1e4, dx
     lhi = np.full((R, A), math.log(hi))
     steps = dx_per_cell * L
     dx = 1.0 / steps
-    rows = np.repeat(np.arange(R), A * k)
-    al = np.tile(np.repeat(alpha, k), R)
-
-    def psi_at(x):
-        xx = np.clip(x, 0.0, 1.0) * L
-        i = np.minimum(xx.astype(np.int64), L - 1)
-        f = xx - i
-        p0 = psi_rows[rows, i]
-        return p0 + f * (psi_rows[rows, i + 1] - p0)
-
+    # every RK4 stage sits on a half step: tabulate psi there once, (half steps, R, 1, 1)
+    xh = np.linspace(0.0, 1.0, 2 * steps + 1)
+    zg = np.linspace(0.0, 1.0, n)
+    table = np.stack([np.interp(xh, zg, row) for row in psi_rows], 1)[:, :, None, None]
+    al = alpha[None, :, None]
     for _ in range(rounds):
-        grid = llo[..., None] + (lhi - llo)[..., None] * np.linspace(0, 1, k)
-        lam = np.exp(grid).ravel()
+        grid = llo[..., None] + (lhi - llo)[..., None] * np.linspace(0, 1, k)  # (R, A, k)
+        lam = np.exp(grid)
 
-        def du(x, u):
+        def du(h, u):
             om = np.sqrt(np.maximum(u, 0.0))
-            return 2 * al * plant.forward(al * x, om, lam * al * psi_at(x))
+            return 2 * al * plant.forward(al * xh[h], om, lam * al * table[h])
 
-        u = np.zeros(lam.size)
-        alive = np.ones(lam.size, bool)
+        u = np.zeros_like(lam)
+        alive = np.ones(lam.shape, bool)
         for s in range(steps):
-            x = s * dx
-            k1 = du(x, u)
-            k2 = du(x + dx / 2, u + dx / 2 * k1)
-            k3 = du(x + dx / 2, u + dx / 2 * k2)
-            k4 = du(x + dx, u + dx * k3)
+            k1 = du(2 * s, u)
+            k2 = du(2 * s + 1, u + dx / 2 * k1)
+            k3 = du(2 * s + 1, u + dx / 2 * k2)
+            k4 = du(2 * s + 2, u + dx * k3)
             u = u + dx / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
             alive &= u > 0
-        ok = alive.reshape(R, A, k)
+        ok = alive
         # first candidate that reaches zeta = 1 (reaching is monotone in lam)
         first = np.where(ok.any(-1), np.argmax(ok, -1), k - 1)
         hi_new = np.take_along_axis(grid, first[..., None], -1)[..., 0]
