@@ -75,14 +75,15 @@ def main(argv=None):
         client = distributed.Client(cluster, set_as_default=False)
         client.wait_for_workers(w)
         startup = time.perf_counter() - t0
-        times = []
+        times, busy = [], []
         try:
             for r in range(args.repeat):
                 out = tmp / f"dask{w}-{r}.parquet"
                 t0 = time.perf_counter()
-                generate_distributed(plan, out, client=client, chunk_size=args.chunk_size,
-                                     quiet=True)
+                rep = generate_distributed(plan, out, client=client,
+                                           chunk_size=args.chunk_size, quiet=True)
                 times.append(time.perf_counter() - t0)
+                busy.append(rep.worker_seconds)
                 got = reader(out)
                 pdt.assert_frame_equal(got[0], ref[0], check_exact=True)
                 pdt.assert_frame_equal(got[1], ref[1], check_exact=True)
@@ -93,6 +94,11 @@ def main(argv=None):
         print(f"dask {w} workers  run median {statistics.median(times):7.2f} s  min "
               f"{min(times):7.2f} s  ({n / statistics.median(times):7.0f} trials/s)  "
               f"startup {startup:5.2f} s  identical to serial: yes", flush=True)
+        b = min(busy, key=lambda x: x["total"])
+        print(f"    worker time summed over partitions (fastest run): compute "
+              f"{b['compute']:.2f} s, write {b['write']:.2f} s, setup {b['setup']:.2f} s; "
+              f"busy {b['total']:.2f} s of {w} x {min(times):.2f} s wall "
+              f"({b['total'] / (w * min(times)):.0%})", flush=True)
 
     med = {k: statistics.median(v) for k, v in results.items()}
     base = med.get("dask 1")

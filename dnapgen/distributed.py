@@ -182,9 +182,7 @@ def _write_json_atomic(path: Path, obj) -> None:
     with open(tmp, "w") as f:
         json.dump(obj, f, indent=1, sort_keys=True, allow_nan=False, default=str)
         f.write("\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    os.replace(tmp, path)  # no fsync: after a crash a bad sidecar or part only costs a recompute
 
 
 def _rel_files(data_dir: Path, files) -> list[str]:
@@ -203,6 +201,17 @@ def _rel_files(data_dir: Path, files) -> list[str]:
                                    f"dataset directory {str(data_dir)!r}") from None
         out.append(p.as_posix())
     return out
+
+
+def _file_hashes(data_dir: Path, info: dict) -> dict[str, str]:
+    """sha256 per partition file: the exporter's when it gives one per file under the same
+    keys as ``files`` (as the parquet exporter does), else computed here."""
+    files, sums = info.get("files"), info.get("sha256")
+    if (isinstance(files, dict) and isinstance(sums, dict) and set(files) == set(sums)
+            and all(isinstance(v, str) and len(v) == 64 for v in sums.values())):
+        return dict(zip(_rel_files(data_dir, list(files.values())),
+                        (sums[k] for k in files)))
+    return {f: sha256_file(data_dir / f) for f in _rel_files(data_dir, files)}
 
 
 def sidecar_name(index: int) -> str:
@@ -250,16 +259,21 @@ def compute_partition(spec, plugins_dir, key, chunk_size, exporter, client_code,
                       start, stop, data_dir, done_dir) -> dict:
     """Dask task: compute trials ``start..stop-1``, write partition ``index`` and its sidecar."""
     from .plugins import get_manager
+    t0 = time.perf_counter()
     plan, code = _worker_plan(spec, plugins_dir, key, chunk_size, exporter, client_code)
     data_dir, done_dir = Path(data_dir), Path(done_dir)
+    t1 = time.perf_counter()
     chunk = plan.chunk(start, stop)
+    t2 = time.perf_counter()
     writer = get_manager(plugins_dir).get("exporter", exporter).obj()
     info = writer.write_partition(data_dir, index, chunk)
-    files = _rel_files(data_dir, info["files"])
+    t3 = time.perf_counter()
     record = {"run_key": key, "index": index, "start": start, "stop": stop,
               "partition": json.loads(json.dumps(info, default=str)),
-              "sha256": {f: sha256_file(data_dir / f) for f in files}, "code": code,
+              "sha256": _file_hashes(data_dir, info), "code": code,
               "host": socket.gethostname(), "pid": os.getpid()}
+    record["seconds"] = {"setup": t1 - t0, "compute": t2 - t1, "write": t3 - t2,
+                         "total": time.perf_counter() - t0}
     _write_json_atomic(done_dir / sidecar_name(index), record)
     return record
 
@@ -281,6 +295,8 @@ class RunReport:
     computed: list[int] = field(default_factory=list)
     reused: list[int] = field(default_factory=list)
     ran_on: dict[int, str] = field(default_factory=dict)
+    worker_seconds: dict[str, float] = field(default_factory=dict)
+    """summed over the partitions computed in this run: setup, compute, write, total"""
     """partition index -> "host pid" of the worker process that wrote it (this run)"""
     workers: int = 0
     seconds: float = 0.0
@@ -584,6 +600,8 @@ def _run_tasks(distributed, client, plan, plugins_dir, key, code, chunk_size, ex
             records[rec["index"]] = rec
             report.computed.append(rec["index"])
             report.ran_on[rec["index"]] = f"{rec['host']} {rec['pid']}"
+            for k, v in rec["seconds"].items():
+                report.worker_seconds[k] = report.worker_seconds.get(k, 0.0) + v
             done_trials += rec["stop"] - rec["start"]
             progress.update(done_trials, n)
     except BaseException:
