@@ -552,6 +552,10 @@ def _run_tasks(distributed, client, plan, plugins_dir, key, code, chunk_size, ex
                data_dir, done_dir, records, report, part, n, retries, quiet, stream,
                Progress, scheduler):
     if scheduler:
+        if not client.scheduler_info().get("workers") and not quiet:
+            stream.write(f"dnapgen: waiting up to {WAIT_FOR_WORKERS:g} s for a worker to join "
+                         f"{scheduler} (start one with `dask worker {scheduler}`)\n")
+            stream.flush()
         try:
             client.wait_for_workers(1, timeout=WAIT_FOR_WORKERS)
         except (TimeoutError, OSError):
