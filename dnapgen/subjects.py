@@ -15,7 +15,7 @@ import attrs
 
 from . import __version__
 from . import knots as knotlib
-from .errors import DnapgenError, ProfileError
+from .errors import DnapgenError
 from .export import AtomicPath
 from .plugins import get_manager
 from .profile import Profile, load_profile

@@ -254,3 +254,15 @@ def test_trial_to_trial_spread_is_far_larger_than_the_bootstrap(prof):
     for i, key in ((2, "peak_zeta_sd"), (4, "zero_zeta_sd"), (14, "min_psi_sd")):
         assert t[key] > 3 * np.sqrt(cov[i, i]), key
     assert t["reference"] == {"zero_zeta_sd": 0.09, "min_psi_sd": 0.34}
+
+
+def test_knots_of_a_synthetic_dnap_are_its_drawn_knots(stats):
+    """Round trip: the landmarks of the grid DNAP built from a knot vector are that vector,
+    up to the grid (peak and min sit on grid points: within 1/L in zeta; the spline's
+    minimum between grid points: within 0.05 in psi)."""
+    mean, _, B = stats
+    X, _ = knots.draw(mean, B, 2000, np.random.default_rng(8))
+    Y, ok = knots.extract(knots.grid_dnap(X), strict=False)
+    assert ok.all()
+    assert np.max(np.abs(Y[:, :8] - X[:, :8])) <= 1 / 100
+    assert np.max(np.abs(Y[:, 8:] - X[:, 8:])) <= 0.05

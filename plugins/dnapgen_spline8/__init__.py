@@ -45,7 +45,7 @@ import numpy as np
 
 import dnapgen
 from dnapgen import knots as knotlib
-from dnapgen.dnap import DNAP, lookup
+from dnapgen.dnap import DNAP
 from dnapgen.errors import DnapgenError, ProfileError
 from dnapgen.profile import LamModel, Noise
 from dnapgen.rng import subject_key
