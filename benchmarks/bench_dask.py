@@ -55,17 +55,19 @@ def main(argv=None):
     tmp = Path(tempfile.mkdtemp(prefix="bench_dask_"))
     results = {}
 
-    times = []
+    times, cpus = [], []
     for r in range(args.repeat):
         out = tmp / f"serial-{r}.parquet"
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         write_chunks(plan.iter_chunks(args.chunk_size), out, plan.manifest(), fmt="parquet")
         times.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
     ref = reader(tmp / "serial-0.parquet")
     n_samples = len(ref[1])
     results["serial"] = times
     print(f"serial          run median {statistics.median(times):7.2f} s  min {min(times):7.2f} s"
-          f"  ({n / statistics.median(times):7.0f} trials/s, {n_samples} samples)", flush=True)
+          f"  ({n / statistics.median(times):7.0f} trials/s, {n_samples} samples)  "
+          f"CPU min {min(cpus):.2f} s", flush=True)
 
     for w in (int(x) for x in args.workers.split(",")):
         t0 = time.perf_counter()
@@ -98,7 +100,7 @@ def main(argv=None):
         print(f"    worker time summed over partitions (fastest run): compute "
               f"{b['compute']:.2f} s, write {b['write']:.2f} s, setup {b['setup']:.2f} s; "
               f"busy {b['total']:.2f} s of {w} x {min(times):.2f} s wall "
-              f"({b['total'] / (w * min(times)):.0%})", flush=True)
+              f"({b['total'] / (w * min(times)):.0%}); CPU {b['cpu']:.2f} s", flush=True)
 
     med = {k: statistics.median(v) for k, v in results.items()}
     base = med.get("dask 1")

@@ -259,7 +259,7 @@ def compute_partition(spec, plugins_dir, key, chunk_size, exporter, client_code,
                       start, stop, data_dir, done_dir) -> dict:
     """Dask task: compute trials ``start..stop-1``, write partition ``index`` and its sidecar."""
     from .plugins import get_manager
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     plan, code = _worker_plan(spec, plugins_dir, key, chunk_size, exporter, client_code)
     data_dir, done_dir = Path(data_dir), Path(done_dir)
     t1 = time.perf_counter()
@@ -273,7 +273,7 @@ def compute_partition(spec, plugins_dir, key, chunk_size, exporter, client_code,
               "sha256": _file_hashes(data_dir, info), "code": code,
               "host": socket.gethostname(), "pid": os.getpid()}
     record["seconds"] = {"setup": t1 - t0, "compute": t2 - t1, "write": t3 - t2,
-                         "total": time.perf_counter() - t0}
+                         "total": time.perf_counter() - t0, "cpu": time.process_time() - c0}
     _write_json_atomic(done_dir / sidecar_name(index), record)
     return record
 
@@ -296,7 +296,8 @@ class RunReport:
     reused: list[int] = field(default_factory=list)
     ran_on: dict[int, str] = field(default_factory=dict)
     worker_seconds: dict[str, float] = field(default_factory=dict)
-    """summed over the partitions computed in this run: setup, compute, write, total"""
+    """summed over the partitions computed in this run: wall-clock setup, compute, write,
+    total, and cpu (process CPU time of the task)"""
     """partition index -> "host pid" of the worker process that wrote it (this run)"""
     workers: int = 0
     seconds: float = 0.0
