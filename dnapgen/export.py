@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import os
 import shutil
+import warnings
 from pathlib import Path
 
-from .errors import DnapgenError
+from .errors import DnapgenError, PluginError
 from .plugins import Manager, get_manager
 
 
@@ -80,16 +81,47 @@ def write_chunks(chunks, path, manifest, *, fmt=None, force=False, manager=None)
     """Stream ``chunks`` to ``path`` through the chosen exporter; returns the exporter name."""
     manager = manager or get_manager()
     comp = choose_exporter(path, fmt, manager)
-    exporter = comp.obj()
-    writer = exporter.open(Path(str(path).rstrip("/") or str(path)), manifest, force=force)
+    who = f"exporter {comp.name!r} of plugin {comp.plugin!r}"
+    exporter = _plugin_call(who, "factory", path, comp.obj)
+    if not callable(getattr(exporter, "open", None)):
+        raise PluginError(f"{who}: its factory returned {type(exporter).__name__!r}, which has "
+                          "no open(path, manifest, force=...) method")
+    writer = _plugin_call(who, "open", path, exporter.open,
+                          Path(str(path).rstrip("/") or str(path)), manifest, force=force)
+    miss = [m for m in ("write", "close", "abort") if not callable(getattr(writer, m, None))]
+    if miss:
+        if callable(getattr(writer, "abort", None)):
+            writer.abort()
+        raise PluginError(f"{who}: open() returned {type(writer).__name__!r}, which lacks "
+                          f"{', '.join(miss)} (a writer needs write, close and abort)")
     try:
-        for c in chunks:
-            writer.write(c)
-        writer.close()
+        for c in chunks:  # errors while generating propagate unchanged
+            _plugin_call(who, "write", path, writer.write, c)
+        _plugin_call(who, "close", path, writer.close)
     except BaseException:
-        writer.abort()
+        try:
+            writer.abort()
+        except Exception as exc:  # keep the original error; say what may be left
+            warnings.warn(f"{who}: abort() failed ({type(exc).__name__}: {exc}); remove any "
+                          f"hidden temporary next to {str(path)!r}")
         raise
     return comp.name
+
+
+def _plugin_call(who, what, path, fn, *args, **kw):
+    """Call an exporter method: OS errors (disk full, permissions) become one clear
+    DnapgenError, other failures of the plugin a PluginError naming it."""
+    try:
+        return fn(*args, **kw)
+    except DnapgenError:
+        raise
+    except OSError as exc:
+        reason = exc.strerror or str(exc)
+        raise DnapgenError(f"cannot write output {str(path)!r}: {reason}"
+                           f"{' (' + str(exc.filename) + ')' if getattr(exc, 'filename', None) else ''}; "
+                           "nothing was left under that name") from None
+    except Exception as exc:
+        raise PluginError(f"{who}: {what} raised {type(exc).__name__}: {exc}") from None
 
 
 def export(population, path, format: str | None = None, *, force=False, chunk_size=10_000,

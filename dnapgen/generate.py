@@ -19,21 +19,63 @@ from .rng import subject_key, truncnorm_from_uniform, uniforms
 N_OWN_UNIFORMS = 2  # eps_alpha, eps_lambda; the corrector's come after
 
 
+def _missing(obj, names) -> list[str]:
+    return [n for n in names if not callable(getattr(obj, n, None))]
+
+
+def check_plant(plant, name: str, plugin: str):
+    """A plant built by a plugin factory must have forward/inverse/params that work on
+    arrays; otherwise a PluginError names the plugin (not a traceback later)."""
+    who = f"plant {name!r} of plugin {plugin!r}"
+    miss = _missing(plant, ("forward", "inverse", "params"))
+    if miss:
+        raise PluginError(f"{who}: its factory returned {type(plant).__name__!r}, which lacks "
+                          f"{', '.join(miss)} (a plant needs forward, inverse and params)")
+    x = np.array([0.0, 0.1, 0.5])
+    try:
+        params = plant.params()
+        with np.errstate(all="ignore"):
+            acc = np.asarray(plant.forward(x, x, x), dtype=float)
+            tau = np.asarray(plant.inverse(x, x, x), dtype=float)
+    except Exception as exc:
+        raise PluginError(f"{who} failed when probed: {type(exc).__name__}: {exc}") from None
+    if not isinstance(params, dict) or not all(
+            isinstance(k, str) and isinstance(v, (int, float)) and not isinstance(v, bool)
+            for k, v in params.items()):
+        raise PluginError(f"{who}: params() must return a dict of name -> number, got {params!r}")
+    for what, arr in (("forward", acc), ("inverse", tau)):
+        if arr.shape != x.shape or not np.all(np.isfinite(arr)):
+            raise PluginError(f"{who}: {what}() must return a finite array of the shape of its "
+                              f"inputs, got {arr!r}")
+    return plant
+
+
 def make_plant(manager: Manager, name: str, params: dict):
     comp = manager.get("plant", name)
     try:
         plant = comp.obj(**params)
     except (TypeError, ValueError) as exc:
         raise DnapgenError(f"plant {name!r}: bad parameters {params}: {exc}") from None
-    return plant
+    except Exception as exc:
+        raise PluginError(f"plant {name!r} of plugin {comp.plugin!r}: its factory raised "
+                          f"{type(exc).__name__}: {exc}") from None
+    return check_plant(plant, name, comp.plugin)
 
 
 def make_corrector(manager: Manager, name: str, settings: dict):
     comp = manager.get("corrector", name)
     try:
-        return comp.obj(**settings)
+        corr = comp.obj(**settings)
     except (TypeError, ValueError) as exc:
         raise DnapgenError(f"corrector {name!r}: bad settings: {exc}") from None
+    except Exception as exc:
+        raise PluginError(f"corrector {name!r} of plugin {comp.plugin!r}: its factory raised "
+                          f"{type(exc).__name__}: {exc}") from None
+    miss = _missing(corr, ("plan", "end_time", "reference", "settings"))
+    if miss:
+        raise PluginError(f"corrector {name!r} of plugin {comp.plugin!r}: its factory returned "
+                          f"{type(corr).__name__!r}, which lacks {', '.join(miss)}")
+    return corr
 
 
 def resolve_plant(manager, profile: Profile, plant=None, plant_params=None,
@@ -86,6 +128,23 @@ def parse_tasks(tasks, profile: Profile) -> list[tuple[float, float]]:
             warnings.warn(f"task D={D:g} W={W:g}: " + "; ".join(msgs) + " (extrapolating)",
                           stacklevel=3)
     return out
+
+
+def _check_range(prof, plant, alpha, lam):
+    """Trial factors the integrator can represent: alpha > 0 finite, lam finite, and the
+    peak DNAP acceleration small enough that (omega / alpha)^2 cannot overflow within
+    max_duration. Out-of-range models or plant parameters are a clear error, not NaNs."""
+    with np.errstate(all="ignore"):
+        ok = np.isfinite(alpha) & (alpha > 0) & np.isfinite(lam)
+        acc = np.asarray(plant.forward(np.zeros_like(alpha), np.zeros_like(alpha), lam * alpha),
+                         dtype=float)
+        ok &= np.isfinite(((acc * prof.max_duration) / alpha) ** 2)
+    if not np.all(ok):
+        i = int(np.flatnonzero(~ok)[0])
+        raise ProfileError(
+            f"profile {prof.name!r}: trial factors alpha={alpha[i]:.4g}, lam={lam[i]:.4g} are "
+            f"outside the range the integrator can represent with plant {plant.params()}; check "
+            "the profile's alpha_model, lam_model and noise and the plant parameters")
 
 
 class Plan:
@@ -196,6 +255,7 @@ class Plan:
         eps_l = truncnorm_from_uniform(u[:, 1], nz.sigma_lambda, *nz.lambda_bounds)
         alpha = alpha_hat * (1 + eps_a)
         lam = lam_hat * (1 + eps_l)
+        _check_range(prof, plant, alpha, lam)
         tr, sa = simulate(plant=plant, psi=prof.dnap.psi, corrector=corr, D=D, W=W, alpha=alpha,
                           lam=lam, uniforms=u[:, N_OWN_UNIFORMS:], rate=self.rate,
                           t_max=prof.max_duration)

@@ -34,6 +34,39 @@ def _num(where: str, value, *, positive=False, finite=True) -> float:
     return v
 
 
+MAX_DURATION_LIMIT = 600.0  # s, largest accepted max_duration (bounds samples per trial)
+MAX_BOUND_SIGMAS = 10.0  # largest accepted truncation bound of a noise term, in sigmas
+
+
+def _nonfinite(obj, where: str) -> str | None:
+    """Path of the first non-finite float inside ``obj`` (nested dicts / lists), or None."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return where
+    if isinstance(obj, dict):
+        items = obj.items()
+    elif isinstance(obj, list):
+        items = ((f"[{i}]", v) for i, v in enumerate(obj))
+    else:
+        return None
+    for k, v in items:
+        sub = f"{where}{k}" if str(k).startswith("[") else f"{where}.{k}"
+        bad = _nonfinite(v, sub)
+        if bad:
+            return bad
+    return None
+
+
+def _finite_or_null(obj):
+    """A copy of ``obj`` with non-finite floats replaced by None (JSON has no NaN)."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _finite_or_null(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite_or_null(v) for v in obj]
+    return obj
+
+
 @attrs.frozen(kw_only=True)
 class AlphaModel:
     """Nominal ballistic limit ``alpha_hat = a * D**b + c * ID`` (profile unit)."""
@@ -147,8 +180,8 @@ class Profile:
             "corrector": self.corrector,
             "tasks": self.tasks,
             "max_duration": self.max_duration,
-            "provenance": self.provenance,
-            "diagnostics": self.diagnostics,
+            "provenance": _finite_or_null(self.provenance),
+            "diagnostics": _finite_or_null(self.diagnostics),
         }
         if self.knots is not None:
             d["knots"] = self.knots
@@ -186,9 +219,14 @@ class Profile:
         for key in ("name", "unit"):
             if not isinstance(d[key], str) or not d[key]:
                 raise ProfileError(f"{where}: field {key} must be a non-empty string")
+        if not isinstance(d.get("description", ""), str):
+            raise ProfileError(f"{where}: field description must be a string")
         plant = d["plant"]
         if not isinstance(plant, dict) or not isinstance(plant.get("name"), str):
             raise ProfileError(f"{where}: field plant must be an object with a string 'name'")
+        if "linear" in plant and not isinstance(plant["linear"], bool):
+            raise ProfileError(f"{where}: field plant.linear must be true or false, "
+                               f"got {plant['linear']!r}")
         params = plant.get("params", {})
         if not isinstance(params, dict):
             raise ProfileError(f"{where}: field plant.params must be an object")
@@ -221,14 +259,28 @@ class Profile:
                 if (not isinstance(b, list) or len(b) != 2):
                     raise ProfileError(f"{where}: field noise.{n} must be [low, high] in sigmas")
                 lo, hi = _num(f"noise.{n}[0]", b[0]), _num(f"noise.{n}[1]", b[1])
-                if not lo < 0 < hi:
-                    raise ProfileError(f"{where}: field noise.{n} must satisfy low < 0 < high")
+                if not -MAX_BOUND_SIGMAS <= lo < 0 < hi <= MAX_BOUND_SIGMAS:
+                    raise ProfileError(f"{where}: field noise.{n} must satisfy "
+                                       f"-{MAX_BOUND_SIGMAS:g} <= low < 0 < high <= {MAX_BOUND_SIGMAS:g}")
                 noise_kw[n] = (lo, hi)
+        nz_full = Noise(**noise_kw)
+        for n in ("sigma_alpha", "sigma_lambda"):
+            if getattr(nz_full, n) > 1.0:
+                raise ProfileError(f"{where}: field noise.{n} must be <= 1 (a relative SD), "
+                                   f"got {getattr(nz_full, n)}")
+        if nz_full.sigma_alpha * nz_full.alpha_bounds[0] <= -1.0:
+            raise ProfileError(f"{where}: field noise.sigma_alpha times the low end of "
+                               "noise.alpha_bounds must be > -1 (the ballistic limit must stay "
+                               f"positive), got {nz_full.sigma_alpha} * {nz_full.alpha_bounds[0]}")
         corr = d["corrector"]
         if not isinstance(corr, dict) or not isinstance(corr.get("name"), str):
             raise ProfileError(f"{where}: field corrector must be an object with a string 'name'")
         if not isinstance(corr.get("settings", {}), dict):
             raise ProfileError(f"{where}: field corrector.settings must be an object")
+        bad = _nonfinite(corr.get("settings", {}), "corrector.settings")
+        if bad:
+            raise ProfileError(f"{where}: field {bad} must be finite (NaN and Infinity are not "
+                               "valid here)")
         tasks = d["tasks"]
         if not isinstance(tasks, dict):
             raise ProfileError(f"{where}: field tasks must be an object")
@@ -246,6 +298,21 @@ class Profile:
                 if not isinstance(r, list) or len(r) != 2 or not _num(f"tasks.{rng}[0]", r[0]) <= _num(f"tasks.{rng}[1]", r[1]):
                     raise ProfileError(f"{where}: field tasks.{rng} must be [low, high] with low <= high")
         maxdur = _num("max_duration", d.get("max_duration", 10.0), positive=True)
+        if maxdur > MAX_DURATION_LIMIT:
+            raise ProfileError(f"{where}: field max_duration must be <= {MAX_DURATION_LIMIT:g} s "
+                               f"(a duration guard for one movement), got {maxdur}")
+        am_ = AlphaModel(a=float(am["a"]), b=float(am["b"]), c=float(am["c"]))
+        lm_ = LamModel(d=float(lm["d"]), e=float(lm["e"]), f=float(lm["f"]))
+        if cal:
+            Dc = np.array([float(t[0]) for t in cal])
+            IDc = np.log2(2 * Dc / np.array([float(t[1]) for t in cal]))
+            with np.errstate(all="ignore"):
+                for field, model in (("alpha_model", am_), ("lam_model", lm_)):
+                    v = model(Dc, IDc)
+                    if not np.all(np.isfinite(v) & (v > 0)):
+                        i = int(np.flatnonzero(~(np.isfinite(v) & (v > 0)))[0])
+                        raise ProfileError(f"{where}: field {field} gives {v[i]:.4g} (must be a "
+                                           f"positive number) at calibrated task {cal[i]}")
         for key in ("provenance", "diagnostics"):
             if not isinstance(d.get(key, {}), dict):
                 raise ProfileError(f"{where}: field {key} must be an object")
@@ -260,9 +327,7 @@ class Profile:
             plant={"name": plant["name"], "params": {k: float(v) for k, v in params.items()},
                    **({"linear": bool(plant["linear"])} if "linear" in plant else {})},
             dnap=dnap,
-            alpha_model=AlphaModel(a=float(am["a"]), b=float(am["b"]), c=float(am["c"])),
-            lam_model=LamModel(d=float(lm["d"]), e=float(lm["e"]), f=float(lm["f"])),
-            noise=Noise(**noise_kw), corrector={"name": corr["name"],
+            alpha_model=am_, lam_model=lm_, noise=nz_full, corrector={"name": corr["name"],
                                                 "settings": corr.get("settings", {})},
             tasks=tasks, max_duration=maxdur, provenance=d.get("provenance", {}),
             diagnostics=d.get("diagnostics", {}), knots=d.get("knots"), subject=d.get("subject"),

@@ -41,23 +41,45 @@ def quintic(x0, v0, a0, xf, T):
     return np.stack([x0, v0, 0.5 * a0, c3, c4, c5])
 
 
+def _finite(inst, attribute, value):
+    if not np.isfinite(value):
+        raise ValueError(f"setting {attribute.name} must be finite, got {value}")
+
+
+def _bounds(value):
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"setting mt_bounds must be [low, high] in sigmas, got {value!r}") from None
+    return (lo, hi)
+
+
+def _check_bounds(inst, attribute, value):
+    lo, hi = value
+    if not (np.isfinite(lo) and np.isfinite(hi) and lo < 0 < hi):
+        raise ValueError(f"setting mt_bounds must satisfy low < 0 < high (finite), got {list(value)}")
+
+
 @attrs.frozen(kw_only=True)
 class MinJerk:
-    mt_a: float = attrs.field(default=0.37, converter=float)
+    mt_a: float = attrs.field(default=0.37, converter=float, validator=_finite)
     """Selection-time law intercept, s."""
-    mt_b: float = attrs.field(default=0.365, converter=float)
+    mt_b: float = attrs.field(default=0.365, converter=float, validator=_finite)
     """Selection-time law slope, s/bit."""
-    mt_sigma: float = attrs.field(default=0.15, converter=float, validator=attrs.validators.ge(0))
+    mt_sigma: float = attrs.field(default=0.15, converter=float,
+                             validator=[_finite, attrs.validators.ge(0)])
     """Relative trial-to-trial SD of the selection time."""
-    mt_bounds: tuple = attrs.field(default=(-2.0, 2.0), converter=tuple)
+    mt_bounds: tuple = attrs.field(default=(-2.0, 2.0), converter=_bounds, validator=_check_bounds)
     """Truncation of eps_mt in sigmas."""
-    sub_a: float = attrs.field(default=0.2, converter=float)
+    sub_a: float = attrs.field(default=0.2, converter=float, validator=_finite)
     """Corrective submovement duration intercept, s."""
-    sub_b: float = attrs.field(default=0.1, converter=float)
+    sub_b: float = attrs.field(default=0.1, converter=float, validator=_finite)
     """Corrective submovement duration slope, s/bit of log2(1 + remaining / W)."""
-    sub_min: float = attrs.field(default=0.1, converter=float, validator=attrs.validators.gt(0))
+    sub_min: float = attrs.field(default=0.1, converter=float,
+                            validator=[_finite, attrs.validators.gt(0)])
     """Shortest corrective submovement, s."""
-    aim_sd: float = attrs.field(default=0.242, converter=float, validator=attrs.validators.ge(0))
+    aim_sd: float = attrs.field(default=0.242, converter=float,
+                           validator=[_finite, attrs.validators.ge(0)])
     """SD of the aim point in target widths (1 / 4.133: ISO effective width)."""
 
     name = "minjerk"
