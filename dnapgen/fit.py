@@ -36,10 +36,11 @@ from scipy import optimize, signal
 from . import __version__
 from .dnap import DNAP, problems
 from .engine import ballistic
-from .errors import DnapgenError, RecordingError
+from .errors import DnapgenError, PluginError, RecordingError
 from .generate import make_plant
 from .plugins import get_manager
 from .profile import AlphaModel, LamModel, Noise, Profile
+from .recording import RecordedTrial
 from . import knots as knotlib
 
 DEFAULTS = dict(fs=500.0, order=9, cutoff=18.0, onset_frac=0.05, decel_frac=0.2, L=100,
@@ -68,11 +69,25 @@ def read_recordings(paths, manager, reader=None):
                 known = ", ".join(f"{c.name} ({' '.join(c.suffixes)})" for c in manager.components["reader"].values())
                 raise RecordingError(f"{p}: no reader for suffix {p.suffix!r}; pass --reader (known: {known})")
             comp = comps[0]
-        trials = comp.obj(p)
+        who = f"reader {comp.name!r} of plugin {comp.plugin!r}"
+        try:
+            trials = comp.obj(p)
+        except DnapgenError:
+            raise
+        except OSError as exc:
+            raise RecordingError(f"{p}: cannot read ({exc.strerror or exc})") from None
+        except Exception as exc:
+            raise PluginError(f"{who} failed on {p}: {type(exc).__name__}: {exc}") from None
         if not trials:
             raise RecordingError(f"{p}: no trials")
+        if not isinstance(trials, (list, tuple)) or not all(isinstance(t, RecordedTrial) for t in trials):
+            raise PluginError(f"{who} returned {type(trials).__name__} for {p}; a reader must "
+                              "return a list of dnapgen.recording.RecordedTrial")
         out.append((p, comp.name, trials))
     return out
+
+
+MAX_TRIAL_SECONDS = 120.0  # a longer "trial" is a unit mistake (ms read as s) or a corrupt time
 
 
 def preprocess(tr, plant, *, scale=1.0, fs, order, cutoff, onset_frac, decel_frac, rules, **_):
@@ -81,8 +96,21 @@ def preprocess(tr, plant, *, scale=1.0, fs, order, cutoff, onset_frac, decel_fra
     th = np.asarray(tr.theta, float) * scale
     if t.size < 4:
         raise RecordingError(f"{tr.label}: only {t.size} samples")
+    for what, arr in (("displacement", tr.theta), ("velocity", tr.omega), ("acceleration", tr.accel)):
+        if arr is not None and np.shape(arr) != t.shape:
+            raise RecordingError(f"{tr.label}: {np.size(arr)} {what} values for {t.size} timestamps")
+        if arr is not None and not np.all(np.isfinite(arr)):
+            raise RecordingError(f"{tr.label}: {what} has NaN or infinite values")
+    if not np.all(np.isfinite(t)):
+        raise RecordingError(f"{tr.label}: timestamps have NaN or infinite values")
     if np.any(np.diff(t) < 0):
         raise RecordingError(f"{tr.label}: timestamps go backwards")
+    if t[-1] - t[0] > MAX_TRIAL_SECONDS:
+        raise RecordingError(f"{tr.label}: lasts {t[-1] - t[0]:.4g} s (more than "
+                             f"{MAX_TRIAL_SECONDS:g} s): timestamps must be in seconds")
+    if not (np.isfinite(tr.D) and np.isfinite(tr.W) and 0 < tr.W < 2 * tr.D):
+        raise RecordingError(f"{tr.label}: task D={tr.D:g} W={tr.W:g} needs 0 < W < 2 D "
+                             "(index of difficulty log2(2D/W) > 0)")
     tu, inv = np.unique(t, return_inverse=True)
     if tu.size < 4:
         raise RecordingError(f"{tr.label}: fewer than 4 distinct timestamps")
@@ -330,7 +358,8 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
     durations = []  # (D, W, MT) of every trial read, also those skipped for the DNAP
     for path, rname, trials in files:
         for tr in trials:
-            if tr.t.size >= 2 and np.all(np.isfinite(tr.t)):
+            if (tr.t.size >= 2 and np.all(np.isfinite(tr.t))
+                    and 0 < tr.duration <= MAX_TRIAL_SECONDS and 0 < tr.W < 2 * tr.D):
                 durations.append((tr.D * scale, tr.W * scale, tr.duration))
             try:
                 per.append(preprocess(tr, plant_obj, scale=scale, **opts))

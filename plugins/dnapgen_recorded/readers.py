@@ -75,7 +75,10 @@ def read_sd3(path):
         rows = [ln.split(",") for ln in body[i:i + 3]]
         lineno = i + 3
         if any(len(r) < 18 for r in rows):
-            raise RecordingError(f"{path}: line {lineno}: too few fields")
+            r0 = rows[0]
+            which = f"sequence {r0[8]} trial {r0[11]} " if len(r0) > 11 else ""
+            raise RecordingError(f"{path}: {which}(lines {lineno}-{lineno + 2}): too few fields; "
+                                 "the file may be truncated or corrupt")
         head = rows[0][:16]
         if any(r[:16] != head for r in rows[1:]):
             raise RecordingError(f"{path}: lines {lineno}-{lineno + 2}: the t=, x=, y= lines of "
@@ -132,8 +135,11 @@ def read_csv(path):
         v = pd.to_numeric(df[c], errors="coerce")
         bad = v.isna() | ~np.isfinite(v.to_numpy(dtype=float, na_value=np.nan))
         if bad.any():
-            row = int(np.flatnonzero(bad.to_numpy())[0]) + 2
-            raise RecordingError(f"{path}: line {row}: column {c} is not a finite number")
+            i = int(np.flatnonzero(bad.to_numpy())[0])
+            trial = df["trial"].iloc[i] if c != "trial" else None
+            which = f"trial {float(trial):g}, " if trial is not None else ""
+            raise RecordingError(f"{path}: {which}line {i + 2}: column {c} is not a finite "
+                                 f"number ({str(df[c].iloc[i])!r})")
         df[c] = v.astype(float)
     trials = []
     for tid, g in df.groupby("trial", sort=True):
