@@ -260,11 +260,14 @@ def _run(args, argv) -> int:
         if args.workers or args.scheduler or args.resume:
             return _generate_distributed(args, plan, command, manager)
         prog = Progress(enabled=not args.quiet)
-        name = write_chunks(plan.iter_chunks(args.chunk_size, prog), args.out,
-                            plan.manifest(command), fmt=args.format, force=args.force,
-                            manager=manager)
+        counts = {}
+        name = write_chunks(_count_status(plan.iter_chunks(args.chunk_size, prog), counts),
+                            args.out, plan.manifest(command), fmt=args.format,
+                            force=args.force, manager=manager)
         if not args.quiet:
             print(f"dnapgen: wrote {plan.n_trials} trials ({name}) to {args.out}", file=sys.stderr)
+            print("dnapgen: trials by status: " + ", ".join(f"{k} {v}" for k, v in counts.items()),
+                  file=sys.stderr)
         return 0
     if args.command == "subjects":
         from .subjects import make_subjects, write_subjects
@@ -302,6 +305,18 @@ def _run(args, argv) -> int:
         print(f"dnapgen: report in {args.out}: {verdict}", file=sys.stderr)
         return 0
     return 2
+
+
+def _count_status(chunks, counts):
+    """Pass chunks through, counting trials per status (ok, miss, stalled, timeout)."""
+    from .engine import STATUS
+    import numpy as np
+    tally = np.zeros(len(STATUS), np.int64)
+    for c in chunks:
+        tally += np.bincount(np.asarray(c.trials["status"], np.int64), minlength=len(STATUS))[:len(STATUS)]
+        counts.update(zip(STATUS, tally.tolist()))
+        yield c
+    counts.update(zip(STATUS, tally.tolist()))
 
 
 def _generate_distributed(args, plan, command, manager) -> int:
