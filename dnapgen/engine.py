@@ -1,16 +1,38 @@
 """The vectorised DNAP engine: ballistic phase (eq. 7) then the corrective phase.
 
-Ballistic phase: ``plant.forward(theta, omega, Psi(theta))`` with the scaled DNAP
-``Psi(theta) = lam * alpha * psi(theta / alpha)`` (eq. 6), integrated from rest by classical
-RK4 with a fixed step ``h = 1 / (rate * m)`` (``m`` substeps per output sample, h <= 1 ms),
-all trials of a batch at once. The step that crosses ``theta = alpha`` is re-taken with a
-Newton-refined length so the switch lands exactly on the crossing (the same for a stall,
-where ``omega`` reaches 0 first). The corrective phase is planned by the corrector from the
-full state at the switch and evaluated in closed form; its torque is ``plant.inverse`` of the
-reference, so actuation is continuous across the switch.
+Ballistic phase, from rest at theta = 0 until theta = alpha (the switch) or a stall
+(omega = 0 first), with the scaled DNAP ``Psi(theta) = lam * alpha * psi(theta / alpha)``
+(eq. 6), ``psi`` linear between the uniform table points ``zeta_k = k / L``. Two paths, both
+vectorised over trials:
+
+* Generic plants (any ``plant.forward``): classical RK4 in time with a fixed step
+  ``h = 1 / (rate * m)`` (``m`` substeps per output sample, h <= ``H_MAX``). The step that
+  crosses ``theta = alpha`` (or ``omega = 0``) is re-taken with a Newton-refined length, so
+  the switch lands exactly on the crossing.
+
+* Plants with ``linear = True`` (``forward`` affine in (theta, omega, tau) with no offset,
+  checked by probing): the normalized dynamics ``zeta'' = f(zeta, zeta', lam psi(zeta))``
+  do not depend on alpha (method note section 5), so each trial is integrated once in
+  ``zeta`` and scaled by alpha. Because the motion is monotone, the integration runs with
+  ``zeta`` as the independent variable on a node grid aligned with the table points (state
+  ``e = zeta'^2`` and ``t``; ``de/dzeta = 2 zeta''``, ``dt/dzeta = 1 / zeta'``). On that grid
+  the right-hand side is smooth inside every step (no table kink is ever straddled), so RK4
+  keeps its full order, the grid is the same for all trials (the table values are scalars, no
+  per-trial lookup), and the switch is a node: ``theta = alpha`` exactly. Output samples
+  inside a node interval come from the quintic Hermite interpolant of (zeta, zeta', zeta'')
+  at its two nodes. The first table segment (from rest, where ``1 / zeta'`` is singular) is
+  integrated in time as above (no kink inside it); a trial whose rate becomes small (a stall
+  or near-stall, or a node interval longer than ``DT_NODE_MAX``) continues in time from its
+  last good node, with the smaller step ``H_SLOW``.
+
+The corrective phase is planned by the corrector from the full state at the switch and
+evaluated in closed form; its torque is ``plant.inverse`` of the reference, so actuation is
+continuous across the switch.
 
 Samples: the uniform grid ``t = k / rate`` up to the end of the movement, plus one sample at
-the exact switch time (phase ``ballistic``).
+the exact switch time (phase ``ballistic``). Every trial's result depends only on its own
+inputs (element-wise arithmetic only on per-trial data; no reductions across trials), so
+the output does not depend on how trials are split into batches.
 """
 
 from __future__ import annotations
@@ -21,21 +43,43 @@ import numpy as np
 
 from .dnap import lookup
 
-H_MAX = 1e-3  # s, largest RK4 step
+H_MAX = 1e-3  # s, largest RK4 step in time (generic plants, first table segment)
+H_SLOW = 1e-3  # s, largest RK4 step in time for slow stretches of linear plants
+DZ_MAX = 0.005  # largest zeta step of the zeta-grid (linear plants)
+DZ_START = 0.00125  # largest zeta step below ZETA_START
+ZETA_START = 0.1
+DT_NODE_MAX = 5e-3  # s, a longer node interval sends the trial to the time-domain path
+BLOCK = 8192  # samples per block of the output assembly (cache-sized)
 PHASE_BALLISTIC = 0
 PHASE_CORRECTIVE = 1
 STATUS = ("ok", "miss", "stalled", "timeout")
 
 
-def substeps(rate: float, h_max: float = H_MAX) -> int:
+def substeps(rate: float, h_max: float | None = None) -> int:
+    h_max = H_MAX if h_max is None else h_max
     return max(1, math.ceil(1.0 / (rate * h_max) - 1e-9))
 
 
-def _rk4(plant, psi, alpha, lam, th, om, h):
-    def acc(t_, o_):
-        tau = lam * alpha * lookup(psi, t_ / alpha)
-        return plant.forward(t_, o_, tau)
+def _lookup(psi, dpsi, z):
+    """``dnap.lookup`` (bit-identical) with the table slopes ``dpsi = diff(psi)`` given."""
+    L = psi.size - 1
+    x = np.clip(z, 0.0, 1.0) * L
+    k = x.astype(np.int64)
+    np.minimum(k, L - 1, out=k)
+    return psi[k] + (x - k) * dpsi[k]
 
+
+def count_before(t, rate):
+    """Number of grid points ``k / rate`` (k >= 0) strictly before ``t`` (at least 1)."""
+    t = np.asarray(t, float)
+    nb = np.floor(t * rate).astype(np.int64) + 1
+    nb = np.where((nb - 1) / rate >= t, nb - 1, nb)
+    return np.maximum(nb, 1)
+
+
+# ----------------------------------------------------------------------------- time domain
+
+def _rk4(acc, th, om, h):
     k1v = om
     k1a = acc(th, om)
     k2v = om + 0.5 * h * k1a
@@ -49,89 +93,475 @@ def _rk4(plant, psi, alpha, lam, th, om, h):
     return th1, om1
 
 
+def _refine(acc, target, th, om, th1, om1, crossed, h, iters=6):
+    """Length ``s`` in (0, h] of the RK4 step from (th, om) that ends on theta = target
+    (crossed) or omega = 0 (stall); Newton on the step length, vectorised."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s_cross = h * (target - th) / (th1 - th)
+        s_stall = h * om / (om - om1)
+    s = np.where(crossed, s_cross, s_stall)
+    s = np.clip(np.nan_to_num(s, nan=h), 0.0, h)
+    for _ in range(iters):
+        ths, oms = _rk4(acc, th, om, s)
+        accs = acc(ths, oms)
+        g = np.where(crossed, ths - target, oms)
+        dg = np.where(crossed, oms, accs)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            step = np.where(dg != 0, g / dg, 0.0)
+        s = np.clip(s - np.nan_to_num(step), 0.0, h)
+    ths, oms = _rk4(acc, th, om, s)
+    ths = np.where(crossed, target, ths)  # exact on the crossing (residual ~1e-15)
+    oms = np.where(crossed, oms, 0.0)
+    return ths, oms, s
+
+
+def _tdomain(make_acc, target, th0, om0, t0, rate, m, t_max, samples, labels=None):
+    """RK4 in time for the trials of a batch, each from its own state (th0, om0) at its own
+    time t0, until theta >= target (per trial), omega <= 0 (stall) or t_max.
+
+    ``make_acc(sel)`` returns ``acc(theta, omega)`` for batch rows ``sel``. Steps end on the
+    multiples of ``h``; the state at every multiple of ``m h`` (an output sample) after t0
+    is appended to ``samples`` as (rows, k, theta, omega). Returns (t_end, theta_end,
+    omega_end, stalled, timeout) per row. ``labels`` (default: the rows themselves) names
+    the rows in ``samples``.
+    """
+    out = []
+    res = _tdomain_(make_acc, target, th0, om0, t0, rate, m, t_max, out)
+    if labels is None:
+        samples.extend(out)
+    else:
+        samples.extend((labels[r], k, a, b) for r, k, a, b in out)
+    return res
+
+
+def _tdomain_(make_acc, target, th0, om0, t0, rate, m, t_max, samples):
+    n = th0.size
+    h = 1.0 / (rate * m)
+    t_end = np.zeros(n)
+    th_end = np.zeros(n)
+    om_end = np.zeros(n)
+    stalled = np.zeros(n, bool)
+    timeout = np.zeros(n, bool)
+    if n == 0:
+        return t_end, th_end, om_end, stalled, timeout
+    # first step: from t0 to the next multiple of h (a full step when t0 is one)
+    k = np.floor(t0 / h).astype(np.int64) + 1
+    hs = k * h - t0
+    # a grid point within rounding of t0 that the caller's samples (k / rate < t0) miss
+    k0 = k - 1
+    at0 = (t0 > 0) & (k0 % m == 0) & ((k0 // m) / rate >= t0)
+    if at0.any():
+        r = np.flatnonzero(at0)
+        samples.append((r, k0[r] // m, np.asarray(th0, float)[r], np.asarray(om0, float)[r]))
+    k_max = int(math.ceil(t_max / h - 1e-9))
+    idx = np.arange(n)
+    th, om, tg = np.asarray(th0, float), np.asarray(om0, float), np.asarray(target, float)
+    tprev = np.asarray(t0, float)
+    acc = make_acc(idx)
+    first = True
+    fin = []  # (rows, t at step start, state before, state after, step length, crossed)
+    while idx.size:
+        th1, om1 = _rk4(acc, th, om, hs)
+        crossed = th1 >= tg
+        stall = ~crossed & (om1 <= 0.0)
+        over = ~crossed & ~stall & (k > k_max)
+        done = crossed | stall | over
+        if done.any():
+            dd = np.flatnonzero(crossed | stall)
+            if dd.size:
+                hd = hs[dd] if first else np.full(dd.size, h)
+                tp = tprev[dd] if first else (k[dd] - 1) * h
+                fin.append((idx[dd], tp, th[dd], om[dd], th1[dd], om1[dd], hd, crossed[dd],
+                            k[dd]))
+            do = np.flatnonzero(over)
+            if do.size:
+                g = idx[do]
+                timeout[g] = True
+                t_end[g] = tprev[do] if first else (k[do] - 1) * h
+                th_end[g] = th[do]
+                om_end[g] = om[do]
+            keep = np.flatnonzero(~done)
+            idx, th1, om1, tg, k = idx[keep], th1[keep], om1[keep], tg[keep], k[keep]
+            if first:
+                hs = hs[keep]
+            acc = make_acc(idx)
+        th, om = th1, om1
+        rec = k % m == 0
+        if rec.all():
+            samples.append((idx, k // m, th, om))
+        elif rec.any():
+            r = np.flatnonzero(rec)
+            samples.append((idx[r], k[r] // m, th[r], om[r]))
+        k = k + 1
+        if first:
+            first = False
+            hs = h
+    if fin:  # the crossing / stalling steps, re-taken with refined lengths, all at once
+        g, tp, a, b, a1, b1, hd, cr, kc = (np.concatenate(x) for x in zip(*fin))
+        ths, oms, s = _refine(make_acc(g), np.asarray(target, float)[g], a, b, a1, b1, cr, hd)
+        te = tp + s
+        t_end[g] = te
+        th_end[g] = ths
+        om_end[g] = oms
+        stalled[g] = ~cr
+        # a grid point at the end of the crossing step that is still before t_end (the
+        # crossing fell on the step end within rounding): the end state is its sample
+        late = (kc % m == 0) & ((kc // m) / rate < te)
+        if late.any():
+            r = np.flatnonzero(late)
+            samples.append((g[r], kc[r] // m, ths[r], oms[r]))
+    return t_end, th_end, om_end, stalled, timeout
+
+
+def _segments(make_acc, scale, L, th0, om0, t0, rate, m, t_max, samples):
+    """:func:`_tdomain` one table segment at a time, so that no RK4 step straddles a kink
+    of psi: each pass integrates every row from its state to the next table point
+    ``scale * (k + 1) / L`` (a refined step lands on it), with the segment's own linear
+    psi (``make_acc(sel, kseg)``), until theta = scale (the switch), a stall or t_max.
+    Returns (t_end, theta_end, omega_end, stalled, timeout)."""
+    n = th0.size
+    t_end = np.zeros(n)
+    th_end = np.zeros(n)
+    om_end = np.zeros(n)
+    stalled = np.zeros(n, bool)
+    timeout = np.zeros(n, bool)
+    rows = np.arange(n)
+    th, om, t = np.asarray(th0, float), np.asarray(om0, float), np.asarray(t0, float)
+    kseg = np.clip(np.floor(th / scale * L + 1e-9).astype(np.int64), 0, L - 1)
+    sc = scale
+    while rows.size:
+        target = sc * ((kseg + 1) / L)
+        last = kseg == L - 1
+        target[last] = sc[last]
+        ks = kseg
+        te, ze, ve, st, to = _tdomain(lambda sel: make_acc(rows[sel], ks[sel]), target, th, om,
+                                      t, rate, m, t_max, samples, rows)
+        fin = st | to | last
+        g = rows[fin]
+        t_end[g] = te[fin]
+        th_end[g] = ze[fin]
+        om_end[g] = ve[fin]
+        stalled[g] = st[fin]
+        timeout[g] = to[fin]
+        keep = ~fin
+        rows, th, om, t = rows[keep], ze[keep], ve[keep], te[keep]
+        kseg, sc = kseg[keep] + 1, sc[keep]
+    return t_end, th_end, om_end, stalled, timeout
+
+
+# --------------------------------------------------------------------------- linear plants
+
+def linear_coefficients(plant):
+    """(c_theta, c_omega, c_tau) with ``plant.forward(th, om, tau) == c_theta th + c_omega om
+    + c_tau tau``, or None when the plant is not declared linear or does not behave so."""
+    if not getattr(plant, "linear", False):
+        return None
+    try:
+        pts = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0],
+                        [0.37, -1.3, 2.9], [-2.1, 0.6, -0.45]])
+        a = np.asarray(plant.forward(pts[:, 0], pts[:, 1], pts[:, 2]), float)
+    except Exception:
+        return None
+    if a.shape != (6,) or not np.all(np.isfinite(a)):
+        return None
+    c = a[1:4] - a[0]
+    scale = np.abs(c).max()
+    if not scale > 0 or abs(a[0]) > 1e-12 * scale:
+        return None
+    pred = pts[4:] @ c
+    if np.any(np.abs(pred - a[4:]) > 1e-10 * scale * (1 + np.abs(pts[4:]).sum(1))):
+        return None
+    if not c[2] > 0:
+        return None
+    return float(c[0]), float(c[1]), float(c[2])
+
+
+def zeta_nodes(L: int) -> np.ndarray:
+    """The zeta grid of the linear path: every table point from 1/L to 1, each segment cut
+    into equal steps of at most DZ_MAX (DZ_START below ZETA_START)."""
+    zs = [np.array([1.0 / L])]
+    for k in range(1, L):
+        z0 = k / L
+        dz = DZ_START if z0 < ZETA_START - 1e-12 else DZ_MAX
+        s = max(1, math.ceil((1.0 / L) / dz - 1e-9))
+        zs.append(z0 + np.arange(1, s + 1) / (L * s))
+    z = np.concatenate(zs)
+    z[-1] = 1.0
+    return z
+
+
+class _Samples:
+    """Ballistic grid samples (rows, k, theta, omega), materialized or computed per slice."""
+
+    def __init__(self, rows, k, th, om, scale=None):
+        self.rows, self.k, self.th, self.om, self.scale = rows, k, th, om, scale
+        self.n = rows.size
+
+    def get(self, a, b):
+        """(rows, k, theta, omega, zeta or None)."""
+        r = self.rows[a:b]
+        if self.scale is None:
+            return r, self.k[a:b], self.th[a:b], self.om[a:b], None
+        s = self.scale[r]
+        z = self.th[a:b]
+        return r, self.k[a:b], s * z, s * self.om[a:b], z
+
+
+class _NodeSamples:
+    """Grid samples inside the zeta-node intervals: quintic Hermite in time from (zeta,
+    zeta', zeta'') at both nodes, evaluated lazily slice by slice (cache-sized)."""
+
+    def __init__(self, go, zs, V, T, A, flat, k, rate, scale):
+        self.go, self.zs, self.V, self.T, self.A = go, zs, V, T, A
+        self.flat, self.k, self.rate, self.scale = flat, k, rate, scale
+        self.nint = zs.size - 1
+        self.ng = T.shape[1]
+        self.n = flat.size
+
+    def get(self, a, b):
+        lin0 = self.flat[a:b]  # node j, column ti: j * ng + ti
+        k = self.k[a:b]
+        j = lin0 // self.ng
+        ti = lin0 - j * self.ng
+        lin1 = lin0 + self.ng
+        Tf, Vf, Af = self.T.ravel(), self.V.ravel(), self.A.ravel()
+        t0 = Tf[lin0]
+        dt = Tf[lin1] - t0
+        z0 = self.zs[j]
+        V0 = Vf[lin0] * dt
+        dt2 = dt * dt
+        A0 = Af[lin0] * dt2
+        D = self.zs[j + 1] - z0 - V0 - 0.5 * A0
+        Vd = Vf[lin1] * dt - V0 - A0
+        Ad = Af[lin1] * dt2 - A0
+        c3 = 10.0 * D - 4.0 * Vd + 0.5 * Ad
+        c4 = -15.0 * D + 7.0 * Vd - Ad
+        c5 = 6.0 * D - 3.0 * Vd + 0.5 * Ad
+        x = (k / self.rate - t0) / dt
+        z = z0 + x * (V0 + x * (0.5 * A0 + x * (c3 + x * (c4 + x * c5))))
+        v = (V0 + x * (A0 + x * (3.0 * c3 + x * (4.0 * c4 + x * (5.0 * c5))))) / dt
+        r = self.go[ti]
+        s = self.scale[r]
+        return r, k, s * z, s * v, z
+
+
+def _linear_ballistic(coef, psi, alpha, lam, rate, t_max):
+    """Ballistic phase of a linear plant, integrated normalized (alpha = 1) and scaled by
+    alpha; returns (t_switch, theta_s, omega_s, stalled, timeout, sources)."""
+    c_th, c_om, c_tau = coef
+    L = psi.size - 1
+    n = lam.size
+    g = c_tau * lam  # zeta'' = c_th zeta + c_om zeta' + g psi(zeta)
+    m = substeps(rate)
+    dpsi = np.diff(psi)
+
+    def make_acc(sel, kseg):  # psi linear on segment kseg
+        gs = g[sel]
+        p0 = gs * (psi[kseg] - kseg * dpsi[kseg])  # g psi = p0 + q z on the segment
+        q = gs * (dpsi[kseg] * L) + c_th
+
+        def acc(z, v):
+            return q * z + c_om * v + p0
+        return acc
+
+    q1 = c_th + g * (dpsi[0] * L)  # psi is linear on the first segment
+    r1 = g * psi[0]
+
+    def make_acc1(sel):
+        qs, rs = q1[sel], r1[sel]
+
+        def acc(z, v):
+            return qs * z + c_om * v + rs
+        return acc
+
+    # 1. first table segment, in time, from rest
+    za = 1.0 / L
+    zeros = np.zeros(n)
+    src = []
+    t_sw, z_sw, v_sw, stalled, timeout = _tdomain(make_acc1, np.full(n, za), zeros, zeros,
+                                                  zeros, rate, m, t_max, src)
+    sources = [_Samples(*(np.concatenate(x) for x in zip(*src)), scale=alpha)] if src else []
+    go = np.flatnonzero(~stalled & ~timeout)
+    if go.size:
+        _zeta_grid(go, g, c_th, c_om, psi, L, rate, t_max, t_sw, z_sw, v_sw, stalled, timeout,
+                   sources, make_acc, alpha)
+    return t_sw, alpha * z_sw, alpha * v_sw, stalled, timeout, sources
+
+
+def _zeta_grid(go, g, c_th, c_om, psi, L, rate, t_max, t_sw, z_sw, v_sw, stalled, timeout,
+               sources, make_acc, alpha):
+    """From zeta = 1/L to 1 on the zeta nodes (rows ``go``); updates the switch arrays."""
+    zs = zeta_nodes(L)
+    ps = lookup(psi, zs)
+    pm = lookup(psi, 0.5 * (zs[:-1] + zs[1:]))
+    g2 = 2.0 * g[go]
+    c2 = 2.0 * c_om
+    nn = zs.size
+    ng = go.size
+    E = np.empty((nn, ng))
+    T = np.empty((nn, ng))
+    e = E[0]
+    t = T[0]
+    np.square(v_sw[go], out=e)
+    t[...] = t_sw[go]
+    fb = g2 * ps[0]
+    if c_th:
+        fb += (2.0 * c_th) * zs[0]
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        for j in range(nn - 1):
+            dz = zs[j + 1] - zs[j]
+            hdz = 0.5 * dz
+            fa = fb
+            fm = g2 * pm[j]
+            fb = g2 * ps[j + 1]
+            if c_th:
+                fm += (2.0 * c_th) * (zs[j] + hdz)
+                fb += (2.0 * c_th) * zs[j + 1]
+            v1 = np.sqrt(e)
+            k1 = fa + c2 * v1
+            v2 = np.sqrt(e + hdz * k1)
+            k2 = fm + c2 * v2
+            v3 = np.sqrt(e + hdz * k2)
+            k3 = fm + c2 * v3
+            v4 = np.sqrt(e + dz * k3)
+            k4 = fb + c2 * v4
+            k2 += k3
+            k2 *= 2.0
+            k2 += k1
+            k2 += k4
+            k2 *= dz / 6.0
+            en = E[j + 1]
+            np.add(e, k2, out=en)
+            w = 1.0 / v1
+            w += 1.0 / v4
+            v2 = 1.0 / v2
+            v2 += 1.0 / v3
+            v2 *= 2.0
+            w += v2
+            w *= dz / 6.0
+            tn = T[j + 1]
+            np.add(t, w, out=tn)
+            e, t = en, tn
+    # first bad node step per trial: non-positive / NaN rate, too long, past t_max
+    with np.errstate(invalid="ignore"):
+        bad = ~((np.diff(T, axis=0) <= DT_NODE_MAX) & (T[1:] <= t_max) & (E[1:] > 0.0))
+    anyb = bad.any(axis=0)
+    last = np.where(anyb, bad.argmax(axis=0), nn - 1)  # last good node
+    ok = ~anyb
+    done = go[ok]
+    t_sw[done] = T[-1, ok]
+    z_sw[done] = 1.0
+    v_sw[done] = np.sqrt(E[-1, ok])
+    # node-interval samples: grid points in [T_j, T_{j+1}) for j < last (node-major order;
+    # the order of samples in a source does not matter)
+    with np.errstate(invalid="ignore"):
+        V = np.sqrt(E)
+        Tc = np.where(T <= t_max, T, 0.0)  # NaN and beyond t_max: never used (j >= last)
+    A = V * c_om
+    A += (g2 * 0.5) * ps[:, None]
+    if c_th:
+        A += c_th * zs[:, None]
+    cb = np.ceil(Tc * rate)  # interior nodes: either side of a grid point on a node is fine
+    cb[0] = count_before(Tc[0], rate)  # the ends meet other sources: the exact rule there
+    cols = np.arange(ng)
+    cb[last, cols] = count_before(Tc[last, cols], rate)
+    cnt = cb[1:] - cb[:-1]
+    cnt[np.arange(nn - 1)[:, None] >= last[None, :]] = 0
+    cnt = cnt.astype(np.int64).ravel()
+    nz = np.flatnonzero(cnt)
+    cz = cnt[nz]
+    tot = int(cz.sum())
+    if tot:
+        flat = np.repeat(nz, cz)
+        start = np.cumsum(cz) - cz
+        kfirst = cb[:-1].ravel()[nz].astype(np.int64)
+        k = np.repeat(kfirst - start, cz) + np.arange(tot)
+        sources.append(_NodeSamples(go, zs, V, T, A, flat, k, rate, alpha))
+    # slow trials: in time, from their last good node
+    slow = np.flatnonzero(~ok)
+    if slow.size:
+        rows = go[slow]
+        jl = last[slow]
+        ms = substeps(rate, H_SLOW)
+        sub = []
+        te, ze, ve, st, to = _segments(lambda sel, ks: make_acc(rows[sel], ks),
+                                       np.ones(rows.size), L, zs[jl], V[jl, slow],
+                                       T[jl, slow], rate, ms, t_max, sub)
+        if sub:
+            r, kk, zz, vv = (np.concatenate(x) for x in zip(*sub))
+            sources.append(_Samples(rows[r], kk, zz, vv, scale=alpha))
+        t_sw[rows] = te
+        z_sw[rows] = ze
+        v_sw[rows] = ve
+        stalled[rows] = st
+        timeout[rows] = to
+
+
+# ---------------------------------------------------------------------------- public API
+
+def _ballistic_core(plant, psi, alpha, lam, rate, t_max):
+    """Switch state per trial and the ballistic grid samples (k / rate < t_switch, k >= 1)
+    as sources with ``n`` and ``get(a, b) -> (rows, k, theta, omega)``."""
+    coef = linear_coefficients(plant)
+    if coef is not None:
+        return _linear_ballistic(coef, psi, alpha, lam, rate, t_max)
+    m = substeps(rate)
+    dpsi = np.diff(psi)
+    L = psi.size - 1
+
+    def make_acc(sel, kseg):  # psi linear on segment kseg (extrapolated past its ends)
+        a_, la = alpha[sel], lam[sel] * alpha[sel]
+        p0, sl = psi[kseg] - kseg * dpsi[kseg], dpsi[kseg] * L
+
+        def acc(th, om):
+            return plant.forward(th, om, la * (p0 + sl * (th / a_)))
+        return acc
+
+    src = []
+    zeros = np.zeros(alpha.size)
+    ts, ths, oms, st, to = _segments(make_acc, alpha, L, zeros, zeros, zeros, rate, m, t_max,
+                                     src)
+    sources = [_Samples(*(np.concatenate(x) for x in zip(*src)))] if src else []
+    return ts, ths, oms, st, to, sources
+
+
+def _blocks(n, size=None):
+    size = size or BLOCK
+    for a in range(0, n, size):
+        yield a, min(n, a + size)
+
+
 def ballistic(plant, psi, alpha, lam, *, rate=500.0, t_max=10.0, record=True):
     """Integrate the ballistic phase of every trial.
 
     Returns a dict with ``t_switch``, ``theta_s``, ``omega_s`` (state at the switch),
     ``stalled`` and ``timeout`` flags, and with ``record`` the grid states ``theta_grid``,
-    ``omega_grid`` (output steps x trials; valid where ``k / rate < t_switch``).
+    ``omega_grid`` (output steps x trials; valid where ``k / rate < t_switch``, the state at
+    the switch after it).
     """
-    alpha = np.asarray(alpha, float)
-    lam = np.asarray(lam, float)
-    n = alpha.size
+    alpha = np.asarray(alpha, float).ravel()
+    lam = np.ascontiguousarray(np.broadcast_to(np.asarray(lam, float), alpha.shape))
+    psi = np.asarray(psi, float)
     m = substeps(rate)
-    h = 1.0 / (rate * m)
-    theta = np.zeros(n)
-    omega = np.zeros(n)
-    t_switch = np.full(n, np.nan)
-    theta_s = np.zeros(n)
-    omega_s = np.zeros(n)
-    stalled = np.zeros(n, bool)
-    timeout = np.zeros(n, bool)
-    idx = np.arange(n)
-    grid_th = [theta.copy()] if record else None
-    grid_om = [omega.copy()] if record else None
-    n_steps = int(math.ceil(t_max / h - 1e-9))
-    k = 0
-    while idx.size and k < n_steps:
-        a_ = alpha[idx]
-        l_ = lam[idx]
-        th, om = theta[idx], omega[idx]
-        th1, om1 = _rk4(plant, psi, a_, l_, th, om, h)
-        crossed = th1 >= a_
-        stall = ~crossed & (om1 <= 0.0)
-        done = crossed | stall
-        if done.any():
-            d = np.flatnonzero(done)
-            ths, oms, s = _refine(plant, psi, a_[d], l_[d], th[d], om[d], th1[d], om1[d],
-                                  crossed[d], h)
-            gi = idx[d]
-            t_switch[gi] = k * h + s
-            theta_s[gi] = ths
-            omega_s[gi] = oms
-            stalled[gi] = ~crossed[d]
-        keep = ~done
-        theta[idx[keep]] = th1[keep]
-        omega[idx[keep]] = om1[keep]
-        idx = idx[keep]
-        k += 1
-        if record and k % m == 0:
-            grid_th.append(theta.copy())
-            grid_om.append(omega.copy())
-    if idx.size:  # duration guard
-        timeout[idx] = True
-        t_switch[idx] = k * h
-        theta_s[idx] = theta[idx]
-        omega_s[idx] = omega[idx]
-    out = dict(t_switch=t_switch, theta_s=theta_s, omega_s=omega_s, stalled=stalled,
-               timeout=timeout, substeps=m, h=h)
+    ts, ths, oms, st, to, sources = _ballistic_core(plant, psi, alpha, lam, rate, t_max)
+    out = dict(t_switch=ts, theta_s=ths, omega_s=oms, stalled=st, timeout=to,
+               substeps=m, h=1.0 / (rate * m))
     if record:
-        out["theta_grid"] = np.array(grid_th)
-        out["omega_grid"] = np.array(grid_om)
+        nb = count_before(ts, rate)
+        rows = int(nb.max()) if alpha.size else 1
+        gth = np.broadcast_to(ths, (rows, alpha.size)).copy()
+        gom = np.broadcast_to(oms, (rows, alpha.size)).copy()
+        gth[0] = 0.0
+        gom[0] = 0.0
+        for src in sources:
+            for a, b in _blocks(src.n):
+                r, k, th, om, _ = src.get(a, b)
+                keep = k < nb[r]
+                gth[k[keep], r[keep]] = th[keep]
+                gom[k[keep], r[keep]] = om[keep]
+        out["theta_grid"] = gth
+        out["omega_grid"] = gom
     return out
-
-
-def _refine(plant, psi, alpha, lam, th, om, th1, om1, crossed, h, iters=6):
-    """Length ``s`` in (0, h] of the RK4 step from (th, om) that ends on theta = alpha
-    (crossed) or omega = 0 (stall); Newton on the step length, vectorised."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s_cross = h * (alpha - th) / (th1 - th)
-        s_stall = h * om / (om - om1)
-    s = np.where(crossed, s_cross, s_stall)
-    s = np.clip(np.nan_to_num(s, nan=h), 0.0, h)
-    for _ in range(iters):
-        ths, oms = _rk4(plant, psi, alpha, lam, th, om, s)
-        tau = lam * alpha * lookup(psi, ths / alpha)
-        accs = plant.forward(ths, oms, tau)
-        g = np.where(crossed, ths - alpha, oms)
-        dg = np.where(crossed, oms, accs)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            step = np.where(dg != 0, g / dg, 0.0)
-        s = np.clip(s - np.nan_to_num(step), 0.0, h)
-    ths, oms = _rk4(plant, psi, alpha, lam, th, om, s)
-    ths = np.where(crossed, alpha, ths)  # exact on the crossing (residual is ~1e-15 alpha)
-    oms = np.where(crossed, oms, 0.0)
-    return ths, oms, s
 
 
 def simulate(*, plant, psi, corrector, D, W, alpha, lam, uniforms, rate=500.0, t_max=10.0):
@@ -141,62 +571,99 @@ def simulate(*, plant, psi, corrector, D, W, alpha, lam, uniforms, rate=500.0, t
     """
     D = np.asarray(D, float)
     W = np.asarray(W, float)
+    alpha = np.asarray(alpha, float)
+    lam = np.asarray(lam, float)
+    psi = np.asarray(psi, float)
+    dpsi = np.diff(psi)
     n = D.size
-    b = ballistic(plant, psi, alpha, lam, rate=rate, t_max=t_max, record=True)
-    ts, ths, oms = b["t_switch"], b["theta_s"], b["omega_s"]
+    ts, ths, oms, stalled, timeout, sources = _ballistic_core(plant, psi, alpha, lam, rate,
+                                                              t_max)
     tau_s = lam * alpha * lookup(psi, ths / alpha)
     acc_s = plant.forward(ths, oms, tau_s)
     plan = corrector.plan(t_switch=ts, theta=ths, omega=oms, accel=acc_s, D=D, W=W,
                           uniforms=uniforms, plant=plant, t_max=t_max)
     t_end = np.minimum(corrector.end_time(plan), t_max)
-    t_end = np.where(b["timeout"], ts, np.maximum(t_end, ts))
+    t_end = np.where(timeout, ts, np.maximum(t_end, ts))
 
-    # sample counts: ballistic grid points k/rate < t_switch, the switch, corrective k/rate in (ts, t_end]
-    nb = np.floor(ts * rate).astype(np.int64) + 1
-    nb = np.where((nb - 1) / rate >= ts, nb - 1, nb)  # grid points strictly before the switch
-    nb = np.maximum(nb, 1)
+    # per trial: grid points k/rate < t_switch, the switch, grid points k/rate in (ts, t_end]
+    nb = count_before(ts, rate)
     ne = np.floor(t_end * rate + 1e-9).astype(np.int64) + 1  # grid points <= t_end
     nc = np.maximum(ne - nb, 0)
-    nb = np.minimum(nb, b["theta_grid"].shape[0])
     counts = nb + 1 + nc
-    offsets = np.concatenate([[0], np.cumsum(counts)])
+    offsets = np.zeros(n + 1, np.int64)
+    np.cumsum(counts, out=offsets[1:])
     total = int(offsets[-1])
-    trial_local = np.repeat(np.arange(n), counts)
-    pos_in = np.arange(total) - offsets[trial_local]
-    k_grid = np.where(pos_in < nb[trial_local], pos_in, pos_in - 1)
-    is_switch = pos_in == nb[trial_local]
-    is_ball = pos_in < nb[trial_local]
-    t = np.where(is_switch, ts[trial_local], k_grid / rate)
-    theta = np.empty(total)
+    trial_local = np.repeat(np.arange(n, dtype=np.int64), counts)
+    t = np.empty(total)
+    theta = np.full(total, np.nan)  # a sample never written would show, not hide
     omega = np.empty(total)
-    # ballistic grid samples
-    kb = k_grid[is_ball]
-    lb = trial_local[is_ball]
-    theta[is_ball] = b["theta_grid"][kb, lb]
-    omega[is_ball] = b["omega_grid"][kb, lb]
-    theta[is_switch] = ths
-    omega[is_switch] = oms
-    corr = ~is_ball & ~is_switch
-    if corr.any():
-        rt, ro, ra = corrector.reference(plan, trial_local[corr], t[corr])
-        theta[corr] = rt
-        omega[corr] = ro
-    ball_or_switch = ~corr
-    tl = trial_local[ball_or_switch]
-    tau = np.empty(total)
     accel = np.empty(total)
-    tau[ball_or_switch] = lam[tl] * alpha[tl] * lookup(psi, theta[ball_or_switch] / alpha[tl])
-    accel[ball_or_switch] = plant.forward(theta[ball_or_switch], omega[ball_or_switch],
-                                          tau[ball_or_switch])
-    if corr.any():
-        accel[corr] = ra
-        tau[corr] = plant.inverse(theta[corr], omega[corr], ra)
-    phase = np.where(corr, PHASE_CORRECTIVE, PHASE_BALLISTIC).astype(np.int8)
+    tau = np.empty(total)
+    phase = np.zeros(total, np.int8)
+
+    # the switch and k = 0 (at rest)
+    sw = offsets[:-1] + nb
+    t[sw] = ts
+    theta[sw] = ths
+    omega[sw] = oms
+    tau[sw] = tau_s
+    accel[sw] = acc_s
+    o0 = offsets[:-1]
+    t[o0] = 0.0
+    theta[o0] = 0.0
+    omega[o0] = 0.0
+    tau0 = lam * alpha * psi[0]
+    tau[o0] = tau0
+    accel[o0] = plant.forward(np.zeros(n), np.zeros(n), tau0)
+    # ballistic grid samples k >= 1: position offsets[trial] + k; torque from the DNAP
+    la = lam * alpha
+    for src in sources:
+        for a, b in _blocks(src.n):
+            r, k, th, om, z = src.get(a, b)
+            keep = k < nb[r]
+            if not keep.all():
+                r, k, th, om = r[keep], k[keep], th[keep], om[keep]
+                z = None if z is None else z[keep]
+            if z is None:
+                z = th / alpha[r]
+            tq = la[r] * _lookup(psi, dpsi, z)
+            pos = offsets[r] + k
+            t[pos] = k / rate
+            theta[pos] = th
+            omega[pos] = om
+            tau[pos] = tq
+            accel[pos] = plant.forward(th, om, tq)
+
+    # corrective samples, in cache-sized blocks of trials: positions offsets + nb + 1 + j
+    cstart = offsets[:-1] + nb + 1
+    ccum = np.zeros(n + 1, np.int64)
+    np.cumsum(nc, out=ccum[1:])
+    i0 = 0
+    while i0 < n:
+        i1 = int(np.searchsorted(ccum, ccum[i0] + BLOCK, side="right")) - 1
+        i1 = min(max(i1, i0 + 1), n)
+        ncb = nc[i0:i1]
+        m_ = int(ccum[i1] - ccum[i0])
+        if m_:
+            rows = np.repeat(np.arange(i0, i1, dtype=np.int64), ncb)
+            within = np.arange(m_, dtype=np.int64)
+            within -= ccum[rows] - ccum[i0]
+            kc = nb[rows] + within
+            tc = kc / rate
+            rt, ro, ra = corrector.reference(plan, rows, tc)
+            pos = cstart[rows] + within
+            t[pos] = tc
+            theta[pos] = rt
+            omega[pos] = ro
+            accel[pos] = ra
+            tau[pos] = plant.inverse(rt, ro, ra)
+            phase[pos] = PHASE_CORRECTIVE
+        i0 = i1
 
     theta_end = theta[offsets[1:] - 1]
     hit = np.abs(theta_end - D) <= W / 2
-    status = np.where(b["timeout"] | (t_end >= t_max), 3,
-                      np.where(b["stalled"], 2, np.where(hit, 0, 1))).astype(np.int8)
+    status = np.where(timeout | (t_end >= t_max), 3,
+                      np.where(stalled, 2, np.where(hit, 0, 1))).astype(np.int8)
     trials = dict(t_ballistic=ts, theta_ballistic=ths, omega_ballistic=oms, mt=t_end,
                   theta_end=theta_end, hit=hit, status=status, n_samples=counts)
     samples = dict(trial_local=trial_local, t=t, theta=theta, omega=omega, accel=accel,
