@@ -113,6 +113,13 @@ _CODE: dict[str, str] = {rel: _hash_file(p) for rel, p in _CORE_FILES.items()}
 """Hashes taken when this module is imported (on a worker: with dnapgen, at its first task)."""
 
 
+def _libraries() -> dict[str, str]:
+    """Versions of the numerical libraries the engine computes with (``lib/numpy`` ...)."""
+    import numpy
+    import scipy
+    return {"lib/numpy": numpy.__version__, "lib/scipy": scipy.__version__}
+
+
 def _component_plugins(manager, manifest: dict, exporter: str) -> dict[str, Path]:
     """name -> module file of the plugins providing the run's plant, corrector, exporter."""
     out = {}
@@ -127,8 +134,10 @@ def _component_plugins(manager, manifest: dict, exporter: str) -> dict[str, Path
 
 
 def code_table(manager, manifest: dict, exporter: str) -> dict[str, str]:
-    """sha256 per source file of dnapgen and of the plugins the run uses (client side)."""
+    """sha256 per source file of dnapgen and of the plugins the run uses, and the numpy and
+    scipy versions (client side)."""
     table = dict(_CODE)
+    table.update(_libraries())
     for plugin, f in _component_plugins(manager, manifest, exporter).items():
         for rel, p in _package_files(f, plugin).items():
             table.setdefault(rel, _hash_file(p))
@@ -137,7 +146,8 @@ def code_table(manager, manifest: dict, exporter: str) -> dict[str, str]:
 
 
 def loaded_code(manager, manifest: dict, exporter: str) -> dict[str, str]:
-    """sha256 of the source files of the dnapgen and plugin modules loaded in this process."""
+    """sha256 of the source files of the dnapgen and plugin modules loaded in this process,
+    and the numpy and scipy versions."""
     roots = {"dnapgen": Path(__file__).parent}
     for plugin, f in _component_plugins(manager, manifest, exporter).items():
         roots[plugin] = f.parent if f.name == "__init__.py" else f
@@ -157,6 +167,7 @@ def loaded_code(manager, manifest: dict, exporter: str) -> dict[str, str]:
             if rel not in _CODE:
                 _CODE[rel] = _hash_file(f)
             out[rel] = _CODE[rel]
+    out.update(_libraries())
     return out
 
 
@@ -248,8 +259,8 @@ def _worker_plan(spec, plugins_dir, key, chunk_size, exporter, client_code):
     if diff:
         raise DnapgenError(
             f"{where} runs other code than the client ({', '.join(diff[:5])} differ); install "
-            "the same build on every worker (with an editable install, restart the workers "
-            "after editing the code)")
+            "the same dnapgen build, plugins, numpy and scipy on every worker (with an "
+            "editable install, restart the workers after editing the code)")
     _PLANS.clear()
     _PLANS[key] = (plan, code)
     return plan, code
