@@ -304,15 +304,15 @@ class Profile:
         am_ = AlphaModel(a=float(am["a"]), b=float(am["b"]), c=float(am["c"]))
         lm_ = LamModel(d=float(lm["d"]), e=float(lm["e"]), f=float(lm["f"]))
         if cal:
-            Dc = np.array([float(t[0]) for t in cal])
-            IDc = np.log2(2 * Dc / np.array([float(t[1]) for t in cal]))
             with np.errstate(all="ignore"):
+                Dc = np.array([float(t[0]) for t in cal])
+                IDc = np.log2(2 * Dc / np.array([float(t[1]) for t in cal]))
                 for field, model in (("alpha_model", am_), ("lam_model", lm_)):
                     v = model(Dc, IDc)
                     if not np.all(np.isfinite(v) & (v > 0)):
                         i = int(np.flatnonzero(~(np.isfinite(v) & (v > 0)))[0])
                         raise ProfileError(f"{where}: field {field} gives {v[i]:.4g} (must be a "
-                                           f"positive number) at calibrated task {cal[i]}")
+                                           f"positive number) at tasks.calibrated[{i}] = {cal[i]}")
         for key in ("provenance", "diagnostics"):
             if not isinstance(d.get(key, {}), dict):
                 raise ProfileError(f"{where}: field {key} must be an object")
