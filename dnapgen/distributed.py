@@ -15,17 +15,23 @@ On-disk scheme, for ``--out OUT`` (``OUT.parent/.OUT.name.partial/``, a fixed na
     .OUT.partial/run.json                 run key (hash of seed, parameters, chunk size,
                                           exporter) and a readable copy of them
     .OUT.partial/done/part-000042.json    sidecar per written partition: trial range,
-                                          the exporter's partition record, sha256 per file
+                                          the exporter's partition record, sha256 per file,
+                                          sha256 of the source files that computed it
     .OUT.partial/data/                    the exporter's dataset directory; renamed to OUT
                                           when complete, then .OUT.partial is removed
 
 A failed or interrupted run leaves ``.OUT.partial``; ``--resume`` reuses every partition
-whose sidecar matches the run key and whose files still have the recorded checksums, and
-computes the rest. Without ``--resume`` an existing partial directory is an error (``--force``
+whose sidecar matches the run key, whose files still have the recorded checksums and whose
+code is the code on disk now, and computes the rest. Without ``--resume`` an existing partial directory is an error (``--force``
 discards it). Workers write straight to ``data/``, so with workers on several machines
 ``--out`` must be on a filesystem all of them (and the client) see at the same path.
 
-Faults: a task whose worker dies is rescheduled by the Dask scheduler; a task that raises is
+Same code everywhere: a worker compares the sha256 of the source files of the dnapgen and
+plugin modules it has loaded, and its numpy and scipy versions, with the client's, and
+refuses to compute on a difference (same parameters on other code could give other numbers).
+
+Faults: a task whose worker dies is rescheduled by the Dask scheduler (up to Dask's
+``distributed.scheduler.allowed-failures`` deaths per task); a task that raises is
 retried ``retries`` times. Partition files are written atomically by the exporter and the
 sidecar after them, so a half-written partition is never reused.
 
@@ -234,12 +240,23 @@ def sidecar_name(index: int) -> str:
 _PLANS: dict = {}  # run key -> Plan, per worker process
 
 
+def _check_code(where, code, client_code):
+    diff = code_differences(code, client_code)
+    if diff:
+        raise DnapgenError(
+            f"{where} runs other code than the client ({', '.join(diff[:5])} differ); install "
+            "the same dnapgen build, plugins, numpy and scipy on every worker (with an "
+            "editable install, restart the workers after editing the code)")
+
+
 def _worker_plan(spec, plugins_dir, key, chunk_size, exporter, client_code):
     """(plan, code) for this run, rebuilt once per worker process."""
+    from . import __version__
+    where = f"worker {socket.gethostname()} (pid {os.getpid()}, dnapgen {__version__})"
     cached = _PLANS.get(key)
     if cached is not None:
+        _check_code(where, cached[1], client_code)
         return cached
-    from . import __version__
     from .generate import Plan
     from .plugins import get_manager
     manager = get_manager(plugins_dir)
@@ -248,19 +265,13 @@ def _worker_plan(spec, plugins_dir, key, chunk_size, exporter, client_code):
         plan = Plan(**spec, manager=manager)
     comp = manager.get("exporter", exporter)
     manifest = plan.manifest()
-    where = f"worker {socket.gethostname()} (pid {os.getpid()}, dnapgen {__version__})"
     mine = run_key(manifest, plan.n_trials, chunk_size, exporter, _exporter_version(manager, comp))
     if mine != key:
         raise DnapgenError(f"{where} rebuilds a different plan from the same parameters; "
                            "install the same dnapgen and plugins on every worker")
     plan.chunk(0, 1)  # load every module that computing a chunk needs
     code = loaded_code(manager, manifest, exporter)
-    diff = code_differences(code, client_code)
-    if diff:
-        raise DnapgenError(
-            f"{where} runs other code than the client ({', '.join(diff[:5])} differ); install "
-            "the same dnapgen build, plugins, numpy and scipy on every worker (with an "
-            "editable install, restart the workers after editing the code)")
+    _check_code(where, code, client_code)
     _PLANS.clear()
     _PLANS[key] = (plan, code)
     return plan, code
