@@ -604,9 +604,10 @@ def _run_tasks(distributed, client, plan, plugins_dir, key, code, chunk_size, ex
     spec = plan_spec(plan)
     if not quiet:
         reused = f", {len(records)} already written" if records else ""
-        stream.write(f"dnapgen: {len(probes)} Dask workers at {client.scheduler_info()['address']}; "
-                     f"{len(todo) + len(records)} partitions of <= {chunk_size} trials"
-                     f"{reused}\n")
+        nw, npart = len(probes), len(todo) + len(records)
+        stream.write(f"dnapgen: {nw} Dask worker{'s' * (nw != 1)} at "
+                     f"{client.scheduler_info()['address']}; {npart} partition"
+                     f"{'s' * (npart != 1)} of <= {chunk_size} trials{reused}\n")
         stream.flush()
     progress = Progress(label="generating (dask)", after=0.0, stream=stream, enabled=not quiet)
     done_trials = sum(r["stop"] - r["start"] for r in records.values())
