@@ -194,6 +194,16 @@ class Profile:
 
     @classmethod
     def from_dict(cls, d: Any, where: str = "profile") -> "Profile":
+        """Validate and build; every ProfileError names ``where`` (the file) and the field."""
+        try:
+            return cls._from_dict(d, where)
+        except ProfileError as exc:
+            if str(exc).startswith(f"{where}:"):
+                raise
+            raise ProfileError(f"{where}: {exc}") from None
+
+    @classmethod
+    def _from_dict(cls, d: Any, where: str) -> "Profile":
         if not isinstance(d, dict):
             raise ProfileError(f"{where}: a profile must be a JSON object")
         if d.get("format") != FORMAT:

@@ -56,8 +56,9 @@ def _bounds(value):
 
 def _check_bounds(inst, attribute, value):
     lo, hi = value
-    if not (np.isfinite(lo) and np.isfinite(hi) and lo < 0 < hi):
-        raise ValueError(f"setting mt_bounds must satisfy low < 0 < high (finite), got {list(value)}")
+    if not (np.isfinite(lo) and np.isfinite(hi) and -10 <= lo < 0 < hi <= 10):
+        raise ValueError(f"setting mt_bounds must satisfy -10 <= low < 0 < high <= 10 (sigmas), "
+                         f"got {list(value)}")
 
 
 @attrs.frozen(kw_only=True)
@@ -67,8 +68,8 @@ class MinJerk:
     mt_b: float = attrs.field(default=0.365, converter=float, validator=_finite)
     """Selection-time law slope, s/bit."""
     mt_sigma: float = attrs.field(default=0.15, converter=float,
-                             validator=[_finite, attrs.validators.ge(0)])
-    """Relative trial-to-trial SD of the selection time."""
+                             validator=[_finite, attrs.validators.ge(0), attrs.validators.le(1)])
+    """Relative trial-to-trial SD of the selection time (at most 1)."""
     mt_bounds: tuple = attrs.field(default=(-2.0, 2.0), converter=_bounds, validator=_check_bounds)
     """Truncation of eps_mt in sigmas."""
     sub_a: float = attrs.field(default=0.2, converter=float, validator=_finite)
@@ -79,8 +80,8 @@ class MinJerk:
                             validator=[_finite, attrs.validators.gt(0)])
     """Shortest corrective submovement, s."""
     aim_sd: float = attrs.field(default=0.242, converter=float,
-                           validator=[_finite, attrs.validators.ge(0)])
-    """SD of the aim point in target widths (1 / 4.133: ISO effective width)."""
+                           validator=[_finite, attrs.validators.ge(0), attrs.validators.le(10)])
+    """SD of the aim point in target widths (1 / 4.133: ISO effective width; at most 10)."""
 
     name = "minjerk"
     closed_form = True
