@@ -341,6 +341,8 @@ def _generate_distributed(args, plan, command, manager) -> int:
         print(f"dnapgen: wrote {rep.n_trials} trials ({rep.exporter}, {rep.partitions} "
               f"partitions: {len(rep.computed)} computed, {len(rep.reused)} reused) to "
               f"{args.out} in {rep.seconds:.1f} s", file=sys.stderr)
+        print("dnapgen: trials by status: " + ", ".join(f"{k} {v}" for k, v in rep.status.items()),
+              file=sys.stderr)
     return 0
 
 

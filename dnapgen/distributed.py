@@ -52,6 +52,8 @@ import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from .errors import DnapgenError
 
 DEFAULT_TIMEOUT = 5.0  # s, to connect to a scheduler
@@ -290,7 +292,10 @@ def compute_partition(spec, plugins_dir, key, chunk_size, exporter, client_code,
     writer = get_manager(plugins_dir).get("exporter", exporter).obj()
     info = writer.write_partition(data_dir, index, chunk)
     t3 = time.perf_counter()
+    from .engine import STATUS
+    tally = np.bincount(np.asarray(chunk.trials["status"], np.int64), minlength=len(STATUS))
     record = {"run_key": key, "index": index, "start": start, "stop": stop,
+              "status": dict(zip(STATUS, (int(x) for x in tally[:len(STATUS)]))),
               "partition": json.loads(json.dumps(info, default=str)),
               "sha256": _file_hashes(data_dir, info), "code": code,
               "host": socket.gethostname(), "pid": os.getpid()}
@@ -317,6 +322,8 @@ class RunReport:
     computed: list[int] = field(default_factory=list)
     reused: list[int] = field(default_factory=list)
     ran_on: dict[int, str] = field(default_factory=dict)
+    status: dict[str, int] = field(default_factory=dict)
+    """trials per status (ok, miss, stalled, timeout) over all partitions"""
     worker_seconds: dict[str, float] = field(default_factory=dict)
     """summed over the partitions computed in this run: wall-clock setup, compute, write,
     total, and cpu (process CPU time of the task)"""
@@ -550,6 +557,9 @@ def generate_distributed(plan, out, *, workers=None, scheduler=None, client=None
         stream.write(f"dnapgen: all {len(ranges)} partitions already written; finalizing\n")
 
     partitions = [records[i]["partition"] for i, _, _ in ranges]
+    for i, _, _ in ranges:
+        for k, v in records[i].get("status", {}).items():
+            report.status[k] = report.status.get(k, 0) + int(v)
     keep = set()
     for i, _, _ in ranges:
         for f in records[i]["sha256"]:

@@ -85,6 +85,7 @@ def test_two_workers_identical_to_single_process(client, plan, exporter, referen
         assert not rep.reused
         got = exporter.read(out, verify=True)
         assert_same_data(got, ref)
+        assert rep.status == got[0]["status"].value_counts(sort=False).to_dict()
         # the manifest is written last and is the single-process one plus the partitions
         m, mref = got[2], ref[2]
         assert {k: v for k, v in m.items() if k not in ("command", "dataset")} == \
