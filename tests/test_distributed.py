@@ -122,7 +122,7 @@ def test_resume_reuses_written_partitions(client, plan, exporter, reference, tmp
     addr = client.scheduler_info()["address"]
     out = tmp_path / "run.parquet"
     cmd = [sys.executable, "-m", "dnapgen.cli", "generate", "--trials", str(TRIALS), "--seed",
-           str(SEED), "--chunk-size", "12", "--scheduler", addr, "--out", str(out)]
+           str(SEED), "--chunk-size", "6", "--scheduler", addr, "--out", str(out)]
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 30
     while len(sidecars(out)) < 3 and time.monotonic() < deadline and proc.poll() is None:
@@ -139,19 +139,19 @@ def test_resume_reuses_written_partitions(client, plan, exporter, reference, tmp
         if n != last:
             last, stable_since = n, time.monotonic()
         time.sleep(0.05)
-    n_parts = -(-plan.n_trials // 12)
+    n_parts = -(-plan.n_trials // 6)
     written = sorted(int(p.stem.split("-")[1]) for p in sidecars(out))
     assert 3 <= len(written) < n_parts, "the run was not interrupted mid-way"
 
     # without --resume the partial run is not silently discarded
     with pytest.raises(DnapgenError, match="--resume"):
-        dd.generate_distributed(plan, out, client=client, chunk_size=12, quiet=True)
+        dd.generate_distributed(plan, out, client=client, chunk_size=6, quiet=True)
     # other parameters cannot resume it
     with pytest.raises(DnapgenError, match="seed"):
         dd.generate_distributed(Plan("default", None, TRIALS, SEED + 1), out, client=client,
-                                chunk_size=12, resume=True, quiet=True)
+                                chunk_size=6, resume=True, quiet=True)
     with pytest.raises(DnapgenError, match="chunk_size"):
-        dd.generate_distributed(plan, out, client=client, chunk_size=13, resume=True, quiet=True)
+        dd.generate_distributed(plan, out, client=client, chunk_size=7, resume=True, quiet=True)
 
     data = dd.partial_dir(out) / "data"
     recs = {i: json.loads((dd.partial_dir(out) / "done" / dd.sidecar_name(i)).read_text())
@@ -173,7 +173,7 @@ def test_resume_reuses_written_partitions(client, plan, exporter, reference, tmp
     side.write_text(json.dumps(rec))
 
     err = io.StringIO()
-    rep = dd.generate_distributed(plan, out, client=client, chunk_size=12, resume=True,
+    rep = dd.generate_distributed(plan, out, client=client, chunk_size=6, resume=True,
                                   stream=err)
     kept = written[2:]
     assert rep.reused == kept
