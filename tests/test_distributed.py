@@ -221,13 +221,14 @@ def test_unreachable_scheduler_is_one_line_error(monkeypatch, capsys, tmp_path):
     assert not out.exists() and not dd.partial_dir(out).exists()
 
 
-def test_distributed_needs_a_partitioned_exporter(client, plan, tmp_path):
+def test_distributed_needs_a_partitioned_exporter(client, plan, capsys, tmp_path):
     with pytest.raises(DnapgenError, match="cannot write partitions"):
         dd.generate_distributed(plan, tmp_path / "run", client=client, quiet=True)
-    with pytest.raises(DnapgenError, match="--workers N or --scheduler"):
-        main_rc = main(["generate", "--trials", "2", "--resume", "--out",
-                        str(tmp_path / "r.parquet")])
-        raise DnapgenError("--workers N or --scheduler") if main_rc == 2 else AssertionError
+    assert list(tmp_path.iterdir()) == []
+    rc = main(["generate", "--trials", "2", "--resume", "--out", str(tmp_path / "r.parquet")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--resume continues a distributed run" in err and err.count("\n") == 1
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_missing_dask_is_a_clear_error(monkeypatch):
