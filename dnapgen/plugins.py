@@ -159,7 +159,7 @@ class Manager:
 
     def _broken(self, name, origin, version, message):
         self.infos[name] = PluginInfo(name, origin, version, [], message)
-        warnings.warn(f"dnapgen: plugin {name!r} is broken and was skipped ({message})",
+        warnings.warn(f"plugin {name!r} is broken and was skipped ({message})",
                       stacklevel=3)
 
     def _register(self, name, module, origin, version) -> None:
@@ -208,7 +208,7 @@ class Manager:
                 except Exception as exc:
                     info.error = f"hook {hook_name} raised {type(exc).__name__}: {exc}"
                     self._drop(impl.plugin_name)
-                    warnings.warn(f"dnapgen: plugin {impl.plugin_name!r} is broken and was "
+                    warnings.warn(f"plugin {impl.plugin_name!r} is broken and was "
                                   f"skipped ({info.error})", stacklevel=2)
 
     def _fail(self, plugin: str, message: str) -> None:
