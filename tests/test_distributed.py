@@ -278,6 +278,8 @@ def test_worker_killed_mid_run(client, plan, exporter, reference, tmp_path):
     for i in unfinished:  # recomputed by another process than the killed one
         assert rep.ran_on[i].split()[1] != str(killed["pid"])
     assert_same_data(exporter.read(out, verify=True), reference[1])
+    # no temporaries of the killed worker's half-written part files are left in the dataset
+    assert not [p for p in out.rglob(".*")] and not dd.partial_dir(out).exists()
     # the nanny restarts the killed worker; the cluster is whole again
     client.wait_for_workers(2, timeout=30)
     assert killed["pid"] not in client.run(os.getpid).values()
