@@ -172,6 +172,10 @@ def test_resume_reuses_written_partitions(client, plan, exporter, reference, tmp
     rec["code"]["dnapgen/engine.py"] = "0" * 64
     side.write_text(json.dumps(rec))
 
+    # what a worker killed mid-write leaves: a temporary part file no partition lists
+    stray = data / "samples" / ".part-00001.99999.tmp"
+    stray.write_bytes(b"half a parquet file")
+
     err = io.StringIO()
     rep = dd.generate_distributed(plan, out, client=client, chunk_size=6, resume=True,
                                   stream=err)
@@ -186,6 +190,7 @@ def test_resume_reuses_written_partitions(client, plan, exporter, reference, tmp
     got = exporter.read(out, verify=True)
     assert_same_data(got, reference[1])
     assert not dd.partial_dir(out).exists()
+    assert not (out / "samples" / stray.name).exists() and not list(out.rglob(".*"))
 
 
 def test_worker_on_other_code_is_refused(client, plan, monkeypatch, tmp_path):
