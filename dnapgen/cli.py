@@ -207,6 +207,11 @@ def main(argv=None) -> int:
         return 128 + int(sig)
     except BrokenPipeError:
         return 1
+    except OSError as exc:  # disk full, permission denied, ...: outputs were aborted
+        where = f" {exc.filename}" if getattr(exc, "filename", None) else ""
+        print(f"dnapgen: error: cannot write{where}: {exc.strerror or exc}; free space or "
+              "choose another --out", file=sys.stderr)
+        return 2
 
 
 def _run(args, argv) -> int:
