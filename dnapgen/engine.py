@@ -153,49 +153,62 @@ def _tdomain_(make_acc, target, th0, om0, t0, rate, m, t_max, samples):
     if at0.any():
         r = np.flatnonzero(at0)
         samples.append((r, k0[r] // m, np.asarray(th0, float)[r], np.asarray(om0, float)[r]))
-    k_max = int(math.ceil(t_max / h - 1e-9))
     idx = np.arange(n)
     th, om, tg = np.asarray(th0, float), np.asarray(om0, float), np.asarray(target, float)
     tprev = np.asarray(t0, float)
+    late0 = tprev >= t_max  # already at the duration guard
+    if late0.any():
+        g = np.flatnonzero(late0)
+        timeout[g] = True
+        t_end[g] = tprev[g]
+        th_end[g] = th[g]
+        om_end[g] = om[g]
+        keep = np.flatnonzero(~late0)
+        idx, th, om, tg, k, hs, tprev = (x[keep] for x in (idx, th, om, tg, k, hs, tprev))
     acc = make_acc(idx)
     first = True
-    fin = []  # (rows, t at step start, state before, state after, step length, crossed)
+    fin = []  # (rows, t at step start, state before, state after, step length, crossed, k)
     while idx.size:
+        # steps end on k h; the one that would pass the guard t_max ends on t_max instead
+        if not first:
+            tprev = (k - 1) * h
+        beyond = k * h > t_max
+        if beyond.any():
+            hs = np.where(beyond, t_max - tprev, hs)
         th1, om1 = _rk4(acc, th, om, hs)
         crossed = th1 >= tg
         stall = ~crossed & (om1 <= 0.0)
-        over = ~crossed & ~stall & (k > k_max)
+        over = ~crossed & ~stall & beyond
         done = crossed | stall | over
         if done.any():
             dd = np.flatnonzero(crossed | stall)
             if dd.size:
-                hd = hs[dd] if first else np.full(dd.size, h)
-                tp = tprev[dd] if first else (k[dd] - 1) * h
-                fin.append((idx[dd], tp, th[dd], om[dd], th1[dd], om1[dd], hd, crossed[dd],
-                            k[dd]))
+                hd = hs[dd] if np.ndim(hs) else np.full(dd.size, h)
+                fin.append((idx[dd], tprev[dd], th[dd], om[dd], th1[dd], om1[dd], hd,
+                            crossed[dd], k[dd]))
             do = np.flatnonzero(over)
             if do.size:
                 g = idx[do]
                 timeout[g] = True
-                t_end[g] = tprev[do] if first else (k[do] - 1) * h
-                th_end[g] = th[do]
-                om_end[g] = om[do]
+                t_end[g] = t_max
+                th_end[g] = th1[do]
+                om_end[g] = om1[do]
             keep = np.flatnonzero(~done)
             idx, th1, om1, tg, k = idx[keep], th1[keep], om1[keep], tg[keep], k[keep]
-            if first:
+            beyond = beyond[keep]
+            if np.ndim(hs):
                 hs = hs[keep]
             acc = make_acc(idx)
         th, om = th1, om1
-        rec = k % m == 0
+        rec = (k % m == 0) & ~beyond
         if rec.all():
             samples.append((idx, k // m, th, om))
         elif rec.any():
             r = np.flatnonzero(rec)
             samples.append((idx[r], k[r] // m, th[r], om[r]))
         k = k + 1
-        if first:
-            first = False
-            hs = h
+        first = False
+        hs = h
     if fin:  # the crossing / stalling steps, re-taken with refined lengths, all at once
         g, tp, a, b, a1, b1, hd, cr, kc = (np.concatenate(x) for x in zip(*fin))
         ths, oms, s = _refine(make_acc(g), np.asarray(target, float)[g], a, b, a1, b1, cr, hd)
@@ -206,7 +219,7 @@ def _tdomain_(make_acc, target, th0, om0, t0, rate, m, t_max, samples):
         stalled[g] = ~cr
         # a grid point at the end of the crossing step that is still before t_end (the
         # crossing fell on the step end within rounding): the end state is its sample
-        late = (kc % m == 0) & ((kc // m) / rate < te)
+        late = (kc % m == 0) & ((kc // m) / rate < te) & (kc * h <= t_max)
         if late.any():
             r = np.flatnonzero(late)
             samples.append((g[r], kc[r] // m, ths[r], oms[r]))

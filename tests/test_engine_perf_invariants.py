@@ -1,0 +1,301 @@
+"""Invariants the fast engine must keep (issue 6): public API, batch independence, physics
+on every sample, exact switch sample, generic (non-linear) plants, alpha-invariance."""
+
+import inspect
+import math
+
+import attrs
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+import dnapgen
+from dnapgen import engine
+from dnapgen.dnap import lookup
+from dnapgen.generate import Plan
+
+BALLISTIC_KEYS = {"t_switch", "theta_s", "omega_s", "stalled", "timeout", "substeps", "h",
+                  "theta_grid", "omega_grid"}
+TRIAL_KEYS = {"t_ballistic", "theta_ballistic", "omega_ballistic", "mt", "theta_end", "hit",
+              "status", "n_samples"}
+SAMPLE_KEYS = {"trial_local", "t", "theta", "omega", "accel", "torque", "phase"}
+
+
+@attrs.frozen
+class Rotary:  # the built-in plant's equation, defined here (core never imports plugins)
+    J: float = 0.32
+    beta: float = 0.2
+    name = "rotary-test"
+    linear = True
+
+    def forward(self, theta, omega, tau):
+        return (tau - self.beta * omega) / self.J
+
+    def inverse(self, theta, omega, accel):
+        return self.J * accel + self.beta * omega
+
+    def params(self):
+        return {"J": self.J, "beta": self.beta}
+
+
+@attrs.frozen
+class Gravity:
+    """A pendulum-like link: J th'' + beta th' + m g l sin(th) = tau (non-linear)."""
+    J: float = 0.32
+    beta: float = 0.2
+    mgl: float = 0.8
+    name = "gravity-test"
+    linear = False
+
+    def forward(self, theta, omega, tau):
+        return (tau - self.beta * omega - self.mgl * np.sin(theta)) / self.J
+
+    def inverse(self, theta, omega, accel):
+        return self.J * accel + self.beta * omega + self.mgl * np.sin(theta)
+
+    def params(self):
+        return {"J": self.J, "beta": self.beta, "mgl": self.mgl}
+
+
+@attrs.frozen
+class Coulomb(Gravity):
+    """Viscous + smoothed Coulomb friction, and it (wrongly) claims to be linear: the
+    engine must notice and take the generic path."""
+    fc: float = 0.3
+    name = "coulomb-test"
+    linear = True
+
+    def forward(self, theta, omega, tau):
+        return (tau - self.beta * omega - self.fc * np.tanh(omega / 0.05)) / self.J
+
+    def inverse(self, theta, omega, accel):
+        return self.J * accel + self.beta * omega + self.fc * np.tanh(omega / 0.05)
+
+
+@attrs.frozen
+class Spring(Rotary):
+    """A linear plant with stiffness: J th'' + beta th' + k th = tau."""
+    k: float = 3.0
+    name = "spring-test"
+
+    def forward(self, theta, omega, tau):
+        return (tau - self.beta * omega - self.k * theta) / self.J
+
+    def inverse(self, theta, omega, accel):
+        return self.J * accel + self.beta * omega + self.k * theta
+
+
+@pytest.fixture(scope="module")
+def plan():
+    return Plan("default", trials=12, seed=7)
+
+
+@pytest.fixture(scope="module")
+def inputs(plan):
+    """The engine inputs of plan.chunk (captured, so this test follows generate.py)."""
+    import importlib
+    from unittest import mock
+    gen = importlib.import_module("dnapgen.generate")
+    calls = []
+    real = gen.simulate
+
+    def spy(**kw):
+        calls.append(kw)
+        return real(**kw)
+
+    with mock.patch.object(gen, "simulate", spy):
+        plan.chunk(0, plan.n_trials)
+    return calls[0]
+
+
+def _with(inputs, **over):
+    d = dict(inputs)
+    d.update(over)
+    return d
+
+
+def _rows(inputs, rows):
+    d = dict(inputs)
+    for k in ("D", "W", "alpha", "lam", "uniforms"):
+        d[k] = np.asarray(inputs[k])[rows]
+    return d
+
+
+def test_public_signatures_and_keys(inputs):
+    sig = inspect.signature(engine.ballistic)
+    assert list(sig.parameters) == ["plant", "psi", "alpha", "lam", "rate", "t_max", "record"]
+    for p in ("rate", "t_max", "record"):
+        assert sig.parameters[p].kind is inspect.Parameter.KEYWORD_ONLY
+    assert set(inspect.signature(engine.simulate).parameters) == {
+        "plant", "psi", "corrector", "D", "W", "alpha", "lam", "uniforms", "rate", "t_max"}
+    b = engine.ballistic(inputs["plant"], inputs["psi"], inputs["alpha"], inputs["lam"],
+                         rate=500.0, t_max=10.0, record=True)
+    assert set(b) == BALLISTIC_KEYS
+    assert set(engine.ballistic(inputs["plant"], inputs["psi"], inputs["alpha"], inputs["lam"],
+                                record=False)) == BALLISTIC_KEYS - {"theta_grid", "omega_grid"}
+    tr, sa = engine.simulate(**inputs)
+    assert set(tr) == TRIAL_KEYS and set(sa) == SAMPLE_KEYS
+    assert sa["phase"].dtype == np.int8
+
+
+@pytest.mark.parametrize("plant", [None, Gravity()], ids=["linear", "generic"])
+def test_output_does_not_depend_on_batching(inputs, plant):
+    inp = inputs if plant is None else _with(inputs, plant=plant)
+    n = inp["alpha"].size
+    tr, sa = engine.simulate(**inp)
+    rng = np.random.default_rng(0)
+    perm = rng.permutation(n)  # any subset, any order, any batch length
+    for rows in (perm[:1], perm[1:8], perm[8:45], perm[45:]):
+        t2, s2 = engine.simulate(**_rows(inp, rows))
+        for k in TRIAL_KEYS:
+            assert np.array_equal(t2[k], tr[k][rows]), k
+        off = np.concatenate([[0], np.cumsum(tr["n_samples"])])
+        sel = np.concatenate([np.arange(off[i], off[i + 1]) for i in rows])
+        for k in SAMPLE_KEYS - {"trial_local"}:
+            assert np.array_equal(s2[k], sa[k][sel]), k
+
+
+def test_generate_chunks_are_bit_identical(plan):
+    n = plan.n_trials
+    whole = plan.chunk(0, n)
+    parts = [plan.chunk(a, min(n, a + 13)) for a in range(0, n, 13)]
+    for k in whole.samples:
+        assert np.array_equal(whole.samples[k], np.concatenate([p.samples[k] for p in parts])), k
+    for k in whole.trials:
+        assert np.array_equal(whole.trials[k], np.concatenate([p.trials[k] for p in parts])), k
+
+
+def _check_physics(inp, rate=500.0):
+    plant, psi = inp["plant"], np.asarray(inp["psi"])
+    tr, sa = engine.simulate(**inp)
+    n = inp["alpha"].size
+    assert np.all(np.isfinite(np.column_stack([sa[k] for k in ("t", "theta", "omega", "accel",
+                                                                "torque")])))
+    # the plant equation on every sample
+    resid = plant.inverse(sa["theta"], sa["omega"], sa["accel"]) - sa["torque"]
+    assert np.max(np.abs(resid)) <= 1e-6 * np.max(np.abs(sa["torque"]))
+    off = np.concatenate([[0], np.cumsum(tr["n_samples"])])
+    alpha, lam = np.asarray(inp["alpha"]), np.asarray(inp["lam"])
+    status = tr["status"]
+    for i in range(n):
+        s = slice(off[i], off[i + 1])
+        t, th, om, tq, ph = (sa[k][s] for k in ("t", "theta", "omega", "torque", "phase"))
+        nb = int(np.count_nonzero(ph == engine.PHASE_BALLISTIC))
+        assert np.all(ph[:nb] == engine.PHASE_BALLISTIC) and np.all(ph[nb:] == 1)
+        # start from rest; the grid k / rate plus one sample at the exact switch time
+        assert t[0] == 0 and th[0] == 0 and om[0] == 0
+        k = np.arange(t.size) - (np.arange(t.size) >= nb)
+        grid = np.ones(t.size, bool)
+        grid[nb - 1] = False
+        assert np.array_equal(t[grid], k[grid] / rate)
+        assert t[nb - 1] == tr["t_ballistic"][i]
+        assert t[nb - 2] < t[nb - 1] and (nb == t.size or t[nb] > t[nb - 1])
+        # ballistic torque is the scaled DNAP, linear interpolation
+        expect = lam[i] * alpha[i] * lookup(psi, th[:nb] / alpha[i])
+        assert np.max(np.abs(expect - tq[:nb])) <= 1e-12 * np.max(np.abs(tq))
+        if status[i] != 2 and status[i] != 3:
+            assert th[nb - 1] == alpha[i]  # exactly on the crossing
+        elif status[i] == 2:
+            assert om[nb - 1] == 0 and th[nb - 1] < alpha[i]
+        assert np.all(np.diff(th[:nb]) > 0)  # monotone ballistic phase
+    return tr, sa
+
+
+def test_physics_linear_path(inputs):
+    tr, sa = _check_physics(inputs)
+    plant = inputs["plant"]
+    off = np.concatenate([[0], np.cumsum(tr["n_samples"])])
+    J, beta = plant.J, plant.beta
+    dn = dnapgen.dnap.DNAP(psi=inputs["psi"])
+    for i in range(inputs["alpha"].size):
+        s = slice(off[i], off[i + 1])
+        ph = sa["phase"][s]
+        t, th, om = (sa[k][s][ph == 0] for k in ("t", "theta", "omega"))
+        a, lam = inputs["alpha"][i], inputs["lam"][i]
+        e_in = lam * a**2 * dn.area(th / a)
+        ke = 0.5 * J * om**2
+        diss = beta * np.concatenate([[0], np.cumsum(0.5 * (om[1:] ** 2 + om[:-1] ** 2) * np.diff(t))])
+        assert np.max(np.abs(e_in - ke - diss)) <= 1e-3 * e_in[-1]
+
+
+@pytest.mark.parametrize("plant", [Gravity(), Coulomb(), Spring()], ids=["gravity", "coulomb", "spring"])
+def test_physics_other_plants(inputs, plant):
+    _check_physics(_with(inputs, plant=plant))
+
+
+@pytest.mark.parametrize("rate", [60.0, 240.0, 1000.0, 333.0])
+def test_other_rates(inputs, rate):
+    _check_physics(_with(inputs, rate=rate), rate=rate)
+
+
+def test_linear_probe():
+    assert engine.linear_coefficients(Rotary()) == pytest.approx((0.0, -0.2 / 0.32, 1 / 0.32))
+    assert engine.linear_coefficients(Spring()) == pytest.approx((-3 / 0.32, -0.2 / 0.32, 1 / 0.32))
+    assert engine.linear_coefficients(Coulomb()) is None  # claims linear, is not
+    assert engine.linear_coefficients(Gravity()) is None  # does not claim it
+
+
+def _ivp(plant, psi, alpha, lam, t_eval_max):
+    def rhs(t, y):
+        return (y[1], plant.forward(y[0], y[1], lam * alpha * lookup(psi, y[0] / alpha)))
+
+    def reach(t, y):
+        return y[0] - alpha
+    reach.terminal, reach.direction = True, 1
+    sol = solve_ivp(rhs, (0, 10), [0.0, 0.0], method="DOP853", rtol=1e-11,
+                    atol=1e-13 * alpha, events=reach, dense_output=True)
+    return sol
+
+
+@pytest.mark.parametrize("plant", [Rotary(), Gravity(), Spring()], ids=["linear", "gravity", "spring"])
+def test_accuracy_against_solve_ivp(inputs, plant):
+    psi = np.asarray(inputs["psi"])
+    rows = [0, 50, 100]
+    alpha, lam = inputs["alpha"][rows], inputs["lam"][rows]
+    b = engine.ballistic(plant, psi, alpha, lam, rate=500.0, t_max=10.0, record=True)
+    for j in range(len(rows)):
+        if b["stalled"][j]:
+            continue
+        sol = _ivp(plant, psi, alpha[j], lam[j], b["t_switch"][j])
+        ts = sol.t_events[0][0]
+        assert abs(b["t_switch"][j] - ts) <= 1e-6
+        nb = int(engine.count_before(b["t_switch"][j], 500.0))
+        tk = np.arange(nb) / 500.0
+        ref = sol.sol(tk)[0]
+        assert np.max(np.abs(b["theta_grid"][:nb, j] - ref)) <= 1e-6 * alpha[j]
+
+
+def test_alpha_invariance_is_exact_for_linear_plants(inputs):
+    psi = np.asarray(inputs["psi"])
+    lam = inputs["lam"][:20]
+    a1 = np.full(20, 0.3)
+    b1 = engine.ballistic(inputs["plant"], psi, a1, lam)
+    b2 = engine.ballistic(inputs["plant"], psi, 2 * a1, lam)
+    assert np.array_equal(b1["t_switch"], b2["t_switch"])
+    assert np.array_equal(2 * b1["theta_grid"], b2["theta_grid"])
+    assert np.array_equal(2 * b1["omega_grid"], b2["omega_grid"])
+
+
+def test_grid_of_ballistic_matches_simulate(inputs):
+    b = engine.ballistic(inputs["plant"], inputs["psi"], inputs["alpha"], inputs["lam"])
+    tr, sa = engine.simulate(**inputs)
+    assert np.array_equal(b["t_switch"], tr["t_ballistic"])
+    off = np.concatenate([[0], np.cumsum(tr["n_samples"])])
+    for i in range(0, inputs["alpha"].size, 17):
+        nb = int(engine.count_before(b["t_switch"][i], 500.0))
+        assert np.array_equal(sa["theta"][off[i]:off[i] + nb], b["theta_grid"][:nb, i])
+
+
+def test_stall_and_timeout(inputs):
+    psi = np.asarray(inputs["psi"])
+    plant = inputs["plant"]
+    lam = np.array([0.5, 1.0, 30.0])  # too weak to reach alpha: stalls; the last one reaches
+    b = engine.ballistic(plant, psi, np.full(3, 0.5), lam)
+    assert b["stalled"][:2].all() and not b["stalled"][2]
+    assert np.all(b["omega_s"][:2] == 0) and np.all(b["theta_s"][:2] < 0.5)
+    assert b["theta_s"][2] == 0.5
+    b = engine.ballistic(plant, psi, np.full(2, 0.5), np.array([20.0, 20.0]), t_max=0.05)
+    assert b["timeout"].all() and not b["stalled"].any()
+    assert np.all(b["t_switch"] >= 0.05 - 1e-12) and np.all(b["theta_s"] < 0.5)
+    tr, sa = engine.simulate(**_with(_rows(inputs, [0, 1]), t_max=0.05))
+    assert np.all(tr["status"] == 3)
