@@ -9,9 +9,11 @@ For the default profile (9 tasks, so 9 * --trials trials) it times
   (``Plan.iter_chunks`` -> ``write_chunks``), in this process;
 * ``dask N``: :func:`dnapgen.distributed.generate_distributed` on a local cluster of N
   worker processes (1 thread each, loopback), the cluster started once per N and timed
-  separately (``startup``), so that ``run`` is the generation + writing + finalize time;
+  separately (``startup``) and warmed up by a tiny run (imports on the workers), so that
+  ``run`` is the generation + writing + finalize time;
 
-and checks that every output is row-for-row identical to the serial one. Prints one line
+the configurations are run interleaved, ``--repeat`` rounds of (serial, dask 1, dask 2),
+and every output is checked row for row against the serial one. Prints one line
 per configuration (median and min of ``--repeat`` runs) and the speed-up of the medians
 against ``dask 1`` and against ``serial``. Wall-clock numbers depend on what else the
 machine is doing: run it on a quiet machine and report ``os.cpu_count()`` with them.
@@ -53,54 +55,63 @@ def main(argv=None):
           f"chunk size {args.chunk_size}, cpu_count {os.cpu_count()}, "
           f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}", flush=True)
     tmp = Path(tempfile.mkdtemp(prefix="bench_dask_"))
-    results = {}
-
-    times, cpus = [], []
-    for r in range(args.repeat):
-        out = tmp / f"serial-{r}.parquet"
-        t0, c0 = time.perf_counter(), time.process_time()
-        write_chunks(plan.iter_chunks(args.chunk_size), out, plan.manifest(), fmt="parquet")
-        times.append(time.perf_counter() - t0)
-        cpus.append(time.process_time() - c0)
-    ref = reader(tmp / "serial-0.parquet")
-    n_samples = len(ref[1])
-    results["serial"] = times
-    print(f"serial          run median {statistics.median(times):7.2f} s  min {min(times):7.2f} s"
-          f"  ({n / statistics.median(times):7.0f} trials/s, {n_samples} samples)  "
-          f"CPU min {min(cpus):.2f} s", flush=True)
-
-    for w in (int(x) for x in args.workers.split(",")):
-        t0 = time.perf_counter()
-        cluster = distributed.LocalCluster(n_workers=w, threads_per_worker=1, processes=True,
-                                           host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                                           silence_logs=logging.CRITICAL)
-        client = distributed.Client(cluster, set_as_default=False)
-        client.wait_for_workers(w)
-        startup = time.perf_counter() - t0
-        times, busy = [], []
-        try:
-            for r in range(args.repeat):
+    workers = [int(x) for x in args.workers.split(",")]
+    clusters = {}
+    try:
+        for w in workers:  # all clusters up front (idle workers cost ~nothing)
+            t0 = time.perf_counter()
+            cluster = distributed.LocalCluster(
+                n_workers=w, threads_per_worker=1, processes=True, host="127.0.0.1",
+                dashboard_address="127.0.0.1:0", silence_logs=logging.CRITICAL)
+            client = distributed.Client(cluster, set_as_default=False)
+            client.wait_for_workers(w)
+            clusters[w] = (cluster, client, time.perf_counter() - t0)
+            # a worker's first task imports dnapgen, numpy, pyarrow and the plugins: not timed
+            generate_distributed(Plan("default", None, 2 * w, args.seed + 1),
+                                 tmp / f"warmup-{w}.parquet", client=client, chunk_size=1,
+                                 quiet=True)
+        results = {"serial": []}
+        cpus, busy, ref = [], {w: [] for w in workers}, None
+        # interleaved (serial, dask 1, dask 2, serial, ...) so that load from other
+        # processes drifting during the benchmark hits every configuration alike
+        for r in range(args.repeat):
+            out = tmp / f"serial-{r}.parquet"
+            t0, c0 = time.perf_counter(), time.process_time()
+            write_chunks(plan.iter_chunks(args.chunk_size), out, plan.manifest(), fmt="parquet")
+            results["serial"].append(time.perf_counter() - t0)
+            cpus.append(time.process_time() - c0)
+            if ref is None:
+                ref = reader(out)
+            for w in workers:
                 out = tmp / f"dask{w}-{r}.parquet"
                 t0 = time.perf_counter()
-                rep = generate_distributed(plan, out, client=client,
+                rep = generate_distributed(plan, out, client=clusters[w][1],
                                            chunk_size=args.chunk_size, quiet=True)
-                times.append(time.perf_counter() - t0)
-                busy.append(rep.worker_seconds)
+                results.setdefault(f"dask {w}", []).append(time.perf_counter() - t0)
+                busy[w].append(rep.worker_seconds)
                 got = reader(out)
                 pdt.assert_frame_equal(got[0], ref[0], check_exact=True)
                 pdt.assert_frame_equal(got[1], ref[1], check_exact=True)
-        finally:
+    finally:
+        for cluster, client, _ in clusters.values():
             client.close()
             cluster.close()
-        results[f"dask {w}"] = times
+
+    times = results["serial"]
+    print(f"serial          run median {statistics.median(times):7.2f} s  min {min(times):7.2f} s"
+          f"  ({n / statistics.median(times):7.0f} trials/s, {len(ref[1])} samples)  "
+          f"CPU min {min(cpus):.2f} s", flush=True)
+    for w in workers:
+        times = results[f"dask {w}"]
         print(f"dask {w} workers  run median {statistics.median(times):7.2f} s  min "
               f"{min(times):7.2f} s  ({n / statistics.median(times):7.0f} trials/s)  "
-              f"startup {startup:5.2f} s  identical to serial: yes", flush=True)
-        b = min(busy, key=lambda x: x["total"])
+              f"startup {clusters[w][2]:5.2f} s  identical to serial: yes", flush=True)
+        b = min(busy[w], key=lambda x: x["total"])
         print(f"    worker time summed over partitions (fastest run): compute "
               f"{b['compute']:.2f} s, write {b['write']:.2f} s, setup {b['setup']:.2f} s; "
               f"busy {b['total']:.2f} s of {w} x {min(times):.2f} s wall "
               f"({b['total'] / (w * min(times)):.0%}); CPU {b['cpu']:.2f} s", flush=True)
+    print(f"# load average at the end {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
     med = {k: statistics.median(v) for k, v in results.items()}
     base = med.get("dask 1")
