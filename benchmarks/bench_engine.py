@@ -140,14 +140,54 @@ def throughput(inp: dict, repeat: int) -> dict:
     return res
 
 
-def phase_split(inp: dict, repeat: int) -> dict:
-    """CPU time of the ballistic phase alone (``engine.ballistic``, no recording) against
-    the whole ``simulate``: what the rest (corrector plan and reference, output) costs."""
+def components(inp: dict, repeat: int) -> dict:
+    """CPU time of the parts of ``simulate`` that set its limit, each measured alone on the
+    same batch: the ballistic phase (``engine.ballistic``, no recording: the integration
+    without the output samples), the corrector's ``reference`` on exactly the corrective
+    samples of the batch (in the engine's blocks), and first-touch of fresh output arrays
+    (page faults: 6 float64 columns + the int8 phase)."""
+    t_max = inp.get("t_max", 10.0)
+    plant, corr = inp["plant"], inp["corrector"]
+
     def ball():
-        return engine.ballistic(inp["plant"], inp["psi"], inp["alpha"], inp["lam"], rate=RATE,
-                                t_max=inp.get("t_max", 10.0), record=False)
-    cpu, _, _ = _time(ball, repeat)
-    return dict(ballistic_cpu_best_s=min(cpu))
+        return engine.ballistic(plant, inp["psi"], inp["alpha"], inp["lam"], rate=RATE,
+                                t_max=t_max, record=False)
+    cpu_b, _, b = _time(ball, repeat)
+    ts, ths, oms = b["t_switch"], b["theta_s"], b["omega_s"]
+    acc = plant.forward(ths, oms, inp["lam"] * inp["alpha"] * engine.lookup(inp["psi"], ths / inp["alpha"]))
+    plan = corr.plan(t_switch=ts, theta=ths, omega=oms, accel=acc, D=inp["D"], W=inp["W"],
+                     uniforms=inp["uniforms"], plant=plant, t_max=t_max)
+    t_end = np.where(b["timeout"], ts, np.maximum(np.minimum(corr.end_time(plan), t_max), ts))
+    nb = engine.count_before(ts, RATE)
+    nc = np.maximum(np.floor(t_end * RATE + 1e-9).astype(np.int64) + 1 - nb, 0)
+    rows = np.repeat(np.arange(ts.size), nc)
+    tc = (nb[rows] + np.arange(rows.size) - np.repeat(np.cumsum(nc) - nc, nc)) / RATE
+
+    def ref():
+        for a in range(0, rows.size, engine.BLOCK):
+            corr.reference(plan, rows[a:a + engine.BLOCK], tc[a:a + engine.BLOCK])
+    cpu_r, _, _ = _time(ref, repeat)
+    total = int((nb + 1 + nc).sum())
+
+    def alloc():
+        cols = [np.empty(total) for _ in range(6)] + [np.zeros(total, np.int8)]
+        for c in cols:
+            c[::512] = 0
+    cpu_a, _, _ = _time(alloc, repeat)
+    return dict(ballistic_cpu_s=min(cpu_b), reference_cpu_s=min(cpu_r),
+                reference_samples=int(rows.size), alloc_cpu_s=min(cpu_a), samples=total)
+
+
+def generate_throughput(per_task: int, repeat: int) -> dict:
+    """``Plan.iter_chunks`` in memory (RNG + noise + engine + chunk assembly), no export."""
+    plan = Plan("default", trials=per_task, seed=1, rate=RATE)
+
+    def gen():
+        return sum(c.n_samples for c in plan.iter_chunks(CHUNK))
+    gen()
+    cpu, wall, samples = _time(gen, repeat)
+    return dict(trials=plan.n_trials, samples=samples, cpu_best_s=min(cpu),
+                trials_per_s=plan.n_trials / min(cpu), samples_per_s=samples / min(cpu))
 
 
 RSS_CHILD = r"""
@@ -201,7 +241,8 @@ def run(quick: bool = False, repeat: int | None = None, trials_per_task: int | N
         f"{out['accuracy']['ref_ms_per_trial']:.0f} ms/trial")
     log(f"throughput: {inp['alpha'].size} trials, best of {repeat} ...")
     out["engine"] = throughput(inp, repeat)
-    out["engine"]["split"] = phase_split(inp, repeat)
+    out["engine"]["split"] = components(inp, repeat)
+    out["generate"] = generate_throughput(per_task, repeat)
     b = out["engine"]["batch"]
     log(f"  {b['trials_per_s']:,.0f} trials/s, {b['samples_per_s'] / 1e6:.1f} M samples/s")
     out["ratio_trials_per_s"] = b["trials_per_s"] / out["accuracy"]["ref_trials_per_s"]

@@ -98,8 +98,22 @@ def table(eng, exp, exp_note):
             r["samples_per_s"] >= 20e6)
     sp = eng["engine"]["split"]
     b = eng["engine"]["batch"]
-    add("engine", "of which ballistic phase alone (CPU best)",
-        f"{sp['ballistic_cpu_best_s']:.3f} s ({100 * sp['ballistic_cpu_best_s'] / b['cpu_best_s']:.0f} %)")
+    tot = b["cpu_best_s"]
+    add("engine", "parts, alone: ballistic integration (engine.ballistic, no samples)",
+        f"{sp['ballistic_cpu_s']:.3f} s ({100 * sp['ballistic_cpu_s'] / tot:.0f} %)")
+    add("engine", f"parts, alone: corrector reference on the {sp['reference_samples']:,} "
+        "corrective samples (plugin)",
+        f"{sp['reference_cpu_s']:.3f} s ({100 * sp['reference_cpu_s'] / tot:.0f} %; "
+        f"{1e9 * sp['reference_cpu_s'] / sp['reference_samples']:.0f} ns/sample)")
+    add("engine", "parts, alone: first touch of the fresh output columns (page faults)",
+        f"{sp['alloc_cpu_s']:.3f} s ({100 * sp['alloc_cpu_s'] / tot:.0f} %)")
+    rest = tot - sp["ballistic_cpu_s"] - sp["reference_cpu_s"] - sp["alloc_cpu_s"]
+    add("engine", "parts: the rest (ballistic samples, plan, torque, assembly)",
+        f"{rest:.3f} s ({100 * rest / tot:.0f} %)")
+    g = eng["generate"]
+    add("generate", f"Plan.iter_chunks in memory ({g['trials']} trials, chunks of "
+        f"{bench_engine.CHUNK}): trials/s; samples/s",
+        f"{fmt(g['trials_per_s'])}; {fmt(g['samples_per_s'])}")
     add("ratio", "engine / reference trials/s (batch)", fmt(eng["ratio_trials_per_s"], "x"),
         ">= 1000x", eng["ratio_trials_per_s"] >= 1000)
     add("ratio", f"engine / reference trials/s (chunks of {bench_engine.CHUNK})",

@@ -44,7 +44,7 @@ import numpy as np
 from .dnap import lookup
 
 H_MAX = 1e-3  # s, largest RK4 step in time (generic plants, first table segment)
-H_SLOW = 1e-3  # s, largest RK4 step in time for slow stretches of linear plants
+H_SLOW = 2e-3  # s, largest RK4 step in time for slow stretches of linear plants
 DZ_MAX = 0.005  # largest zeta step of the zeta-grid (linear plants)
 DZ_START = 0.00125  # largest zeta step below ZETA_START
 ZETA_START = 0.1
