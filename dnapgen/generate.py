@@ -9,7 +9,7 @@ import warnings
 import numpy as np
 
 from . import __version__
-from .engine import simulate
+from .engine import simulate, substeps
 from .errors import DnapgenError, PluginError, ProfileError
 from .plugins import Manager, get_manager
 from .population import Chunk, Population
@@ -130,21 +130,39 @@ def parse_tasks(tasks, profile: Profile) -> list[tuple[float, float]]:
     return out
 
 
-def _check_range(prof, plant, alpha, lam):
+MAX_ACCEL_PER_ALPHA = 1e12  # 1 / s^2: a ballistic time scale of 1 microsecond
+
+
+def _check_range(prof, plant, alpha, lam, rate):
     """Trial factors the integrator can represent: alpha > 0 finite, lam finite, and the
     peak DNAP acceleration small enough that (omega / alpha)^2 cannot overflow within
-    max_duration. Out-of-range models or plant parameters are a clear error, not NaNs."""
+    max_duration; the plant's own time scale must be resolved by the fixed RK4 step (a
+    stiff plant, e.g. beta / J >> rate, diverges). Out-of-range models or plant
+    parameters are a clear error, not NaNs."""
+    h = 1.0 / (rate * substeps(rate))
     with np.errstate(all="ignore"):
+        f0, fw, ft = (float(np.asarray(plant.forward(np.array([th]), np.array([om]),
+                                                      np.zeros(1)), float)[0])
+                      for th, om in ((0.0, 0.0), (0.0, 1.0), (1.0, 0.0)))
+        c_om, c_th = abs(fw - f0), abs(ft - f0)
+        if not (np.isfinite(c_om) and np.isfinite(c_th)) or max(c_om * h, np.sqrt(c_th) * h) > 2.5:
+            raise ProfileError(
+                f"plant {plant.params()} is too stiff for the integration step {h:.3g} s "
+                f"(|d accel/d omega| = {c_om:.3g} /s, |d accel/d theta| = {c_th:.3g} /s^2); "
+                "use a higher --rate or check the plant parameters")
         ok = np.isfinite(alpha) & (alpha > 0) & np.isfinite(lam)
         acc = np.asarray(plant.forward(np.zeros_like(alpha), np.zeros_like(alpha), lam * alpha),
                          dtype=float)
-        ok &= np.isfinite(((acc * prof.max_duration) / alpha) ** 2)
+        # time scale of the ballistic phase, sqrt(alpha / peak accel): below 1 us it is no
+        # movement any more, and far below it the integrator overflows (lam ~ 1e90 did)
+        ok &= np.abs(acc) / alpha <= MAX_ACCEL_PER_ALPHA
     if not np.all(ok):
         i = int(np.flatnonzero(~ok)[0])
         raise ProfileError(
             f"profile {prof.name!r}: trial factors alpha={alpha[i]:.4g}, lam={lam[i]:.4g} are "
-            f"outside the range the integrator can represent with plant {plant.params()}; check "
-            "the profile's alpha_model, lam_model and noise and the plant parameters")
+            f"outside the range the integrator can represent with plant {plant.params()} (the "
+            "ballistic phase would last less than a microsecond); check the profile's "
+            "alpha_model, lam_model and noise and the plant parameters")
 
 
 class Plan:
@@ -255,7 +273,7 @@ class Plan:
         eps_l = truncnorm_from_uniform(u[:, 1], nz.sigma_lambda, *nz.lambda_bounds)
         alpha = alpha_hat * (1 + eps_a)
         lam = lam_hat * (1 + eps_l)
-        _check_range(prof, plant, alpha, lam)
+        _check_range(prof, plant, alpha, lam, self.rate)
         tr, sa = simulate(plant=plant, psi=prof.dnap.psi, corrector=corr, D=D, W=W, alpha=alpha,
                           lam=lam, uniforms=u[:, N_OWN_UNIFORMS:], rate=self.rate,
                           t_max=prof.max_duration)

@@ -167,6 +167,16 @@ def test_out_of_range_trial_factors_are_a_clear_error():
         Plan(prof, [(0.5, 0.1)], 2, 0).chunk(0, 2)
 
 
+@pytest.mark.parametrize("params,rate", [({"J": 0.32, "beta": 1e308}, 500.0),
+                                         ({"J": 1e-300, "beta": 0.2}, 500.0),
+                                         ({"J": 1e-4, "beta": 2.0}, 60.0)])
+def test_stiff_or_overflowing_plant_is_a_clear_error(params, rate):
+    """Found by the profile fuzzer: beta = 1e308 made RK4 diverge (IndexError on NaN)."""
+    prof = _profile_with(plant={"name": "rotary", "params": params, "linear": True})
+    with pytest.raises(DnapgenError, match="too stiff|outside the range"):
+        Plan(prof, [(0.5, 0.1)], 2, 0, rate).chunk(0, 2)
+
+
 FLOATS = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
                    st.sampled_from([0.0, -0.0, 1e-320, 1e308, -1.0]))
 
