@@ -22,7 +22,6 @@ machine is doing: run it on a quiet machine and report ``os.cpu_count()`` with t
 from __future__ import annotations
 
 import argparse
-import logging
 import os
 import statistics
 import sys
@@ -43,7 +42,7 @@ def main(argv=None):
     import distributed
     import pandas.testing as pdt
 
-    from dnapgen.distributed import generate_distributed
+    from dnapgen.distributed import generate_distributed, local_cluster
     from dnapgen.export import write_chunks
     from dnapgen.generate import Plan
     from dnapgen.plugins import get_manager
@@ -60,9 +59,7 @@ def main(argv=None):
     try:
         for w in workers:  # all clusters up front (idle workers cost ~nothing)
             t0 = time.perf_counter()
-            cluster = distributed.LocalCluster(
-                n_workers=w, threads_per_worker=1, processes=True, host="127.0.0.1",
-                dashboard_address="127.0.0.1:0", silence_logs=logging.CRITICAL)
+            cluster = local_cluster(distributed, w)  # what --workers N starts
             client = distributed.Client(cluster, set_as_default=False)
             client.wait_for_workers(w)
             clusters[w] = (cluster, client, time.perf_counter() - t0)

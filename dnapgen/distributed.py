@@ -408,6 +408,22 @@ def _probe_scheduler(address: str, timeout: float) -> None:
         raise DnapgenError(f"{address!r} answered but is not a Dask scheduler; {hint}")
 
 
+NANNY_ENV = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
+"""Dask's nannies set MALLOC_TRIM_THRESHOLD_=65536 in their workers, which switches off
+glibc's dynamic mmap threshold: every chunk's large arrays are then mmapped and page-faulted
+afresh (about 15 % more CPU per trial measured here). dnapgen's local clusters leave it unset;
+for ``dask worker`` set it in a Dask config file (see README)."""
+
+
+def local_cluster(distributed, workers: int):
+    """A LocalCluster of ``workers`` 1-thread processes on 127.0.0.1, for dnapgen."""
+    import dask
+    with dask.config.set(NANNY_ENV):
+        return distributed.LocalCluster(
+            n_workers=int(workers), threads_per_worker=1, processes=True, host="127.0.0.1",
+            dashboard_address="127.0.0.1:0", silence_logs=logging.CRITICAL)
+
+
 def _connect(distributed, workers, scheduler, timeout):
     """(client, cluster or None)."""
     if scheduler:
@@ -419,9 +435,7 @@ def _connect(distributed, workers, scheduler, timeout):
             raise DnapgenError(f"cannot connect to the Dask scheduler at {scheduler!r} "
                                f"({first[:200]})") from None
         return client, None
-    cluster = distributed.LocalCluster(
-        n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-        dashboard_address="127.0.0.1:0", silence_logs=logging.CRITICAL)
+    cluster = local_cluster(distributed, workers)
     try:
         client = distributed.Client(cluster, set_as_default=False)
     except BaseException:

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import io
 import json
-import logging
 import os
 import signal
 import socket
@@ -35,9 +34,7 @@ TRIALS = 40  # per task; the default profile has 9 tasks -> 360 trials
 
 @pytest.fixture(scope="module")
 def client():
-    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                       host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                                       silence_logs=logging.CRITICAL)
+    cluster = dd.local_cluster(distributed, 2)  # 2 worker processes on 127.0.0.1
     c = distributed.Client(cluster, set_as_default=False)
     c.wait_for_workers(2, timeout=60)
     yield c
