@@ -331,6 +331,29 @@ def _robust_sd(x):
     return float(1.4826 * np.median(np.abs(x - np.median(x))))
 
 
+def _check_options(opts):
+    """Filter and detection options: one clear error instead of a scipy traceback."""
+    def num(name):
+        v = opts[name]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise DnapgenError(f"{name.replace('_', '-')} must be a finite number, got {v!r}")
+        return float(v)
+    fs = num("fs")
+    if not fs > 0:
+        raise DnapgenError(f"fs must be > 0 Hz, got {fs}")
+    cutoff = num("cutoff")
+    if not 0 < cutoff < fs / 2:
+        raise DnapgenError(f"cutoff must be between 0 and {fs / 2:g} Hz (half the {fs:g} Hz "
+                           f"resampling rate), got {cutoff:g}")
+    order = opts["order"]
+    if isinstance(order, bool) or not isinstance(order, int) or not 1 <= order <= 20:
+        raise DnapgenError(f"order must be a whole number from 1 to 20, got {order!r}")
+    for name in ("onset_frac", "decel_frac"):
+        if not 0 < num(name) < 1:
+            raise DnapgenError(f"{name.replace('_', '-')} must be between 0 and 1 (a fraction "
+                               f"of the peak), got {opts[name]:g}")
+
+
 def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, unit=None,
                 name="subject", reader=None, strict=False, corrector="minjerk", manager=None,
                 command=None, progress=True, **options):
@@ -349,6 +372,7 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
         raise DnapgenError(f"scale must be a number, got {scale!r}") from None
     if not (math.isfinite(scale) and scale > 0):
         raise DnapgenError(f"scale must be a positive number, got {scale}")
+    _check_options(opts)
     if not recordings:
         raise RecordingError("no recording given; pass at least one file")
     plant_obj = make_plant(manager, plant, plant_params or {})

@@ -929,11 +929,40 @@ def load_run(run, *, trials=200, seed=0, tasks=None, rate=RATE, fmt=None, manage
             raise DnapgenError(f"cannot read population {str(p)!r} with the {name} exporter's "
                                f"reader ({type(exc).__name__}: {msg}); is it a complete dnapgen "
                                "output?") from None
+        _check_population(tr, sa, p)
         return tr, sa, manifest or {}, f"population {p} ({name})"
     pop = generate(str(run), tasks=tasks, trials=trials, seed=seed, rate=rate, manager=manager)
     desc = (f"profile {run!r}, {trials} trials per task x {len(pop.manifest['tasks'])} tasks, "
             f"seed {seed}")
     return pop.trials, pop.samples, pop.manifest, desc
+
+
+def _check_population(tr, sa, p):
+    """A population read back must be whole: the columns of the export, finite numbers,
+    unique trials, and samples for exactly the trials listed (an edited or truncated file
+    otherwise yields silently wrong metrics or a crash deep in a metric)."""
+    from .population import SAMPLE_COLUMNS, TRIAL_COLUMNS
+
+    def bad(why):
+        return DnapgenError(f"population {str(p)!r} is damaged: {why}; regenerate it "
+                            "(dnapgen writes complete outputs only)")
+    for frame, cols, what in ((tr, TRIAL_COLUMNS, "trials"), (sa, SAMPLE_COLUMNS, "samples")):
+        if not isinstance(frame, pd.DataFrame):
+            raise bad(f"its {what} are not a table")
+        missing = [c for c in cols if c not in frame.columns]
+        if missing:
+            raise bad(f"{what} lack column(s) {', '.join(missing)}")
+        num = [c for c in cols if c not in ("phase", "status", "hit")]
+        vals = frame[num].apply(pd.to_numeric, errors="coerce").to_numpy(float)
+        if not np.all(np.isfinite(vals)):
+            r, c = np.argwhere(~np.isfinite(vals))[0]
+            raise bad(f"{what} row {int(r)}: {num[c]} is missing or not a finite number")
+    if tr["trial"].duplicated().any():
+        raise bad(f"trial {tr['trial'][tr['trial'].duplicated()].iloc[0]} is listed twice")
+    have, listed = set(pd.unique(sa["trial"])), set(tr["trial"])
+    if have != listed:
+        odd = sorted(have ^ listed)[:3]
+        raise bad(f"samples and trials disagree on trial(s) {odd} (truncated file?)")
 
 
 def _manifest_profile(manifest):
