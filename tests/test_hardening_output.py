@@ -268,3 +268,24 @@ def test_sigterm_midway_fit(tmp_path, sd3):
     assert proc.returncode == 143, err
     assert "interrupted" in err and "Traceback" not in err
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("argv,out", [
+    (["subjects", "--n", "50000", "--out", "subs"], "subs"),
+    (["report", "default", "--trials", "3000", "--out", "rep"], "rep"),
+])
+def test_sigterm_midway_subjects_and_report(tmp_path, argv, out):
+    proc = subprocess.Popen([sys.executable, "-m", "dnapgen.cli", *argv], cwd=tmp_path,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_partial(tmp_path, proc, timeout=3.0)  # the temporary, or 3 s of work
+        assert proc.poll() is None, "finished before it could be interrupted"
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 143, err
+    assert "interrupted" in err and "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []
