@@ -49,6 +49,7 @@ DZ_MAX = 0.005  # largest zeta step of the zeta-grid (linear plants)
 DZ_START = 0.00125  # largest zeta step below ZETA_START
 ZETA_START = 0.1
 DT_NODE_MAX = 5e-3  # s, a longer node interval sends the trial to the time-domain path
+TRIAL_BLOCK = 32  # trials per block of the node-sample order
 BLOCK = 8192  # samples per block of the output assembly (cache-sized)
 PHASE_BALLISTIC = 0
 PHASE_CORRECTIVE = 1
@@ -480,14 +481,26 @@ def _zeta_grid(go, g, c_th, c_om, psi, L, rate, t_max, t_sw, z_sw, v_sw, stalled
     cb[last, cols] = count_before(Tc[last, cols], rate)
     cnt = cb[1:] - cb[:-1]
     cnt[np.arange(nn - 1)[:, None] >= last[None, :]] = 0
-    cnt = cnt.astype(np.int64).ravel()
-    nz = np.flatnonzero(cnt)
-    cz = cnt[nz]
+    # sample order: blocks of TRIAL_BLOCK trials, node-major inside a block, so that the
+    # node-array gathers and the output scatter of a slice stay within a few trials
+    nb_ = -(-ng // TRIAL_BLOCK)
+    cntp = np.zeros((nn - 1, nb_ * TRIAL_BLOCK), np.int64)
+    cntp[:, :ng] = cnt
+    cnt_o = np.ascontiguousarray(cntp.reshape(nn - 1, nb_, TRIAL_BLOCK).transpose(1, 0, 2))
+    cnt_o = cnt_o.ravel()
+    nz = np.flatnonzero(cnt_o)
+    cz = cnt_o[nz]
     tot = int(cz.sum())
     if tot:
-        flat = np.repeat(nz, cz)
+        per = (nn - 1) * TRIAL_BLOCK
+        blk = nz // per
+        rem = nz - blk * per
+        j = rem // TRIAL_BLOCK
+        col = blk * TRIAL_BLOCK + (rem - j * TRIAL_BLOCK)
+        lin0 = j * ng + col  # node j, column col of the (nn, ng) node arrays
+        flat = np.repeat(lin0, cz)
         start = np.cumsum(cz) - cz
-        kfirst = cb[:-1].ravel()[nz].astype(np.int64)
+        kfirst = cb[:-1].ravel()[lin0].astype(np.int64)
         k = np.repeat(kfirst - start, cz) + np.arange(tot)
         sources.append(_NodeSamples(go, zs, V, T, A, flat, k, rate, alpha))
     # slow trials: in time, from their last good node
