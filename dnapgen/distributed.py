@@ -47,6 +47,7 @@ import os
 import shutil
 import socket
 import sys
+import threading
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -239,7 +240,8 @@ def sidecar_name(index: int) -> str:
 
 # -- on the worker ----------------------------------------------------------------------------
 
-_PLANS: dict = {}  # run key -> Plan, per worker process
+_PLANS: dict = {}  # run key -> (Plan, code), per worker process
+_PLANS_LOCK = threading.Lock()  # workers started with --nthreads > 1 run tasks in threads
 
 
 def _check_code(where, code, client_code):
@@ -255,10 +257,17 @@ def _worker_plan(spec, plugins_dir, key, chunk_size, exporter, client_code):
     """(plan, code) for this run, rebuilt once per worker process."""
     from . import __version__
     where = f"worker {socket.gethostname()} (pid {os.getpid()}, dnapgen {__version__})"
-    cached = _PLANS.get(key)
-    if cached is not None:
-        _check_code(where, cached[1], client_code)
-        return cached
+    with _PLANS_LOCK:
+        cached = _PLANS.get(key)
+        if cached is None:
+            cached = _build_worker_plan(where, spec, plugins_dir, key, chunk_size, exporter)
+            _PLANS.clear()
+            _PLANS[key] = cached
+    _check_code(where, cached[1], client_code)
+    return cached
+
+
+def _build_worker_plan(where, spec, plugins_dir, key, chunk_size, exporter):
     from .generate import Plan
     from .plugins import get_manager
     manager = get_manager(plugins_dir)
@@ -272,11 +281,7 @@ def _worker_plan(spec, plugins_dir, key, chunk_size, exporter, client_code):
         raise DnapgenError(f"{where} rebuilds a different plan from the same parameters; "
                            "install the same dnapgen and plugins on every worker")
     plan.chunk(0, 1)  # load every module that computing a chunk needs
-    code = loaded_code(manager, manifest, exporter)
-    _check_code(where, code, client_code)
-    _PLANS.clear()
-    _PLANS[key] = (plan, code)
-    return plan, code
+    return plan, loaded_code(manager, manifest, exporter)
 
 
 def compute_partition(spec, plugins_dir, key, chunk_size, exporter, client_code, index,
@@ -322,12 +327,12 @@ class RunReport:
     computed: list[int] = field(default_factory=list)
     reused: list[int] = field(default_factory=list)
     ran_on: dict[int, str] = field(default_factory=dict)
+    """partition index -> "host pid" of the worker process that wrote it (this run)"""
     status: dict[str, int] = field(default_factory=dict)
     """trials per status (ok, miss, stalled, timeout) over all partitions"""
     worker_seconds: dict[str, float] = field(default_factory=dict)
     """summed over the partitions computed in this run: wall-clock setup, compute, write,
     total, and cpu (process CPU time of the task)"""
-    """partition index -> "host pid" of the worker process that wrote it (this run)"""
     workers: int = 0
     seconds: float = 0.0
 
