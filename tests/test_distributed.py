@@ -29,7 +29,7 @@ from dnapgen.generate import Plan  # noqa: E402
 from dnapgen.plugins import get_manager  # noqa: E402
 
 SEED = 11
-TRIALS = 40  # per task; the default profile has 9 tasks -> 360 trials
+TRIALS = 40  # per task of the default profile's calibrated tasks (9 at the time of writing)
 
 
 @pytest.fixture(scope="module")
@@ -63,7 +63,7 @@ def reference(tmp_path_factory, plan, exporter):
 def assert_same_data(a, b):
     tr_a, sa_a, _ = a
     tr_b, sa_b, _ = b
-    assert len(tr_a) == TRIALS * 9 and len(sa_a) > 100 * len(tr_a)
+    assert len(tr_a) == len(tr_b) > 0 and len(sa_a) > 100 * len(tr_a)
     pdt.assert_frame_equal(tr_a, tr_b, check_exact=True)
     pdt.assert_frame_equal(sa_a, sa_b, check_exact=True)
 
