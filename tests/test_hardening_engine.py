@@ -17,7 +17,7 @@ from hypothesis import HealthCheck, assume, given, settings, strategies as st
 
 import dnapgen
 from dnapgen.cli import main
-from dnapgen.engine import STATUS, substeps
+from dnapgen.engine import STATUS
 from dnapgen.errors import DnapgenError
 from dnapgen.generate import Plan, parse_tasks
 from dnapgen.plugins import Manager
@@ -89,15 +89,13 @@ def test_engine_finite_monotone_and_terminates(case):
         plan = Plan(prof, [task], 4, seed, rate, manager=MANAGER)
         c = plan.chunk(0, plan.n_trials)
     tr, sa = c.trials, c.samples
-    h = 1.0 / (rate * substeps(rate))
     for k in ("t", "theta", "omega", "accel", "torque"):
         assert np.all(np.isfinite(sa[k])), k
     for k in ("t_ballistic", "mt", "theta_end", "alpha", "lam"):
         assert np.all(np.isfinite(tr[k])), k
     assert set(np.unique(tr["status"])) <= set(range(len(STATUS)))
-    # termination at the guard; the engine overshoots it by up to two RK4 steps (a stall or
-    # crossing found in the step after t_max keeps its time; see test_guard_is_exact)
-    assert np.all(tr["mt"] <= prof.max_duration + 2 * h + 1e-9)
+    # termination within the guard (a step that would pass t_max ends on it)
+    assert np.all(tr["mt"] <= prof.max_duration)
     assert np.all((tr["mt"] < prof.max_duration) | (tr["status"] == STATUS.index("timeout")))
     assert np.all(tr["t_ballistic"] <= tr["mt"] + 1e-12)
     for i, gid in enumerate(tr["trial"]):
@@ -112,10 +110,9 @@ def test_engine_finite_monotone_and_terminates(case):
             assert th[b][-1] == pytest.approx(alpha, rel=1e-9)
 
 
-@pytest.mark.xfail(reason="engine (_tdomain/simulate): a stall found in the step after t_max "
-                          "ends up to 2 steps past max_duration; reported in issue 8", strict=False)
 def test_guard_is_exact():
-    """Found by the property above: mt must never exceed max_duration."""
+    """Found by the property above (the engine then overshot by up to two RK4 steps, fixed
+    in 2c13a56): mt must never exceed max_duration."""
     plant = {"name": "gravity", "params": {"J": math.exp(-2.6875), "beta": 0.3125,
                                            "mgl": 0.01953125}, "linear": False}
     prof = attrs.evolve(BASE, plant=plant, alpha_model=AlphaModel(a=1.0, b=1.0, c=0.0),
