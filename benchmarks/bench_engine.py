@@ -195,11 +195,24 @@ import os, sys, json, resource, time
 for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[v] = "1"
 sys.path.insert(0, sys.argv[4])
+
+
+def status(key):  # this process's own figures (ru_maxrss would include the parent's at fork)
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith(key + ":"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
 import numpy as np
 from dnapgen.generate import Plan
 mode, per_task, chunk = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
-base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 plan = Plan("default", trials=per_task, seed=1)
+base = status("VmRSS")
 t0 = time.process_time()
 samples = 0
 if mode == "streamed":
@@ -210,8 +223,7 @@ else:
     samples = c.n_samples
 cpu = time.process_time() - t0
 print(json.dumps(dict(mode=mode, trials=plan.n_trials, samples=samples, cpu_s=cpu,
-                      peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-                      rss_after_import_mb=base / 1024)))
+                      peak_rss_mb=status("VmHWM"), rss_after_import_mb=base)))
 """
 
 

@@ -130,8 +130,12 @@ def table(eng, exp, exp_note):
                 f"{r['samples']:,} samples)", f"{r['peak_rss_mb']:.0f} MB", "<= 1 GB (1 M trials)",
                 r["peak_rss_mb"] <= 1024)
         for r in exp.get("throughput", []):
+            bare = r.get("bare_samples_per_s")
+            if not r.get("bare") or bare is None or bare != bare:  # no bare library (NaN)
+                add("export", f"{r['exporter']}: samples/s", fmt(r["exporter_samples_per_s"]))
+                continue
             add("export", f"{r['exporter']}: samples/s (bare {r['bare']}: "
-                f"{fmt(r['bare_samples_per_s'])})", fmt(r["exporter_samples_per_s"]),
+                f"{fmt(bare)})", fmt(r["exporter_samples_per_s"]),
                 ">= 80 % of bare", r["ratio"] >= 0.8)
             add("export", f"{r['exporter']}: exporter / bare", f"{100 * r['ratio']:.0f} %")
     out = ["| group | figure | value | target | met |", "|---|---|---|---|---|"]
