@@ -97,6 +97,23 @@ def test_two_workers_identical_to_single_process(client, plan, exporter, referen
         assert not [p for p in out.rglob(".*")]
 
 
+def test_cli_workers_starts_a_local_cluster(exporter, reference, capsys, tmp_path):
+    """`dnapgen generate --workers 2` (its own cluster on loopback): same dataset, summary
+    line with partitions and trial statuses on stderr."""
+    out = tmp_path / "cli.parquet"
+    rc = main(["generate", "--trials", str(TRIALS), "--seed", str(SEED), "--chunk-size", "50",
+               "--workers", "2", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    assert "2 Dask workers at tcp://127.0.0.1:" in err
+    n_parts = -(-len(reference[1][0]) // 50)
+    assert f"{n_parts} partitions: {n_parts} computed, 0 reused" in err
+    assert "trials by status: ok " in err
+    got = exporter.read(out, verify=True)
+    assert_same_data(got, reference[1])
+    assert got[2]["command"].startswith("dnapgen generate") and "--workers 2" in got[2]["command"]
+
+
 def test_several_subjects(client, exporter, tmp_path):
     """Subject profiles travel with the plan: a 2-subject population is identical too."""
     from dnapgen.profile import load_profile
