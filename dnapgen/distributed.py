@@ -15,8 +15,9 @@ On-disk scheme, for ``--out OUT`` (``OUT.parent/.OUT.name.partial/``, a fixed na
     .OUT.partial/run.json                 run key (hash of seed, parameters, chunk size,
                                           exporter) and a readable copy of them
     .OUT.partial/done/part-000042.json    sidecar per written partition: trial range,
-                                          the exporter's partition record, sha256 per file,
-                                          sha256 of the source files that computed it
+                                          the exporter's partition record, sha256 and size
+                                          per file, trials by status, sha256 of the source
+                                          files that computed it, worker and timings
     .OUT.partial/data/                    the exporter's dataset directory; renamed to OUT
                                           when complete, then .OUT.partial is removed
 
@@ -304,6 +305,7 @@ def compute_partition(spec, plugins_dir, key, chunk_size, exporter, client_code,
               "partition": json.loads(json.dumps(info, default=str)),
               "sha256": _file_hashes(data_dir, info), "code": code,
               "host": socket.gethostname(), "pid": os.getpid()}
+    record["bytes"] = {f: (data_dir / f).stat().st_size for f in record["sha256"]}
     record["seconds"] = {"setup": t1 - t0, "compute": t2 - t1, "write": t3 - t2,
                          "total": time.perf_counter() - t0, "cpu": time.process_time() - c0}
     _write_json_atomic(done_dir / sidecar_name(index), record)
@@ -351,9 +353,13 @@ def _valid_sidecar(path: Path, key, index, start, stop, data_dir: Path, code: di
             or rec.get("stop") != stop or not rec.get("sha256")
             or not isinstance(rec.get("code"), dict) or code_differences(rec["code"], code)):
         return None
-    for f, digest in rec["sha256"].items():
+    sizes = rec.get("bytes", {})
+    for f in rec["sha256"]:  # cheap checks first
         p = data_dir / f
-        if not p.is_file() or sha256_file(p) != digest:
+        if not p.is_file() or (f in sizes and p.stat().st_size != sizes[f]):
+            return None
+    for f, digest in rec["sha256"].items():
+        if sha256_file(data_dir / f) != digest:
             return None
     return rec
 
@@ -536,8 +542,18 @@ def generate_distributed(plan, out, *, workers=None, scheduler=None, client=None
 
     records: dict[int, dict] = {}
     if resume and part.exists():
-        for i, a, b in ranges:
-            rec = _valid_sidecar(done_dir / sidecar_name(i), key, i, a, b, data_dir, code)
+        from concurrent.futures import ThreadPoolExecutor
+        present = [r for r in ranges if (done_dir / sidecar_name(r[0])).exists()]
+        if present and not quiet:
+            stream.write(f"dnapgen: verifying the checksums of {len(present)} written "
+                         f"partition{'s' * (len(present) != 1)} in {str(part)!r}\n")
+            stream.flush()
+        with ThreadPoolExecutor(max_workers=min(8, os.cpu_count() or 1)) as pool:
+            # hashlib releases the GIL on large buffers: the threads hash in parallel
+            checked = list(pool.map(
+                lambda r: _valid_sidecar(done_dir / sidecar_name(r[0]), key, *r, data_dir, code),
+                present))
+        for (i, _, _), rec in zip(present, checked):
             if rec is not None:
                 records[i] = rec
     report = RunReport(out=out, exporter=comp.name, n_trials=n, partitions=len(ranges),
