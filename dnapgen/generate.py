@@ -19,6 +19,43 @@ from .rng import subject_key, truncnorm_from_uniform, uniforms
 N_OWN_UNIFORMS = 2  # eps_alpha, eps_lambda; the corrector's come after
 
 
+class _Guarded:
+    """A plugin component seen through its methods: an exception raised inside one of them
+    (while the engine or fit runs) becomes a PluginError naming the component and its
+    plugin, instead of a traceback from deep inside the engine. Attributes pass through."""
+
+    __slots__ = ("_obj", "_who", "_methods", "_cache")
+
+    def __init__(self, obj, who, methods):
+        object.__setattr__(self, "_obj", obj)
+        object.__setattr__(self, "_who", who)
+        object.__setattr__(self, "_methods", frozenset(methods))
+        object.__setattr__(self, "_cache", {})
+
+    def __getattr__(self, name):
+        if name in _Guarded.__slots__:
+            raise AttributeError(name)
+        if name in self._cache:
+            return self._cache[name]
+        attr = getattr(self._obj, name)
+        if name not in self._methods:
+            return attr
+        who = self._who
+
+        def call(*args, **kwargs):
+            try:
+                return attr(*args, **kwargs)
+            except DnapgenError:
+                raise
+            except Exception as exc:
+                raise PluginError(f"{who}: {name}() raised {type(exc).__name__}: {exc}") from exc
+        self._cache[name] = call
+        return call
+
+    def __repr__(self):
+        return repr(self._obj)
+
+
 def _missing(obj, names) -> list[str]:
     return [n for n in names if not callable(getattr(obj, n, None))]
 
@@ -59,7 +96,8 @@ def make_plant(manager: Manager, name: str, params: dict):
     except Exception as exc:
         raise PluginError(f"plant {name!r} of plugin {comp.plugin!r}: its factory raised "
                           f"{type(exc).__name__}: {exc}") from None
-    return check_plant(plant, name, comp.plugin)
+    check_plant(plant, name, comp.plugin)
+    return _Guarded(plant, f"plant {name!r} of plugin {comp.plugin!r}", ("forward", "inverse", "params"))
 
 
 def make_corrector(manager: Manager, name: str, settings: dict):
@@ -75,7 +113,8 @@ def make_corrector(manager: Manager, name: str, settings: dict):
     if miss:
         raise PluginError(f"corrector {name!r} of plugin {comp.plugin!r}: its factory returned "
                           f"{type(corr).__name__!r}, which lacks {', '.join(miss)}")
-    return corr
+    return _Guarded(corr, f"corrector {name!r} of plugin {comp.plugin!r}",
+                    ("plan", "end_time", "reference", "torque", "settings"))
 
 
 def resolve_plant(manager, profile: Profile, plant=None, plant_params=None,

@@ -118,6 +118,29 @@ PLUGINS = {
         def dnapgen_register_correctors(register):
             register.corrector("lazy", C)
     """,
+    "runtime_raises": """
+        class Brittle:
+            name = "brittle"
+            linear = False
+            def forward(self, th, om, tau):
+                if np.max(th) > 0.7:
+                    raise FloatingPointError("joint limit exceeded")
+                return (tau - 0.2 * om) / 0.32
+            def inverse(self, th, om, acc):
+                return 0.32 * acc + 0.2 * om
+            def params(self):
+                return {}
+        from dnapgen_minjerk import MinJerk
+        class Grumpy(MinJerk):
+            def reference(self, plan, trial, t):
+                raise KeyError("no reference today")
+        @dnapgen.hookimpl
+        def dnapgen_register_plants(register):
+            register.plant("brittle", Brittle)
+        @dnapgen.hookimpl
+        def dnapgen_register_correctors(register):
+            register.corrector("grumpy", Grumpy)
+    """,
     "dup_name": """
         class P:
             pass
@@ -245,3 +268,19 @@ def test_bad_readers_are_named(tmp_path, capsys, suffix, needle):
 def test_missing_plugins_dir_is_one_line(tmp_path, capsys):
     assert main(["--plugins-dir", str(tmp_path / "nope"), "plugins"]) == 2
     assert "does not exist" in _err_line(capsys)
+
+
+@pytest.mark.parametrize("extra,needle", [
+    (["--plant", "brittle", "--allow-plant-mismatch"],
+     "plant 'brittle' of plugin 'runtime_raises_"),
+    (["--corrector", "grumpy"], "corrector 'grumpy' of plugin 'runtime_raises_"),
+])
+def test_component_raising_while_running_is_named(tmp_path, capsys, extra, needle):
+    """A method that raises midway (inside the engine) is a PluginError naming it."""
+    d = _dir(tmp_path, "runtime_raises")
+    code = main(["--plugins-dir", str(d), "generate", "--task", "1.0,0.1", "--trials", "2",
+                 "--quiet", "--out", str(tmp_path / "run") + "/", *extra])
+    assert code == 2
+    line = _err_line(capsys)
+    assert needle in line and ("joint limit exceeded" in line or "no reference today" in line), line
+    assert list(tmp_path.iterdir()) == [d]
