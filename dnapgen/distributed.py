@@ -41,11 +41,13 @@ Dask is optional (``pip install 'dnapgen[dask]'``); this module imports it only 
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
 import os
 import shutil
+import signal
 import socket
 import sys
 import threading
@@ -446,13 +448,44 @@ def _connect(distributed, workers, scheduler, timeout):
             raise DnapgenError(f"cannot connect to the Dask scheduler at {scheduler!r} "
                                f"({first[:200]})") from None
         return client, None
-    cluster = local_cluster(distributed, workers)
-    try:
-        client = distributed.Client(cluster, set_as_default=False)
-    except BaseException:
+    with _signals_deferred() as caught:
+        cluster = local_cluster(distributed, workers)
+        try:
+            client = distributed.Client(cluster, set_as_default=False)
+        except BaseException:
+            cluster.close()
+            raise
+    if caught:  # interrupted while the cluster started: stop it cleanly, then interrupt
+        client.close()
         cluster.close()
-        raise
+        raise KeyboardInterrupt(caught[0])
     return client, cluster
+
+
+@contextlib.contextmanager
+def _signals_deferred():
+    """Hold SIGINT/SIGTERM while a LocalCluster starts (interrupting its start-up leaves
+    workers that Dask's exit handler then fails to close, with a traceback); a second
+    signal interrupts at once."""
+    caught: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield caught
+        return
+    sigs = (signal.SIGINT, signal.SIGTERM)
+    old = {s: signal.getsignal(s) for s in sigs}
+
+    def hold(signum, frame):
+        caught.append(signum)
+        if len(caught) > 1:
+            raise KeyboardInterrupt(signum)
+
+    for s in sigs:
+        signal.signal(s, hold)
+    try:
+        yield caught
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 def generate_distributed(plan, out, *, workers=None, scheduler=None, client=None,
