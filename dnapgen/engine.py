@@ -6,9 +6,13 @@ Ballistic phase, from rest at theta = 0 until theta = alpha (the switch) or a st
 vectorised over trials:
 
 * Generic plants (any ``plant.forward``): classical RK4 in time with a fixed step
-  ``h = 1 / (rate * m)`` (``m`` substeps per output sample, h <= ``H_MAX``). The step that
-  crosses ``theta = alpha`` (or ``omega = 0``) is re-taken with a Newton-refined length, so
-  the switch lands exactly on the crossing.
+  ``h = 1 / (rate * m)`` (``m`` substeps per output sample, h <= ``H_MAX``), one table
+  segment at a time: the step that reaches the next table point ``alpha * (k + 1) / L`` is
+  re-taken with a Newton-refined length so that it ends on it, and each segment uses its own
+  linear psi, so no step straddles a kink of psi (RK4 keeps its order; a plain fixed-step
+  RK4 across the kinks is only second order). The same refinement lands the switch exactly
+  on ``theta = alpha`` (or on ``omega = 0``, a stall); a step that would pass ``t_max`` ends
+  on it (the duration guard).
 
 * Plants with ``linear = True`` (``forward`` affine in (theta, omega, tau) with no offset,
   checked by probing): the normalized dynamics ``zeta'' = f(zeta, zeta', lam psi(zeta))``
@@ -22,8 +26,11 @@ vectorised over trials:
   inside a node interval come from the quintic Hermite interpolant of (zeta, zeta', zeta'')
   at its two nodes. The first table segment (from rest, where ``1 / zeta'`` is singular) is
   integrated in time as above (no kink inside it); a trial whose rate becomes small (a stall
-  or near-stall, or a node interval longer than ``DT_NODE_MAX``) continues in time from its
-  last good node, with the smaller step ``H_SLOW``.
+  or near-stall, or a node interval longer than ``DT_NODE_MAX``) continues in time, segment
+  by segment as above (step ``H_SLOW``), from its last good node.
+
+Accuracy (benchmarks/bench_engine.py, default profile): max |theta error| ~5e-7 alpha
+against a per-trial DOP853 rtol 1e-12 solution.
 
 The corrective phase is planned by the corrector from the full state at the switch and
 evaluated in closed form; its torque is ``plant.inverse`` of the reference, so actuation is
