@@ -110,13 +110,20 @@ class MinJerk:
         return plan["end"]
 
     def reference(self, plan, trial, t):
-        """theta, omega, accel of the plan at times ``t`` (s) for plan rows ``trial``."""
-        T = plan["T"][trial]
-        s = np.clip(t - plan["t0"][trial], 0.0, T)
-        c = plan["coef"][:, trial]
-        th = c[0] + s * (c[1] + s * (c[2] + s * (c[3] + s * (c[4] + s * c[5]))))
-        om = c[1] + s * (2 * c[2] + s * (3 * c[3] + s * (4 * c[4] + s * 5 * c[5])))
-        ac = 2 * c[2] + s * (6 * c[3] + s * (12 * c[4] + s * 20 * c[5]))
+        """theta, omega, accel of the plan at times ``t`` (s) for plan rows ``trial``.
+
+        During the submovement the quintic; during the dwell (s >= T) the link rests exactly at
+        the aim point (no polynomial evaluation there)."""
+        s = t - plan["t0"][trial]
+        moving = s < plan["T"][trial]
+        th = plan["aim"][trial]
+        om = np.zeros(t.shape)
+        ac = np.zeros(t.shape)
+        sm = np.maximum(s[moving], 0.0)
+        c = plan["coef"][:, trial[moving]]
+        th[moving] = c[0] + sm * (c[1] + sm * (c[2] + sm * (c[3] + sm * (c[4] + sm * c[5]))))
+        om[moving] = c[1] + sm * (2 * c[2] + sm * (3 * c[3] + sm * (4 * c[4] + sm * 5 * c[5])))
+        ac[moving] = 2 * c[2] + sm * (6 * c[3] + sm * (12 * c[4] + sm * 20 * c[5]))
         return th, om, ac
 
 
