@@ -2,13 +2,40 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
+import signal
+import threading
 import warnings
 from pathlib import Path
 
 from .errors import DnapgenError, PluginError
 from .plugins import Manager, get_manager
+
+
+@contextlib.contextmanager
+def _signals_held():
+    """Hold SIGINT and SIGTERM back for the duration and deliver them right after (to the
+    handlers that were installed). Python-level handlers, as a process-directed signal may
+    reach any thread; outside the main thread (where handlers cannot be set) a no-op."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    got = []
+    held = (signal.SIGINT, signal.SIGTERM)
+    previous = {s: signal.signal(s, lambda signum, frame: got.append(signum)) for s in held}
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+        if got:
+            h = previous[got[0]]
+            if callable(h):
+                h(got[0], None)  # e.g. the CLI's handler or Python's: KeyboardInterrupt
+            elif h != signal.SIG_IGN:
+                os.kill(os.getpid(), got[0])  # default action
 
 
 class AtomicPath:
@@ -47,13 +74,21 @@ class AtomicPath:
             p.unlink()
 
     def commit(self):
-        if self.final.exists():
-            old = self.final.parent / f".{self.final.name}.old-{os.getpid()}"
-            os.replace(self.final, old) if not self.final.is_dir() else self.final.rename(old)
-            os.replace(self.tmp, self.final)
-            self._remove(old)
-        else:
-            os.replace(self.tmp, self.final)
+        """Make the temporary the final output. SIGINT / SIGTERM are held back while an old
+        output is swapped out (delivered right after), and a failed swap puts the old output
+        back: the final name always holds a complete output, the old or the new one."""
+        with _signals_held():
+            if self.final.exists():
+                old = self.final.parent / f".{self.final.name}.old-{os.getpid()}"
+                os.replace(self.final, old) if not self.final.is_dir() else self.final.rename(old)
+                try:
+                    os.replace(self.tmp, self.final)
+                except BaseException:
+                    os.replace(old, self.final)
+                    raise
+                self._remove(old)
+            else:
+                os.replace(self.tmp, self.final)
 
     def abort(self):
         self._remove(self.tmp)

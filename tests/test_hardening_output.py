@@ -289,3 +289,49 @@ def test_sigterm_midway_subjects_and_report(tmp_path, argv, out):
     assert proc.returncode == 143, err
     assert "interrupted" in err and "Traceback" not in err
     assert list(tmp_path.iterdir()) == []
+
+
+def _atomic_with_new_output(tmp_path):
+    from dnapgen.export import AtomicPath
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "data.txt").write_text("old")
+    a = AtomicPath(out, is_dir=True, force=True)
+    (a.tmp / "data.txt").write_text("new")
+    return a, out
+
+
+def test_signal_during_commit_never_loses_the_output(tmp_path, monkeypatch):
+    """SIGINT while --force swaps the old output out: held back until the swap is done."""
+    ex = sys.modules["dnapgen.export"]
+    a, out = _atomic_with_new_output(tmp_path)
+    real = os.replace
+
+    def replace_with_signal(src, dst):
+        os.kill(os.getpid(), signal.SIGINT)  # arrives between the two renames
+        return real(src, dst)
+    monkeypatch.setattr(ex.os, "replace", replace_with_signal)
+    with pytest.raises(KeyboardInterrupt):
+        a.commit()
+    monkeypatch.undo()
+    assert (out / "data.txt").read_text() == "new"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_failed_swap_restores_the_old_output(tmp_path, monkeypatch):
+    ex = sys.modules["dnapgen.export"]
+    a, out = _atomic_with_new_output(tmp_path)
+    real, calls = os.replace, []
+
+    def flaky(src, dst):
+        calls.append(src)
+        if Path(src) == a.tmp:
+            raise OSError(errno.EIO, "I/O error", str(src))
+        return real(src, dst)
+    monkeypatch.setattr(ex.os, "replace", flaky)
+    with pytest.raises(OSError):
+        a.commit()
+    a.abort()
+    monkeypatch.undo()
+    assert (out / "data.txt").read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
