@@ -544,7 +544,7 @@ def generate_distributed(plan, out, *, workers=None, scheduler=None, client=None
     code = code_table(manager, manifest, comp.name)
     key = run_key(manifest, n, chunk_size, comp.name, _exporter_version(manager, comp))
     ranges = [(i, a, min(n, a + chunk_size)) for i, a in enumerate(range(0, n, chunk_size))]
-    part = partial_dir(out)
+    part = partial_dir(os.path.abspath(out))  # absolute: workers may run in another cwd
     data_dir, done_dir, run_file = part / "data", part / "done", part / "run.json"
     run_info = {"format": RUN_FORMAT, "run_key": key, "out": out.name, "exporter": comp.name,
                 "chunk_size": chunk_size, "n_trials": n, "partitions": len(ranges),
