@@ -37,7 +37,7 @@ from . import __version__
 from .dnap import DNAP, problems
 from .engine import ballistic
 from .errors import DnapgenError, PluginError, RecordingError
-from .generate import make_plant
+from .generate import check_stiffness, make_plant
 from .plugins import get_manager
 from .profile import AlphaModel, LamModel, Noise, Profile
 from .recording import RecordedTrial
@@ -376,6 +376,7 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
     if not recordings:
         raise RecordingError("no recording given; pass at least one file")
     plant_obj = make_plant(manager, plant, plant_params or {})
+    check_stiffness(plant_obj, 1000.0)  # the rate of the fit's own simulations
     files = read_recordings(recordings, manager, reader)
     per, skipped = [], []
     literal = []

@@ -169,15 +169,9 @@ def parse_tasks(tasks, profile: Profile) -> list[tuple[float, float]]:
     return out
 
 
-MAX_ACCEL_PER_ALPHA = 1e12  # 1 / s^2: a ballistic time scale of 1 microsecond
-
-
-def _check_range(prof, plant, alpha, lam, rate):
-    """Trial factors the integrator can represent: alpha > 0 finite, lam finite, and the
-    peak DNAP acceleration small enough that (omega / alpha)^2 cannot overflow within
-    max_duration; the plant's own time scale must be resolved by the fixed RK4 step (a
-    stiff plant, e.g. beta / J >> rate, diverges). Out-of-range models or plant
-    parameters are a clear error, not NaNs."""
+def check_stiffness(plant, rate):
+    """The plant's own time scale must be resolved by the engine's fixed RK4 step at this
+    output rate (a stiff plant, e.g. beta / J >> rate, diverges to NaN)."""
     h = 1.0 / (rate * substeps(rate))
     with np.errstate(all="ignore"):
         f0, fw, ft = (float(np.asarray(plant.forward(np.array([th]), np.array([om]),
@@ -189,6 +183,19 @@ def _check_range(prof, plant, alpha, lam, rate):
                 f"plant {plant.params()} is too stiff for the integration step {h:.3g} s "
                 f"(|d accel/d omega| = {c_om:.3g} /s, |d accel/d theta| = {c_th:.3g} /s^2); "
                 "use a higher --rate or check the plant parameters")
+
+
+MAX_ACCEL_PER_ALPHA = 1e12  # 1 / s^2: a ballistic time scale of 1 microsecond
+
+
+def _check_range(prof, plant, alpha, lam, rate):
+    """Trial factors the integrator can represent: alpha > 0 finite, lam finite, and the
+    peak DNAP acceleration small enough that (omega / alpha)^2 cannot overflow within
+    max_duration; the plant's own time scale must be resolved by the fixed RK4 step (a
+    stiff plant, e.g. beta / J >> rate, diverges). Out-of-range models or plant
+    parameters are a clear error, not NaNs."""
+    check_stiffness(plant, rate)
+    with np.errstate(all="ignore"):
         ok = np.isfinite(alpha) & (alpha > 0) & np.isfinite(lam)
         acc = np.asarray(plant.forward(np.zeros_like(alpha), np.zeros_like(alpha), lam * alpha),
                          dtype=float)

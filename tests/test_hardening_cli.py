@@ -41,6 +41,7 @@ def _no_partials(d):
     ("--scale", "nan", "scale must be a positive number"),
     ("--scale", "-1", "scale must be a positive number"),
     ("--rules", "fuzzy", "invalid choice"),
+    ("--plant-param", "beta=1e308", "too stiff"),  # was "psi has non-finite values"
 ])
 def test_fit_hostile_options(tmp_path, capsys, sd3, opt, value, needle):
     """Found by fuzzing: --cutoff >= fs/2, 0 or NaN and --order <= 0 crashed inside scipy."""
