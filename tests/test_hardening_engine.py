@@ -13,7 +13,7 @@ import warnings
 import attrs
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings, strategies as st
+from hypothesis import HealthCheck, given, settings, strategies as st
 
 import dnapgen
 from dnapgen.cli import main

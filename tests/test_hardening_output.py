@@ -8,13 +8,11 @@ status 2 for errors and 130 / 143 for signals.
 
 import contextlib
 import errno
-import json
 import os
 import signal
 import subprocess
 import sys
 import time
-import uuid
 from pathlib import Path
 
 import pytest

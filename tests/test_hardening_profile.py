@@ -7,7 +7,6 @@ other than a DnapgenError. Explicit tests cover the validation gaps found while 
 
 import copy
 import json
-import math
 import warnings
 
 import numpy as np
