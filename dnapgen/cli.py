@@ -215,7 +215,7 @@ def main(argv=None) -> int:
 
 
 def _run(args, argv) -> int:
-    from .plugins import Manager, get_manager
+    from .plugins import get_manager
 
     command = "dnapgen " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
     if args.command == "plugins":

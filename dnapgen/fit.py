@@ -27,7 +27,6 @@ from __future__ import annotations
 import hashlib
 import math
 import sys
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +38,7 @@ from .engine import ballistic
 from .errors import DnapgenError, PluginError, RecordingError
 from .generate import check_stiffness, make_plant
 from .plugins import get_manager
+from .validate import positive
 from .profile import AlphaModel, LamModel, Noise, Profile
 from .recording import RecordedTrial
 from . import knots as knotlib
@@ -366,12 +366,7 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
     opts = {**DEFAULTS, **options}
     if opts["rules"] not in ("robust", "literal"):
         raise DnapgenError(f"rules must be 'robust' or 'literal', got {opts['rules']!r}")
-    try:
-        scale = float(scale)
-    except (TypeError, ValueError):
-        raise DnapgenError(f"scale must be a number, got {scale!r}") from None
-    if not (math.isfinite(scale) and scale > 0):
-        raise DnapgenError(f"scale must be a positive number, got {scale}")
+    scale = positive(scale, "scale")
     _check_options(opts)
     if not recordings:
         raise RecordingError("no recording given; pass at least one file")

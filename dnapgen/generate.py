@@ -14,6 +14,7 @@ from .errors import DnapgenError, PluginError, ProfileError
 from .plugins import Manager, get_manager
 from .population import Chunk, Population
 from .profile import Profile, load_profile
+from .validate import whole
 from .rng import subject_key, truncnorm_from_uniform, uniforms
 
 N_OWN_UNIFORMS = 2  # eps_alpha, eps_lambda; the corrector's come after
@@ -219,12 +220,7 @@ class Plan:
                  manager=None, subjects=None, subject_profiles=None):
         self.manager = manager or get_manager()
         self.profile = load_profile(profile)
-        try:
-            self.trials_per_task = int(trials)
-        except (TypeError, ValueError):
-            raise DnapgenError(f"trials must be a whole number, got {trials!r}") from None
-        if self.trials_per_task < 1:
-            raise DnapgenError(f"trials must be >= 1, got {trials}")
+        self.trials_per_task = whole(trials, "trials")
         try:
             self.seed = int(seed)
         except (TypeError, ValueError):
@@ -333,12 +329,7 @@ class Plan:
         return Chunk(trials, samples)
 
     def iter_chunks(self, chunk_size=2000, progress=None):
-        try:
-            chunk_size = int(chunk_size)
-        except (TypeError, ValueError):
-            raise DnapgenError(f"chunk size must be a whole number, got {chunk_size!r}") from None
-        if chunk_size < 1:
-            raise DnapgenError(f"chunk size must be >= 1, got {chunk_size}")
+        chunk_size = whole(chunk_size, "chunk size")
         n = self.n_trials
         for a in range(0, n, chunk_size):
             b = min(n, a + chunk_size)

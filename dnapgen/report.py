@@ -58,6 +58,7 @@ from scipy import signal, stats
 
 from . import __version__
 from .errors import DnapgenError, RecordingError
+from .validate import positive, whole
 
 RATE = 500.0  # Hz: the grid every metric is measured on (the paper's and the filter's rate)
 MAX_PER_TASK = 2000  # trajectories kept per task (timing metrics use every trial)
@@ -1415,10 +1416,7 @@ def make_report(out, run=None, *, recordings=(), trials=200, seed=0, tasks=None,
     for f in recordings:  # fail before generating anything
         if not Path(f).is_file():
             raise RecordingError(f"recording {str(f)!r} does not exist or is not a file")
-    try:
-        fig_trials = int(fig_trials)
-    except (TypeError, ValueError):
-        raise DnapgenError(f"fig_trials must be a whole number, got {fig_trials!r}") from None
+    fig_trials = whole(fig_trials, "fig_trials", minimum=0)
     atomic = AtomicPath(out, is_dir=True, force=force)
     try:
         desc = None
@@ -1442,12 +1440,7 @@ def make_report(out, run=None, *, recordings=(), trials=200, seed=0, tasks=None,
             prov = prof.provenance if prof is not None else {}
             if scale is None:
                 scale = float(prov.get("scale", 1.0))
-            try:
-                scale = float(scale)
-            except (TypeError, ValueError):
-                raise DnapgenError(f"scale must be a number, got {scale!r}") from None
-            if not (math.isfinite(scale) and scale > 0):
-                raise DnapgenError(f"scale must be a positive number, got {scale}")
+            scale = positive(scale, "scale")
             unit = unit or (prof.unit if prof is not None and scale != 1.0 else
                             ("recording unit" if scale == 1.0 else "scaled unit"))
             opts = {k: v for k, v in (prov.get("options") or {}).items() if k in DEFAULTS}

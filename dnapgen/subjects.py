@@ -15,6 +15,7 @@ import attrs
 
 from . import __version__
 from . import knots as knotlib
+from .validate import whole
 from .errors import DnapgenError
 from .export import AtomicPath
 from .plugins import get_manager
@@ -29,12 +30,7 @@ def make_subjects(profile, n, seed, *, source="spline8", manager=None, **options
     """
     manager = manager or get_manager()
     prof = load_profile(profile)
-    try:
-        n = int(n)
-    except (TypeError, ValueError):
-        raise DnapgenError(f"number of subjects must be a whole number, got {n!r}") from None
-    if n < 1:
-        raise DnapgenError(f"number of subjects must be >= 1, got {n}")
+    n = whole(n, "number of subjects")
     comp = manager.get("source", source)
     subs = comp.obj.subjects(prof, n, int(seed), manager=manager, **options)
     if not isinstance(subs, list) or len(subs) != n or not all(isinstance(s, Profile) for s in subs):

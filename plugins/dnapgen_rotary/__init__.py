@@ -7,7 +7,6 @@ Parameters: ``J`` moment of inertia (kg m^2, default 0.32) and ``beta`` viscous 
 from __future__ import annotations
 
 import attrs
-import numpy as np
 
 import dnapgen
 
