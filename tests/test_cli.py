@@ -25,7 +25,6 @@ def test_same_seed_byte_identical_and_chunk_invariant(tmp_path):
     for f in ("samples.csv", "trials.csv"):
         assert filecmp.cmp(a / f, b / f, shallow=False)
         assert filecmp.cmp(a / f, c / f, shallow=False)
-    d = _gen(tmp_path, "d", "--seed", "43") if False else None
     man = json.loads((a / "manifest.json").read_text())
     assert man["seed"] == 42 and man["plant"]["name"] == "rotary" and man["dnapgen_version"]
 
@@ -39,7 +38,6 @@ def test_different_seed_differs(tmp_path):
 
 
 def test_single_trial_regenerates_alone():
-    import dnapgen
     from dnapgen.generate import Plan
     plan = Plan("default", [(0.5, 0.1), (1.0, 0.05)], 7, 42)
     whole = plan.chunk(0, plan.n_trials)

@@ -2,7 +2,6 @@
 on every sample, exact switch sample, generic (non-linear) plants, alpha-invariance."""
 
 import inspect
-import math
 
 import attrs
 import numpy as np
@@ -13,6 +12,7 @@ import dnapgen
 from dnapgen import engine
 from dnapgen.dnap import lookup
 from dnapgen.generate import Plan
+from plants import Gravity as _Gravity, Rotary
 
 BALLISTIC_KEYS = {"t_switch", "theta_s", "omega_s", "stalled", "timeout", "substeps", "h",
                   "theta_grid", "omega_grid"}
@@ -21,40 +21,8 @@ TRIAL_KEYS = {"t_ballistic", "theta_ballistic", "omega_ballistic", "mt", "theta_
 SAMPLE_KEYS = {"trial_local", "t", "theta", "omega", "accel", "torque", "phase"}
 
 
-@attrs.frozen
-class Rotary:  # the built-in plant's equation, defined here (core never imports plugins)
-    J: float = 0.32
-    beta: float = 0.2
-    name = "rotary-test"
-    linear = True
-
-    def forward(self, theta, omega, tau):
-        return (tau - self.beta * omega) / self.J
-
-    def inverse(self, theta, omega, accel):
-        return self.J * accel + self.beta * omega
-
-    def params(self):
-        return {"J": self.J, "beta": self.beta}
-
-
-@attrs.frozen
-class Gravity:
-    """A pendulum-like link: J th'' + beta th' + m g l sin(th) = tau (non-linear)."""
-    J: float = 0.32
-    beta: float = 0.2
-    mgl: float = 0.8
+class Gravity(_Gravity):
     name = "gravity-test"
-    linear = False
-
-    def forward(self, theta, omega, tau):
-        return (tau - self.beta * omega - self.mgl * np.sin(theta)) / self.J
-
-    def inverse(self, theta, omega, accel):
-        return self.J * accel + self.beta * omega + self.mgl * np.sin(theta)
-
-    def params(self):
-        return {"J": self.J, "beta": self.beta, "mgl": self.mgl}
 
 
 @attrs.frozen

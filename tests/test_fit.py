@@ -6,7 +6,6 @@ import pytest
 
 import dnapgen
 from dnapgen.errors import RecordingError
-from dnapgen.plugins import get_manager
 
 
 def test_shipped_default_is_reproduced_by_its_command(sd3, default_profile):

@@ -22,27 +22,14 @@ from dnapgen.errors import DnapgenError
 from dnapgen.generate import Plan, parse_tasks
 from dnapgen.plugins import Manager
 from dnapgen.profile import AlphaModel, LamModel, Noise
+from plants import Gravity
 
 BASE = dnapgen.load_profile("default")
 
 
-class GravityPlant:
+def GravityPlant(**params):
     """A non-linear plant (the generic RK4 path of the engine)."""
-
-    name = "gravity"
-    linear = False
-
-    def __init__(self, J=0.32, beta=0.2, mgl=0.3):
-        self.J, self.beta, self.mgl = float(J), float(beta), float(mgl)
-
-    def forward(self, theta, omega, tau):
-        return (tau - self.beta * omega - self.mgl * np.sin(theta)) / self.J
-
-    def inverse(self, theta, omega, accel):
-        return self.J * accel + self.beta * omega + self.mgl * np.sin(theta)
-
-    def params(self):
-        return {"J": self.J, "beta": self.beta, "mgl": self.mgl}
+    return Gravity(**{"mgl": 0.3, **params})
 
 
 def _gravity_module():

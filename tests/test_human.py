@@ -1,7 +1,6 @@
 """Human-likeness of populations on a 3x3 design, and reproduction of the recorded subject."""
 
 import numpy as np
-import pytest
 
 import dnapgen
 

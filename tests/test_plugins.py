@@ -14,34 +14,15 @@ import dnapgen
 from dnapgen.errors import PluginError
 from dnapgen.plugins import Manager
 
-GRAVITY_PLANT = textwrap.dedent('''
-    """Rotary link with gravity: J theta'' + beta theta' + m g l sin(theta) = tau."""
-    import math
-    import numpy as np
+GRAVITY_PLANT = (Path(__file__).with_name("plants.py").read_text() + textwrap.dedent("""
+
     import dnapgen
 
-    class GravityPlant:
-        name = "gravity"
-        linear = False
-
-        def __init__(self, J=0.32, beta=0.2, mgl=0.5):
-            if J <= 0:
-                raise ValueError(f"J must be > 0, got {J}")
-            self.J, self.beta, self.mgl = float(J), float(beta), float(mgl)
-
-        def forward(self, theta, omega, tau):
-            return (tau - self.beta * omega - self.mgl * np.sin(theta)) / self.J
-
-        def inverse(self, theta, omega, accel):
-            return self.J * accel + self.beta * omega + self.mgl * np.sin(theta)
-
-        def params(self):
-            return {"J": self.J, "beta": self.beta, "mgl": self.mgl}
 
     @dnapgen.hookimpl
     def dnapgen_register_plants(register):
-        register.plant("gravity", GravityPlant)
-''')
+        register.plant("gravity", lambda **params: Gravity(**{"mgl": 0.5, **params}))
+"""))
 
 
 def _install_fake_dist(tmp_path):
