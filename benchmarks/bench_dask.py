@@ -16,7 +16,8 @@ the configurations are run interleaved, ``--repeat`` rounds of (serial, dask 1, 
 and every output is checked row for row against the serial one. Prints one line
 per configuration (median and min of ``--repeat`` runs) and the speed-up of the medians
 against ``dask 1`` and against ``serial``. Wall-clock numbers depend on what else the
-machine is doing: run it on a quiet machine and report ``os.cpu_count()`` with them.
+machine is doing: run it on a quiet machine. It prints the load average and the "spare
+parallelism" (2 spinning processes against 1) before and after, to read the speed-ups by.
 """
 
 from __future__ import annotations
@@ -28,6 +29,28 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+
+def _spin(n):
+    x = 0
+    for i in range(n):
+        x += i * i
+    return x
+
+
+def spare_parallelism(n=10_000_000) -> float:
+    """Throughput of 2 processes spinning in pure Python over 1 process, now: 2.0 on two
+    idle cores, less when other processes hold the CPUs."""
+    import multiprocessing as mp
+    t0 = time.perf_counter()
+    _spin(n)
+    one = time.perf_counter() - t0
+    with mp.get_context("spawn").Pool(2) as pool:
+        pool.map(_spin, [1000, 1000])  # start-up not timed
+        t0 = time.perf_counter()
+        pool.map(_spin, [n, n])
+        two = time.perf_counter() - t0
+    return 2 * one / two
 
 
 def main(argv=None):
@@ -53,6 +76,8 @@ def main(argv=None):
     print(f"# {n} trials (default profile, {len(plan.tasks)} tasks x {args.trials}), "
           f"chunk size {args.chunk_size}, cpu_count {os.cpu_count()}, "
           f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}", flush=True)
+    print(f"# spare parallelism before: 2 spinning processes do {spare_parallelism():.2f}x the "
+          "work of 1 (2.00 on two idle cores)", flush=True)
     tmp = Path(tempfile.mkdtemp(prefix="bench_dask_"))
     workers = [int(x) for x in args.workers.split(",")]
     clusters = {}
@@ -108,7 +133,8 @@ def main(argv=None):
               f"{b['compute']:.2f} s, write {b['write']:.2f} s, setup {b['setup']:.2f} s; "
               f"busy {b['total']:.2f} s of {w} x {min(times):.2f} s wall "
               f"({b['total'] / (w * min(times)):.0%}); CPU {b['cpu']:.2f} s", flush=True)
-    print(f"# load average at the end {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(f"# load average at the end {' '.join(f'{x:.2f}' for x in os.getloadavg())}; spare "
+          f"parallelism after: {spare_parallelism():.2f}x")
 
     med = {k: statistics.median(v) for k, v in results.items()}
     base = med.get("dask 1")
