@@ -94,6 +94,25 @@ class AtomicPath:
         self._remove(self.tmp)
 
 
+def sha256_file(path) -> str:
+    """Hex SHA-256 of a file, read in 1 MiB blocks."""
+    import hashlib
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def warn_if_not_radians(manifest: dict, what: str) -> None:
+    """Animation exporters show theta as an angle: warn when the profile unit is not rad."""
+    import warnings
+    unit = manifest.get("unit")
+    if unit not in (None, "rad"):
+        warnings.warn(f"profile unit is {unit!r}, not 'rad': the {what} rotation shows theta "
+                      "as if it were radians", stacklevel=4)
+
+
 def choose_exporter(path, fmt: str | None, manager: Manager):
     """Exporter component for ``--format`` or, without it, for the suffix of ``--out``."""
     if fmt:

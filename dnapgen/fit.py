@@ -24,7 +24,6 @@ validated on odd ones.
 
 from __future__ import annotations
 
-import hashlib
 import math
 import sys
 from pathlib import Path
@@ -38,6 +37,7 @@ from .engine import ballistic
 from .errors import DnapgenError, PluginError, RecordingError
 from .generate import check_stiffness, make_plant
 from .plugins import get_manager
+from .export import sha256_file
 from .validate import positive
 from .profile import AlphaModel, LamModel, Noise, Profile
 from .recording import RecordedTrial
@@ -45,14 +45,6 @@ from . import knots as knotlib
 
 DEFAULTS = dict(fs=500.0, order=9, cutoff=18.0, onset_frac=0.05, decel_frac=0.2, L=100,
                 zeta_max=1.5, rules="robust", smooth=6)
-
-
-def _sha256(path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def read_recordings(paths, manager, reader=None):
@@ -504,7 +496,7 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
     provenance = {
         "command": command or "dnapgen.fit_profile(...)",
         "dnapgen_version": __version__,
-        "inputs": [{"file": Path(f[0]).name, "sha256": _sha256(f[0]), "reader": f[1],
+        "inputs": [{"file": Path(f[0]).name, "sha256": sha256_file(f[0]), "reader": f[1],
                     "trials": len(f[2])} for f in files],
         "plant": plant, "scale": scale,
         "options": {k: opts[k] for k in sorted(opts)},

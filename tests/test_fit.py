@@ -11,7 +11,7 @@ from dnapgen.errors import RecordingError
 def test_shipped_default_is_reproduced_by_its_command(sd3, default_profile):
     prov = default_profile.provenance
     assert prov["inputs"][0]["file"] == sd3.name
-    from dnapgen.fit import _sha256
+    from dnapgen.export import sha256_file as _sha256
     assert prov["inputs"][0]["sha256"] == _sha256(sd3)
     assert "dnapgen fit" in prov["command"]
     again = dnapgen.fit_profile([sd3], scale=prov["scale"], unit="rad", name="default")

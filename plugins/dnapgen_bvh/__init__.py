@@ -31,13 +31,12 @@ from __future__ import annotations
 
 import math
 
-import warnings
 
 import numpy as np
 
 import dnapgen
 from dnapgen.errors import DnapgenError
-from dnapgen.export import AtomicPath
+from dnapgen.export import AtomicPath, warn_if_not_radians
 
 __version__ = dnapgen.__version__
 
@@ -95,13 +94,6 @@ def grid_mask(trial, t, rate: float) -> np.ndarray:
     return keep
 
 
-def _check_unit(manifest):
-    unit = manifest.get("unit")
-    if unit not in (None, "rad"):
-        warnings.warn(f"profile unit is {unit!r}, not 'rad': the BVH rotation shows theta "
-                      "as if it were radians", stacklevel=4)
-
-
 class BVHWriter:
     def __init__(self, path, manifest, force=False):
         try:
@@ -112,7 +104,7 @@ class BVHWriter:
         if not (math.isfinite(self.rate) and self.rate > 0):
             raise DnapgenError(f"manifest rate {self.rate} is not a positive number; "
                                "generate with --rate HZ")
-        _check_unit(manifest)
+        warn_if_not_radians(manifest, "BVH")
         self.atomic = AtomicPath(path, is_dir=False, force=force)
         self.frames = 0
         try:

@@ -48,14 +48,13 @@ import json
 import math
 import os
 
-import warnings
 
 import numpy as np
 
 import dnapgen
 from dnapgen.engine import STATUS
 from dnapgen.errors import DnapgenError
-from dnapgen.export import AtomicPath
+from dnapgen.export import AtomicPath, warn_if_not_radians
 from dnapgen.population import TRIAL_COLUMNS
 
 __version__ = dnapgen.__version__
@@ -99,13 +98,6 @@ def _num(x):
     return x if math.isfinite(x) else None
 
 
-def _check_unit(manifest):
-    unit = manifest.get("unit")
-    if unit not in (None, "rad"):
-        warnings.warn(f"profile unit is {unit!r}, not 'rad': the MCAP rotation shows theta "
-                      "as if it were radians", stacklevel=4)
-
-
 class MCAPWriter:
     def __init__(self, path, manifest, force=False, link_length=None, gap=None):
         from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
@@ -115,7 +107,7 @@ class MCAPWriter:
         self.link = _setting(link_length, ENV_LINK, DEFAULT_LINK, "link length (m)", 1e-6, 1e6)
         self.gap = _setting(gap, ENV_GAP, DEFAULT_GAP, "gap between trials (s)", 0.0, 1e6)
         self.gap_ns = int(round(self.gap * _NS))
-        _check_unit(manifest)
+        warn_if_not_radians(manifest, "MCAP")
         self.manifest = manifest
         self.atomic = AtomicPath(path, is_dir=False, force=force)
         self._file = None

@@ -45,7 +45,6 @@ last. The serial writer is these two calls inside an :class:`~dnapgen.export.Ato
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import socket
@@ -58,7 +57,7 @@ import pyarrow.parquet as pq
 import dnapgen
 from dnapgen.engine import STATUS
 from dnapgen.errors import DnapgenError
-from dnapgen.export import AtomicPath
+from dnapgen.export import AtomicPath, sha256_file
 from dnapgen.population import PHASES, SAMPLE_COLUMNS, TRIAL_COLUMNS
 
 __version__ = dnapgen.__version__
@@ -132,14 +131,6 @@ def trials_table(chunk) -> pa.Table:
     cols.append(pa.DictionaryArray.from_arrays(_codes(t["status"], len(STATUS), "status"),
                                                _STATUS_DICT))
     return pa.Table.from_arrays(cols, schema=TRIALS_SCHEMA)
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _write_atomic(table: pa.Table, final: Path, compression: str):
@@ -247,7 +238,7 @@ class ParquetExporter:
             _write_atomic(table, d / rel, compression)
             rec["files"][name] = rel
             rec["rows"][name] = table.num_rows
-            rec["sha256"][name] = _sha256(d / rel)
+            rec["sha256"][name] = sha256_file(d / rel)
         return rec
 
     @staticmethod
@@ -318,7 +309,7 @@ def read(path, *, verify=False):
         tables = []
         for p in ds["partitions"]:
             f = d / p["files"][name]
-            if verify and _sha256(f) != p["sha256"][name]:
+            if verify and sha256_file(f) != p["sha256"][name]:
                 raise DnapgenError(f"{str(f)!r} does not match its sha256 in the manifest; "
                                    "the dataset is corrupt, regenerate it")
             tables.append(pq.read_table(f, schema=schema))
