@@ -136,6 +136,12 @@ def main(argv=None):
     print(f"# load average at the end {' '.join(f'{x:.2f}' for x in os.getloadavg())}; spare "
           f"parallelism after: {spare_parallelism():.2f}x")
 
+    print("# every run, in order of the rounds: " + "; ".join(
+        f"{k} " + " ".join(f"{t:.2f}" for t in v) for k, v in results.items()))
+    mins = {k: min(v) for k, v in results.items()}
+    if "dask 1" in mins:
+        print("# fastest runs: " + ", ".join(f"{k} {mins['dask 1'] / v:.2f}x vs dask 1"
+                                             for k, v in mins.items() if k != "dask 1"))
     med = {k: statistics.median(v) for k, v in results.items()}
     base = med.get("dask 1")
     for k, v in med.items():
