@@ -59,6 +59,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import DnapgenError
+from .export import sha256_file
 
 DEFAULT_TIMEOUT = 5.0  # s, to connect to a scheduler
 DEFAULT_RETRIES = 3
@@ -190,14 +191,6 @@ def code_differences(recorded: dict, current: dict) -> list[str]:
 def _exporter_version(manager, comp) -> str:
     info = manager.infos.get(comp.plugin)
     return info.version if info is not None else ""
-
-
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _write_json_atomic(path: Path, obj) -> None:
