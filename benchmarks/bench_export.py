@@ -143,6 +143,51 @@ def throughput(trials_per_task: int, workdir: Path, repeat: int) -> list[dict]:
                 w.write_message("/arm/joint_states", js, n_, n_)
             w.finish()
 
+    prebuilt = []  # the serialised messages, built once and not timed (issue 6's baseline)
+
+    def build_messages():
+        from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+        from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
+
+        s = pop.samples
+        ns = np.rint(s["t"].to_numpy() * 1e9).astype(np.int64) + \
+            np.repeat(np.arange(len(pop.trials)) * 10**10, s.groupby("trial").size().to_numpy())
+        half = 0.5 * s["theta"].to_numpy()
+        tf = FrameTransform(parent_frame_id="world", child_frame_id="link")
+        js = JointStates()
+        el = js.joints.add(name="elbow")
+        ph = js.joints.add(name="phase")
+        for n_, z, c, th, om, ac, tq, p in zip(
+                ns.tolist(), np.sin(half).tolist(), np.cos(half).tolist(),
+                s["theta"].tolist(), s["omega"].tolist(), s["accel"].tolist(),
+                s["torque"].tolist(), s["phase"].cat.codes.astype(float).tolist()):
+            sec, nsec = divmod(n_, 1_000_000_000)
+            tf.timestamp.seconds, tf.timestamp.nanos = sec, nsec
+            tf.rotation.z, tf.rotation.w = z, c
+            js.timestamp.seconds, js.timestamp.nanos = sec, nsec
+            el.position, el.velocity, el.acceleration, el.effort = th, om, ac, tq
+            ph.position = p
+            prebuilt.append((n_, tf.SerializeToString(), js.SerializeToString()))
+
+    def bare_mcap_prebuilt():
+        from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+        from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
+        from mcap.writer import CompressionType, Writer as McapWriter
+        from mcap_protobuf.schema import register_schema
+
+        if not prebuilt:
+            build_messages()
+        with open(fresh("prebuilt.mcap"), "wb") as f:
+            w = McapWriter(f, chunk_size=1024 * 1024, compression=CompressionType.ZSTD)
+            w.start(profile="", library="bench")
+            a = w.register_channel("/tf", "protobuf", register_schema(w, FrameTransform))
+            b = w.register_channel("/arm/joint_states", "protobuf", register_schema(w, JointStates))
+            add = w.add_message
+            for n_, tfb, jsb in prebuilt:
+                add(a, n_, tfb, n_)
+                add(b, n_, jsb, n_)
+            w.finish()
+
     def bare_bvh():
         s = pop.samples
         keep = grid_mask(s["trial"].to_numpy(), s["t"].to_numpy(), pop.manifest["rate"])
@@ -153,9 +198,12 @@ def throughput(trials_per_task: int, workdir: Path, repeat: int) -> list[dict]:
     cases = [("parquet", ".parquet", bare_parquet, "pyarrow.parquet.write_table"),
              ("csv", "/", bare_csv, "pandas.DataFrame.to_csv"),
              ("bvh", ".bvh", bare_bvh, "numpy.savetxt (15 channels)"),
-             ("mcap", ".mcap", bare_mcap, "mcap_protobuf Writer.write_message, 2 msgs/sample")]
+             ("mcap", ".mcap", bare_mcap, "mcap_protobuf Writer.write_message, 2 msgs/sample"),
+             ("mcap", ".mcap", bare_mcap_prebuilt,
+              "mcap Writer.add_message of pre-built messages, 2 msgs/sample")]
+    build_messages()
     for name, suffix, bare, bare_name in cases:
-        rep = 1 if name in ("mcap", "csv") else repeat
+        rep = 1 if name == "csv" else repeat
         e_best, e_med = best(exporter(name, suffix if suffix != "/" else ".csvdir"), rep)
         b_best, b_med = best(bare, rep)
         rows.append({"exporter": name, "samples": n, "exporter_samples_per_s": n / e_best,

@@ -98,12 +98,44 @@ def _num(x):
     return x if math.isfinite(x) else None
 
 
+class _ProtobufMcap:
+    """The official ``mcap`` writer with protobuf schemas registered by ``mcap_protobuf``
+    (zstd chunks of 1 MiB, as ``mcap_protobuf.writer.Writer``); channels are looked up once
+    per topic so the per-sample path is serialise + ``add_message``."""
+
+    def __init__(self, f):
+        from mcap.writer import CompressionType, Writer as McapWriter
+
+        self.mcap = McapWriter(f, chunk_size=1024 * 1024, compression=CompressionType.ZSTD)
+        self.mcap.start(profile="", library=f"dnapgen {dnapgen.__version__}")
+        self.channels = {}
+
+    def channel(self, topic, message_class) -> int:
+        ch = self.channels.get(topic)
+        if ch is None:
+            from mcap_protobuf.schema import register_schema
+
+            schema_id = register_schema(self.mcap, message_class)
+            ch = self.mcap.register_channel(topic=topic, message_encoding="protobuf",
+                                            schema_id=schema_id)
+            self.channels[topic] = ch
+        return ch
+
+    def write_message(self, topic, message, log_time, publish_time):
+        self.mcap.add_message(self.channel(topic, type(message)), log_time,
+                              message.SerializeToString(), publish_time)
+
+    def add_metadata(self, name, data):
+        self.mcap.add_metadata(name, data)
+
+    def finish(self):
+        self.mcap.finish()
+
+
 class MCAPWriter:
     def __init__(self, path, manifest, force=False, link_length=None, gap=None):
         from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
         from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
-        from mcap_protobuf.writer import Writer
-
         self.link = _setting(link_length, ENV_LINK, DEFAULT_LINK, "link length (m)", 1e-6, 1e6)
         self.gap = _setting(gap, ENV_GAP, DEFAULT_GAP, "gap between trials (s)", 0.0, 1e6)
         self.gap_ns = int(round(self.gap * _NS))
@@ -114,7 +146,7 @@ class MCAPWriter:
         self._w = None
         try:
             self._file = open(self.atomic.tmp, "wb")
-            self._w = Writer(self._file, profile="")
+            self._w = _ProtobufMcap(self._file)
             self._w.add_metadata("dnapgen", self._metadata())
         except OSError as exc:
             self.abort()
@@ -248,7 +280,11 @@ class MCAPWriter:
                 np.asarray(s["phase"]).astype(float).tolist())
         tstarts = trial_start.tolist()
         w = self._w.write_message
+        add = self._w.mcap.add_message
         tf, js = self._tf, self._js
+        ch_tf = self._w.channel(TOPIC_TF, type(tf))
+        ch_js = self._w.channel(TOPIC_STATE, type(js))
+        ser_tf, ser_js = tf.SerializeToString, js.SerializeToString
         tf_ts, rot = tf.timestamp, tf.rotation
         js_ts, el, ph = js.timestamp, self._elbow, self._phase
         bounds = starts.tolist() + [int(ends[-1])]
@@ -263,7 +299,7 @@ class MCAPWriter:
                 tf_ts.nanos = u_
                 rot.z = z_
                 rot.w = w_
-                w(TOPIC_TF, tf, n_, n_)
+                add(ch_tf, n_, ser_tf(), n_)
                 js_ts.seconds = s_
                 js_ts.nanos = u_
                 el.position = th_
@@ -271,7 +307,7 @@ class MCAPWriter:
                 el.acceleration = ac_
                 el.effort = tq_
                 ph.position = p_
-                w(TOPIC_STATE, js, n_, n_)
+                add(ch_js, n_, ser_js(), n_)
         self.count += int(ends[-1])
 
     def close(self):
