@@ -114,38 +114,9 @@ def throughput(trials_per_task: int, workdir: Path, repeat: int) -> list[dict]:
         pop.samples.to_csv(d / "samples.csv", index=False)
         pop.trials.to_csv(d / "trials.csv", index=False)
 
-    def bare_mcap():
-        from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
-        from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
-        from mcap_protobuf.writer import Writer
-
-        s = pop.samples
-        ns = np.rint(s["t"].to_numpy() * 1e9).astype(np.int64) + \
-            np.repeat(np.arange(len(pop.trials)) * 10**10, s.groupby("trial").size().to_numpy())
-        half = 0.5 * s["theta"].to_numpy()
-        with open(fresh("bare.mcap"), "wb") as f:
-            w = Writer(f)
-            tf = FrameTransform(parent_frame_id="world", child_frame_id="link")
-            js = JointStates()
-            el = js.joints.add(name="elbow")
-            ph = js.joints.add(name="phase")
-            for n_, z, c, th, om, ac, tq, p in zip(
-                    ns.tolist(), np.sin(half).tolist(), np.cos(half).tolist(),
-                    s["theta"].tolist(), s["omega"].tolist(), s["accel"].tolist(),
-                    s["torque"].tolist(), s["phase"].cat.codes.astype(float).tolist()):
-                sec, nsec = divmod(n_, 1_000_000_000)
-                tf.timestamp.seconds, tf.timestamp.nanos = sec, nsec
-                tf.rotation.z, tf.rotation.w = z, c
-                w.write_message("/tf", tf, n_, n_)
-                js.timestamp.seconds, js.timestamp.nanos = sec, nsec
-                el.position, el.velocity, el.acceleration, el.effort = th, om, ac, tq
-                ph.position = p
-                w.write_message("/arm/joint_states", js, n_, n_)
-            w.finish()
-
-    prebuilt = []  # the serialised messages, built once and not timed (issue 6's baseline)
-
-    def build_messages():
+    def mcap_messages():
+        """Yield (log time ns, FrameTransform, JointStates) per sample, the two messages
+        mutated in place (the exporter's own pattern)."""
         from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
         from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
 
@@ -167,6 +138,22 @@ def throughput(trials_per_task: int, workdir: Path, repeat: int) -> list[dict]:
             js.timestamp.seconds, js.timestamp.nanos = sec, nsec
             el.position, el.velocity, el.acceleration, el.effort = th, om, ac, tq
             ph.position = p
+            yield n_, tf, js
+
+    def bare_mcap():
+        from mcap_protobuf.writer import Writer
+
+        with open(fresh("bare.mcap"), "wb") as f:
+            w = Writer(f)
+            for n_, tf, js in mcap_messages():
+                w.write_message("/tf", tf, n_, n_)
+                w.write_message("/arm/joint_states", js, n_, n_)
+            w.finish()
+
+    prebuilt = []  # the serialised messages, built once and not timed (issue 6's baseline)
+
+    def build_messages():
+        for n_, tf, js in mcap_messages():
             prebuilt.append((n_, tf.SerializeToString(), js.SerializeToString()))
 
     def bare_mcap_prebuilt():
