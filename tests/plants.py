@@ -1,29 +1,17 @@
-"""Plants the tests use (the core never imports the built-in plugins, and neither do these).
+"""Plants the tests use.
 
 This file is also written out as a standalone plugin file by tests/test_plugins.py, so it
-imports nothing from the test suite.
+imports nothing from the test suite (only installed packages).
 """
 
 import attrs
 import numpy as np
+from dnapgen_rotary import RotaryPlant
 
 
-@attrs.frozen
-class Rotary:
-    """The built-in plant's equation: J th'' + beta th' = tau."""
-    J: float = attrs.field(default=0.32, converter=float)
-    beta: float = attrs.field(default=0.2, converter=float)
+class Rotary(RotaryPlant):
+    """The built-in plant (tests may import plugins; the core may not)."""
     name = "rotary-test"
-    linear = True
-
-    def forward(self, theta, omega, tau):
-        return (tau - self.beta * omega) / self.J
-
-    def inverse(self, theta, omega, accel):
-        return self.J * accel + self.beta * omega
-
-    def params(self):
-        return {"J": self.J, "beta": self.beta}
 
 
 @attrs.frozen
