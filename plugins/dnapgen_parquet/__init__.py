@@ -115,22 +115,23 @@ def _column(values, typ, name):
                            "chunks must come from dnapgen.generate or Population.chunks") from None
 
 
+def _chunk_table(columns, schema, coded, labels, dictionary) -> pa.Table:
+    """A table of ``schema`` from chunk columns; the int8 column ``coded`` becomes a
+    dictionary column over ``labels``."""
+    cols = [_column(columns[f.name], f.type, f.name) for f in schema if f.name != coded]
+    cols.append(pa.DictionaryArray.from_arrays(_codes(columns[coded], len(labels), coded),
+                                               dictionary))
+    return pa.Table.from_arrays(cols, schema=schema)
+
+
 def samples_table(chunk) -> pa.Table:
     """The ``samples`` table of a :class:`~dnapgen.population.Chunk` (zero-copy for floats)."""
-    s = chunk.samples
-    cols = [_column(s[f.name], f.type, f.name) for f in SAMPLES_SCHEMA if f.name != "phase"]
-    cols.append(pa.DictionaryArray.from_arrays(_codes(s["phase"], len(PHASES), "phase"),
-                                               _PHASE_DICT))
-    return pa.Table.from_arrays(cols, schema=SAMPLES_SCHEMA)
+    return _chunk_table(chunk.samples, SAMPLES_SCHEMA, "phase", PHASES, _PHASE_DICT)
 
 
 def trials_table(chunk) -> pa.Table:
     """The ``trials`` table of a :class:`~dnapgen.population.Chunk`."""
-    t = chunk.trials
-    cols = [_column(t[f.name], f.type, f.name) for f in TRIALS_SCHEMA if f.name != "status"]
-    cols.append(pa.DictionaryArray.from_arrays(_codes(t["status"], len(STATUS), "status"),
-                                               _STATUS_DICT))
-    return pa.Table.from_arrays(cols, schema=TRIALS_SCHEMA)
+    return _chunk_table(chunk.trials, TRIALS_SCHEMA, "status", STATUS, _STATUS_DICT)
 
 
 def _write_atomic(table: pa.Table, final: Path, compression: str):
