@@ -1,6 +1,6 @@
 """Scaling of distributed generation (issue 7), run by hand:
 
-    /work/venv/bin/python benchmarks/bench_dask.py [--trials 1000] [--chunk-size 500]
+    python benchmarks/bench_dask.py [--trials 1000] [--chunk-size 500]
                                                    [--workers 1,2] [--repeat 3]
 
 For the default profile (9 tasks, so 9 * --trials trials) it times

@@ -21,8 +21,8 @@ time is reported too.
 
 Usage::
 
-    /work/venv/bin/python benchmarks/bench_engine.py            # ~2-4 min
-    /work/venv/bin/python benchmarks/bench_engine.py --quick    # ~30 s
+    python benchmarks/bench_engine.py            # ~2-4 min
+    python benchmarks/bench_engine.py --quick    # ~30 s
 """
 
 from __future__ import annotations

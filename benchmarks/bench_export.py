@@ -11,9 +11,9 @@
 
 Usage::
 
-    /work/venv/bin/python benchmarks/bench_export.py                 # 20k vs 200k, 100/task
-    /work/venv/bin/python benchmarks/bench_export.py --rss-trials 2000 20000 --throughput-trials 50
-    /work/venv/bin/python benchmarks/bench_export.py --skip-rss
+    python benchmarks/bench_export.py                 # 20k vs 200k, 100/task
+    python benchmarks/bench_export.py --rss-trials 2000 20000 --throughput-trials 50
+    python benchmarks/bench_export.py --skip-rss
 
 Outputs go to a temporary directory (``--workdir`` to choose) and are deleted after each
 run; 200,000 trials of the default profile at 500 Hz are about 1.6e8 samples (~4 GB of

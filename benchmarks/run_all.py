@@ -1,8 +1,8 @@
 """All benchmarks in one table (run by hand, never a timed test).
 
-    /work/venv/bin/python benchmarks/run_all.py            # full: ~10+ min (exporters too)
-    /work/venv/bin/python benchmarks/run_all.py --quick    # ~2 min
-    /work/venv/bin/python benchmarks/run_all.py --no-export
+    python benchmarks/run_all.py            # full: ~10+ min (exporters too)
+    python benchmarks/run_all.py --quick    # ~2 min
+    python benchmarks/run_all.py --no-export
 
 Runs ``bench_engine.run`` (accuracy against the per-trial solve_ivp reference, engine
 throughput, ratio to the reference measured in the same run, peak RSS against trials) and,
@@ -160,7 +160,7 @@ def main(argv=None):
         exp, note = run_export(args.export_args if args.export_args is not None
                                else (QUICK_EXPORT if args.quick else None))
     m = eng["machine"]
-    cmd = "/work/venv/bin/python benchmarks/run_all.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    cmd = "python benchmarks/run_all.py " + " ".join(argv if argv is not None else sys.argv[1:])
     print(f"`{cmd.strip()}` - {m['cpus']} CPUs, Python {m['python']}, numpy {m['numpy']}, "
           f"load average at start {m['load_avg'][0]:.1f}, one thread, CPU-time rates, "
           f"{time.perf_counter() - t0:.0f} s\n")
