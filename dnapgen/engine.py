@@ -49,6 +49,7 @@ import math
 import numpy as np
 
 from .dnap import lookup
+from .errors import DnapgenError
 
 H_MAX = 1e-3  # s, largest RK4 step in time (generic plants, first table segment)
 H_SLOW = 2e-3  # s, largest RK4 step in time for slow stretches of linear plants
@@ -564,6 +565,16 @@ def _blocks(n, size=None):
         yield a, min(n, a + size)
 
 
+def _check_inputs(alpha, lam, rate, t_max):
+    """Direct API callers get a one-line error, not an IndexError deep in the lookup."""
+    if alpha.size and not (np.all(np.isfinite(alpha)) and np.all(alpha > 0)):
+        raise DnapgenError("engine: every alpha must be a finite number > 0")
+    if lam.size and not np.all(np.isfinite(lam)):  # lam <= 0: a trial that never starts
+        raise DnapgenError("engine: every lam must be a finite number")
+    if not (math.isfinite(rate) and rate > 0 and math.isfinite(t_max) and t_max > 0):
+        raise DnapgenError("engine: rate (Hz) and t_max (s) must be finite and > 0")
+
+
 def ballistic(plant, psi, alpha, lam, *, rate=500.0, t_max=10.0, record=True):
     """Integrate the ballistic phase of every trial.
 
@@ -575,6 +586,7 @@ def ballistic(plant, psi, alpha, lam, *, rate=500.0, t_max=10.0, record=True):
     alpha = np.asarray(alpha, float).ravel()
     lam = np.ascontiguousarray(np.broadcast_to(np.asarray(lam, float), alpha.shape))
     psi = np.asarray(psi, float)
+    _check_inputs(alpha, lam, rate, t_max)
     m = substeps(rate)
     ts, ths, oms, st, to, sources = _ballistic_core(plant, psi, alpha, lam, rate, t_max)
     out = dict(t_switch=ts, theta_s=ths, omega_s=oms, stalled=st, timeout=to,
@@ -607,6 +619,7 @@ def simulate(*, plant, psi, corrector, D, W, alpha, lam, uniforms, rate=500.0, t
     alpha = np.asarray(alpha, float)
     lam = np.asarray(lam, float)
     psi = np.asarray(psi, float)
+    _check_inputs(alpha, lam, rate, t_max)
     dpsi = np.diff(psi)
     n = D.size
     ts, ths, oms, stalled, timeout, sources = _ballistic_core(plant, psi, alpha, lam, rate,

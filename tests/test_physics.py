@@ -94,3 +94,12 @@ def test_alpha_invariance_of_duration():
     b = ballistic(RotaryPlant(), psi, np.array([0.3, 0.6, 0.6]), lam, record=False)
     assert b["t_switch"][0] == pytest.approx(b["t_switch"][1], rel=1e-9)
     assert b["t_switch"][2] < b["t_switch"][1]
+
+
+@pytest.mark.parametrize("alpha,lam", [(np.nan, 8.0), (0.5, np.inf), (0.0, 8.0), (0.5, np.nan)])
+def test_engine_refuses_non_finite_or_non_positive_factors(alpha, lam):
+    from dnapgen.engine import ballistic
+    from dnapgen_rotary import RotaryPlant
+    psi = dnapgen.load_profile("default").dnap.psi
+    with pytest.raises(dnapgen.DnapgenError, match="must be a finite number"):
+        ballistic(RotaryPlant(), psi, np.array([0.5, alpha]), np.array([8.0, lam]))
