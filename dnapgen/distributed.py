@@ -59,7 +59,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import DnapgenError
-from .export import sha256_file
+from .export import sha256_file, write_json_atomic
 
 DEFAULT_TIMEOUT = 5.0  # s, to connect to a scheduler
 DEFAULT_RETRIES = 3
@@ -194,11 +194,8 @@ def _exporter_version(manager, comp) -> str:
 
 
 def _write_json_atomic(path: Path, obj) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{socket.gethostname()}-{os.getpid()}")
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1, sort_keys=True, allow_nan=False, default=str)
-        f.write("\n")
-    os.replace(tmp, path)  # no fsync: after a crash a bad sidecar or part only costs a recompute
+    # no fsync: after a crash a bad sidecar or part only costs a recompute
+    write_json_atomic(path, obj, sort_keys=True, default=str)
 
 
 def _rel_files(data_dir: Path, files) -> list[str]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import shutil
 import signal
@@ -92,6 +93,33 @@ class AtomicPath:
 
     def abort(self):
         self._remove(self.tmp)
+
+
+def write_file_atomic(final, write) -> None:
+    """``write(tmp)`` a sibling temporary (named after host and pid, so writers on a shared
+    filesystem never collide), then rename it to ``final``; the temporary is removed if
+    anything fails."""
+    import socket
+    final = Path(final)
+    tmp = final.with_name(f".{final.name}.{socket.gethostname()}-{os.getpid()}.tmp")
+    try:
+        write(tmp)
+        os.replace(tmp, final)
+    except BaseException:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        raise
+
+
+def write_json_atomic(final, obj, **dump) -> None:
+    """A JSON file written through :func:`write_file_atomic` (``allow_nan=False``)."""
+    def write(tmp):
+        with open(tmp, "w") as f:
+            json.dump(obj, f, indent=1, allow_nan=False, **dump)
+            f.write("\n")
+    write_file_atomic(final, write)
 
 
 def sha256_file(path) -> str:

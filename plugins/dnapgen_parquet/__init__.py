@@ -47,7 +47,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 from pathlib import Path
 
 import numpy as np
@@ -57,7 +56,7 @@ import pyarrow.parquet as pq
 import dnapgen
 from dnapgen.engine import STATUS
 from dnapgen.errors import DnapgenError
-from dnapgen.export import AtomicPath, sha256_file
+from dnapgen.export import AtomicPath, sha256_file, write_file_atomic, write_json_atomic
 from dnapgen.population import PHASES, SAMPLE_COLUMNS, TRIAL_COLUMNS
 
 __version__ = dnapgen.__version__
@@ -135,17 +134,9 @@ def trials_table(chunk) -> pa.Table:
 
 
 def _write_atomic(table: pa.Table, final: Path, compression: str):
-    tmp = final.parent / f".{final.stem}.{socket.gethostname()}-{os.getpid()}.tmp"
-    try:
-        pq.write_table(table, tmp, row_group_size=ROW_GROUP_ROWS, compression=compression,
-                       use_dictionary=["phase", "status"], write_statistics=True)
-        os.replace(tmp, final)
-    except BaseException:
-        try:
-            tmp.unlink()
-        except OSError:
-            pass
-        raise
+    write_file_atomic(final, lambda tmp: pq.write_table(
+        table, tmp, row_group_size=ROW_GROUP_ROWS, compression=compression,
+        use_dictionary=["phase", "status"], write_statistics=True))
 
 
 def _schema_doc(schema: pa.Schema) -> list:
@@ -268,18 +259,7 @@ class ParquetExporter:
             "rows": {k: int(sum(p["rows"][k] for p in parts)) for k in ("samples", "trials")},
             "partitions": parts,
         }
-        tmp = d / f".manifest.json.{socket.gethostname()}-{os.getpid()}.tmp"
-        try:
-            with open(tmp, "w") as f:
-                json.dump(out, f, indent=1, allow_nan=False)
-                f.write("\n")
-            os.replace(tmp, d / "manifest.json")
-        except BaseException:
-            try:
-                tmp.unlink()
-            except OSError:
-                pass
-            raise
+        write_json_atomic(d / "manifest.json", out)
         return out
 
     @staticmethod
