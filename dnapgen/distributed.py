@@ -60,6 +60,7 @@ import numpy as np
 
 from .errors import DnapgenError
 from .export import sha256_file, write_json_atomic
+from .validate import whole
 
 DEFAULT_TIMEOUT = 5.0  # s, to connect to a scheduler
 DEFAULT_RETRIES = 3
@@ -498,12 +499,7 @@ def generate_distributed(plan, out, *, workers=None, scheduler=None, client=None
     stream = stream or sys.stderr
     timeout = DEFAULT_TIMEOUT if timeout is None else float(timeout)
     manager = manager or plan.manager or get_manager(plugins_dir)
-    try:
-        chunk_size = int(chunk_size)
-    except (TypeError, ValueError):
-        raise DnapgenError(f"chunk size must be a whole number, got {chunk_size!r}") from None
-    if chunk_size < 1:
-        raise DnapgenError(f"chunk size must be >= 1, got {chunk_size}")
+    chunk_size = whole(chunk_size, "chunk size")
     if sum(x is not None for x in (workers, scheduler, client)) != 1:
         raise DnapgenError("give exactly one of --workers N or --scheduler ADDRESS")
     if workers is not None and int(workers) < 1:

@@ -36,7 +36,7 @@ def dnapgen_register_plants(register) -> None:
     """Register plant factories.
 
     Called once at load time. Call ``register.plant(name, factory)`` for each plant, where
-    ``factory(**params)`` returns an object following :class:`dnapgen.plant.Plant`
+    ``factory(**params)`` returns an object following :class:`dnapgen.interfaces.Plant`
     (vectorised ``forward(theta, omega, tau)`` and ``inverse(theta, omega, accel)``,
     ``params()`` returning a JSON-able dict). The factory raises
     :class:`dnapgen.errors.DnapgenError` (or ``TypeError``/``ValueError``) on bad parameters.
@@ -55,7 +55,7 @@ def dnapgen_register_sources(register) -> None:
     """Register DNAP sources.
 
     Call ``register.source(name, source)`` where ``source`` follows
-    :class:`dnapgen.source.Source`: ``subjects(profile, n, seed)`` returns ``n`` subject
+    :class:`dnapgen.interfaces.Source`: ``subjects(profile, n, seed)`` returns ``n`` subject
     profiles derived from ``profile`` (a recorded source returns the recorded subject
     itself; a synthetic source draws new DNAPs).
 
@@ -86,7 +86,7 @@ def dnapgen_register_correctors(register) -> None:
     """Register correctors (the controller that takes over at the end of the ballistic phase).
 
     Call ``register.corrector(name, factory)``; ``factory(**settings)`` returns an object
-    following :class:`dnapgen.corrector.Corrector`.
+    following :class:`dnapgen.interfaces.Corrector`.
 
     :param register: the :class:`dnapgen.plugins.Register` of this load.
     """
@@ -102,7 +102,7 @@ def dnapgen_register_exporters(register) -> None:
     """Register exporters.
 
     Call ``register.exporter(name, factory, suffixes)``; ``factory()`` returns an object
-    following :class:`dnapgen.exporter.Exporter` (``open(path, manifest)`` returning a
+    following :class:`dnapgen.interfaces.Exporter` (``open(path, manifest)`` returning a
     writer with ``write(chunk)``, ``close()`` and ``abort()``). ``suffixes`` choose the
     exporter from ``--out`` (``".csv"``, ``"/"`` for a directory).
 

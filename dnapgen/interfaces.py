@@ -33,18 +33,23 @@ class Corrector(Protocol):
     """The feedback controller of the corrective phase.
 
     ``plan`` receives, for every trial that leaves the ballistic phase, the state at the
-    switch and the task, and returns an opaque dict of arrays (the plan). A corrector with
-    ``closed_form = True`` also provides ``reference(plan, t)`` -> (theta, omega, accel) at
-    absolute times ``t`` (trials x samples); its tracking loop is exact on the planning
-    model, so the engine applies ``plant.inverse`` of the reference. Otherwise the engine
-    integrates ``torque(plan, t, theta, omega)`` (one column of times per call).
-    ``end_time(plan)`` is the time (s) at which each trial's movement ends.
+    switch and the task, and returns an opaque dict of arrays (the plan, one row per trial).
+    ``reference(plan, trial, t)`` returns (theta, omega, accel) of plan rows ``trial`` at
+    absolute times ``t`` (s), flat arrays of equal length. The tracking loop is taken to be
+    exact on the planning model, so the engine evaluates the reference in closed form and
+    applies ``plant.inverse`` of it as the torque (``closed_form = True``; the engine has no
+    integrated corrective path). ``end_time(plan)`` is the time (s) at which each trial's
+    movement ends; ``n_uniforms`` how many uniforms per trial ``plan`` consumes.
     """
 
     name: str
     closed_form: bool
+    n_uniforms: int
 
-    def plan(self, *, t_switch, theta, omega, accel, D, W, uniforms, plant) -> dict[str, np.ndarray]:
+    def plan(self, *, t_switch, theta, omega, accel, D, W, uniforms, plant, t_max) -> dict[str, np.ndarray]:
+        ...
+
+    def reference(self, plan: dict[str, np.ndarray], trial: np.ndarray, t: np.ndarray):
         ...
 
     def end_time(self, plan: dict[str, np.ndarray]) -> np.ndarray:
