@@ -2,15 +2,15 @@ from pathlib import Path
 
 import pytest
 
+from dnapgen.examples import P50 as SD3
+
 ROOT = Path(__file__).resolve().parent.parent
-SHARED = ROOT.parent / "shared"
-SD3 = SHARED / "data" / "gofitts-p50" / "FittsTask-P50-C00-S00-G00-2D-MB-B02.sd3"
 
 
 @pytest.fixture(scope="session")
 def sd3():
-    if not SD3.exists():
-        pytest.skip("shared recording not available")
+    """The example recording shipped inside the package (never skipped: it is package data)."""
+    assert SD3.exists(), f"package example data missing: {SD3}"
     return SD3
 
 
