@@ -40,7 +40,7 @@ from .plugins import get_manager
 from .export import sha256_file
 from .validate import positive
 from .profile import AlphaModel, LamModel, Noise, Profile
-from .recording import RecordedTrial
+from .recording import RecordedTrial, Trials
 from . import knots as knotlib
 
 DEFAULTS = dict(fs=500.0, order=9, cutoff=18.0, onset_frac=0.05, decel_frac=0.2, L=100,
@@ -84,7 +84,8 @@ def read_recordings(paths, manager, reader=None, *, strict=False):
                               "return a list of dnapgen.recording.RecordedTrial (or "
                               "RecordingError in the place of a corrupt trial)")
         bad = [str(t) for t in trials if isinstance(t, RecordingError)]
-        good = [t for t in trials if isinstance(t, RecordedTrial)]
+        good = Trials((t for t in trials if isinstance(t, RecordedTrial)),
+                      notes=[str(n) for n in getattr(trials, "notes", ())])
         if bad and (strict or not good):
             raise RecordingError(bad[0] if strict else
                                  f"{p}: no readable trial ({len(bad)} corrupt; first: {bad[0]})")

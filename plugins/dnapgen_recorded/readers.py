@@ -26,11 +26,17 @@ from pathlib import Path
 import numpy as np
 
 from dnapgen.errors import RecordingError
-from dnapgen.recording import RecordedTrial
+from dnapgen.recording import RecordedTrial, Trials
 
 SD3_FIELDS = ("App", "Participant", "Condition", "Session", "Group", "TaskType",
               "SelectionMethod", "Block", "Sequence", "A", "W", "Trial", "from_x", "from_y",
               "to_x", "to_y")
+"""The legacy GoFitts trace header (before its ``{t_x_y}`` marker)."""
+SD3_OPTIONAL = ("InteractionMethod", "Cursor")
+"""Columns later GoFitts versions add (``InteractionMethod`` after ``SelectionMethod``, a
+``Cursor`` column): known, carry nothing the fit uses."""
+SD3_NEEDED = ("A", "W", "Trial", "from_x", "from_y", "to_x", "to_y")
+SD3_SERIES = "{t_x_y}"
 
 
 def _floats(values, what, where):
@@ -52,53 +58,109 @@ def _isnum(v):
         return v.strip() == ""
 
 
-def _sd3_trial(path, block, lineno):
+def axis_frame(x, y, fx, fy, tx, ty, where):
+    """Project a 2-D trace on the unit vector from (fx, fy) to (tx, ty): ``(theta, perp,
+    target, target_perp)``, all measured from the trace's first sample (``perp`` along the
+    axis turned by +90 degrees in the x, y frame)."""
+    ux, uy = tx - fx, ty - fy
+    norm = math.hypot(ux, uy)
+    if not norm > 0:
+        raise RecordingError(f"{where}: start and target coincide; no movement axis")
+    ux, uy = ux / norm, uy / norm
+    dx, dy = x - x[0], y - y[0]
+    theta = dx * ux + dy * uy
+    perp = -dx * uy + dy * ux
+    target = (tx - x[0]) * ux + (ty - y[0]) * uy
+    target_perp = -(tx - x[0]) * uy + (ty - y[0]) * ux
+    return theta, perp, float(target), float(target_perp)
+
+
+class _Sd3Layout:
+    """Where the fields of a ``.sd3`` header are: by name, not by position."""
+
+    def __init__(self, path, header_line):
+        header = [h.strip() for h in header_line.split(",")]
+        while header and header[-1] == "":
+            header.pop()
+        found = ",".join(header)
+        if len(found) > 300:
+            found = found[:300] + "..."
+        expected = (f"{','.join(SD3_FIELDS)},{SD3_SERIES} (GoFitts; later versions add "
+                    f"{' and '.join(SD3_OPTIONAL)}; any column order)")
+        if SD3_SERIES not in header or header.index(SD3_SERIES) != len(header) - 1:
+            raise RecordingError(f"{path}: unexpected header {found!r}: no final {SD3_SERIES} "
+                                 f"column; expected {expected}")
+        names = header[:-1]
+        missing = [c for c in SD3_NEEDED if c not in names]
+        if missing:
+            raise RecordingError(f"{path}: unexpected header {found!r}: missing column(s) "
+                                 f"{', '.join(missing)}; expected {expected}")
+        dup = sorted({c for c in names if names.count(c) > 1})
+        if dup:
+            raise RecordingError(f"{path}: unexpected header {found!r}: column(s) "
+                                 f"{', '.join(dup)} appear twice; expected {expected}")
+        self.n = len(names)  # fields before the series key
+        self.col = {c: i for i, c in enumerate(names)}
+        unknown = [c for c in names if c not in SD3_FIELDS and c not in SD3_OPTIONAL]
+        self.notes = ([f"{path}: ignored unknown column(s) {', '.join(unknown)} of the GoFitts "
+                       "header"] if unknown else [])
+
+    def get(self, row, name, default="?"):
+        i = self.col.get(name)
+        return row[i].strip() if i is not None else default
+
+
+def _sd3_trial(path, layout, block, lineno):
     """One trial (its t=, x=, y= lines starting at line ``lineno``) of a ``.sd3`` file."""
+    n = layout.n
     rows = [ln.split(",") for ln in block]
-    if any(len(r) < 18 for r in rows):
+    if any(len(r) < n + 2 for r in rows):
         r0 = rows[0]
-        which = f"sequence {r0[8]} trial {r0[11]}" if len(r0) > 11 else "trial"
+        which = (f"sequence {layout.get(r0, 'Sequence')} trial {layout.get(r0, 'Trial')}"
+                 if len(r0) > n else "trial")
         raise RecordingError(f"{path}: {which} (lines {lineno}-{lineno + 2}): too few fields; "
                              "the file may be truncated or corrupt")
-    head = rows[0][:16]
-    if any(r[:16] != head for r in rows[1:]):
+    head = rows[0][:n]
+    if any(r[:n] != head for r in rows[1:]):
         raise RecordingError(f"{path}: lines {lineno}-{lineno + 2}: the t=, x=, y= lines of "
-                             "a trial must share their first 16 fields")
-    where = f"{path}: sequence {head[8]} trial {head[11]} (line {lineno})"
-    keys = [r[16].strip() for r in rows]
+                             f"a trial must share their first {n} fields")
+    where = (f"{path}: sequence {layout.get(head, 'Sequence')} trial {layout.get(head, 'Trial')} "
+             f"(line {lineno})")
+    keys = [r[n].strip() for r in rows]
     if keys != ["t=", "x=", "y="]:
         raise RecordingError(f"{where}: expected t=, x=, y= series, found {keys}")
-    t = _floats(rows[0][17:], "t", where)
-    x = _floats(rows[1][17:], "x", where)
-    y = _floats(rows[2][17:], "y", where)
+    t = _floats(rows[0][n + 1:], "t", where)
+    x = _floats(rows[1][n + 1:], "x", where)
+    y = _floats(rows[2][n + 1:], "y", where)
     if not (t.size == x.size == y.size):
         raise RecordingError(f"{where}: t, x and y have {t.size}, {x.size}, {y.size} values")
     try:
-        A, W = float(head[9]), float(head[10])
-        fx, fy, tx, ty = (float(v) for v in head[12:16])
-        idx = int(head[11])
+        A, W = float(layout.get(head, "A")), float(layout.get(head, "W"))
+        fx, fy, tx, ty = (float(layout.get(head, c)) for c in ("from_x", "from_y", "to_x", "to_y"))
+        idx = int(layout.get(head, "Trial"))
     except ValueError:
         raise RecordingError(f"{where}: non-numeric A, W, Trial or from/to fields") from None
     if not (math.isfinite(A) and math.isfinite(W) and A > 0 and W > 0):
         raise RecordingError(f"{where}: A and W must be positive, got A={A} W={W}")
-    ux, uy = tx - fx, ty - fy
-    norm = math.hypot(ux, uy)
-    if norm == 0:
-        raise RecordingError(f"{where}: from and to points coincide; no movement axis")
-    ux, uy = ux / norm, uy / norm
+    if not all(math.isfinite(v) for v in (fx, fy, tx, ty)):
+        raise RecordingError(f"{where}: from/to fields must be finite")
     if t.size == 0:
         raise RecordingError(f"{where}: empty trial")
-    theta = (x - x[0]) * ux + (y - y[0]) * uy
-    target = (tx - x[0]) * ux + (ty - y[0]) * uy
+    if math.hypot(tx - fx, ty - fy) == 0:
+        raise RecordingError(f"{where}: from and to points coincide; no movement axis")
+    theta, perp, target, target_perp = axis_frame(x, y, fx, fy, tx, ty, where)
     return RecordedTrial(t=t / 1000.0, theta=theta, D=A, W=W, index=idx, label=where,
-                         target=target)
+                         target=target, perp=perp, target_perp=target_perp)
 
 
 def read_sd3(path):
     """Read a GoFitts ``.sd3`` trace file: each trial projected on its from->to axis.
 
-    Displacement is measured from the trial's first sample along the unit vector from
-    (from_x, from_y) to (to_x, to_y); t is converted from ms to s; D = A and W from the header.
+    The header is read by column name: the legacy 16 fields, ``InteractionMethod`` and
+    ``Cursor`` of later GoFitts versions, in any order; unknown columns are ignored (a note
+    says which). Displacement is measured from the trial's first sample along the unit vector
+    from (from_x, from_y) to (to_x, to_y), the perpendicular deviation is kept as ``perp``;
+    t is converted from ms to s; D = A and W from the header.
     """
     path = Path(path)
     try:
@@ -109,42 +171,39 @@ def read_sd3(path):
         raise RecordingError(f"{path}: cannot read ({exc.strerror})") from None
     lines = [ln for ln in text.splitlines() if ln.strip()]
     if len(lines) < 2 or not lines[0].startswith("TRACE DATA"):
-        raise RecordingError(f"{path}: not a GoFitts trace file (first line must be 'TRACE DATA')")
-    header = [h.strip() for h in lines[1].split(",")]
-    if header[:16] != list(SD3_FIELDS):
-        raise RecordingError(f"{path}: unexpected header; expected {','.join(SD3_FIELDS)},{{t_x_y}}")
+        first = lines[0][:60] if lines else ""
+        raise RecordingError(f"{path}: not a GoFitts trace file (first line must be 'TRACE DATA', "
+                             f"found {first!r})")
+    layout = _Sd3Layout(path, lines[1])
     body = lines[2:]
     if not body:
         raise RecordingError(f"{path}: no trials")
     if len(body) % 3:
         raise RecordingError(f"{path}: {len(body)} data lines, not a multiple of 3 "
                              "(each trial needs t=, x= and y= lines); the file may be truncated")
-    trials = []
+    trials = Trials(notes=layout.notes)
     for i in range(0, len(body), 3):
         try:
-            trials.append(_sd3_trial(path, body[i:i + 3], i + 3))
+            trials.append(_sd3_trial(path, layout, body[i:i + 3], i + 3))
         except RecordingError as exc:
             trials.append(exc)
     return trials
 
 
-def read_csv(path):
-    """Read the long-format CSV described in the module docstring."""
+LONG_COLUMNS = ("trial", "t", "displacement", "D", "W")
+LONG_OPTIONAL = ("velocity", "acceleration", "target", "perp")
+CURSOR_COLUMNS = ("trial", "x", "y", "target_x", "target_y", "W")
+CURSOR_OPTIONAL = ("start_x", "start_y")
+_EXPECTED = ("expected either the long format trial,t,displacement[,velocity][,acceleration]"
+             "[,target][,perp],D,W or a cursor log trial,t (s) or t_ms (ms),x,y[,start_x,start_y],"
+             "target_x,target_y,W (see docs/recordings.md)")
+
+
+def _numeric(df, cols, path):
+    """Coerce ``cols`` to float; returns {trial id: message} for trials with a bad value (a bad
+    trial id itself is a corrupt file)."""
     import pandas as pd
 
-    path = Path(path)
-    try:
-        df = pd.read_csv(path)
-    except (OSError, UnicodeDecodeError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
-        raise RecordingError(f"{path}: cannot read as CSV ({type(exc).__name__}: {exc})".splitlines()[0]) from None
-    need = ["trial", "t", "displacement", "D", "W"]
-    missing = [c for c in need if c not in df.columns]
-    if missing:
-        raise RecordingError(f"{path}: missing column(s) {', '.join(missing)}; "
-                             f"expected trial,t,displacement[,velocity][,acceleration],D,W")
-    if df.empty:
-        raise RecordingError(f"{path}: no rows")
-    cols = [c for c in need + ["velocity", "acceleration", "target"] if c in df.columns]
     bad_line = {}  # trial id -> message of its first non-numeric value
     for c in cols:
         v = pd.to_numeric(df[c], errors="coerce")
@@ -161,23 +220,101 @@ def read_csv(path):
                     bad_line[tid] = (f"{path}: trial {tid:g}, line {i + 2}: column {c} is not a "
                                      f"finite number ({str(df[c].iloc[i])!r})")
         df[c] = v.astype(float)
-    trials = []
+    return bad_line
+
+
+def _constant(g, cols, where):
+    if any(g[c].nunique() != 1 for c in cols):
+        raise RecordingError(f"{where}: {', '.join(cols)} must be constant within a trial")
+    return [float(g[c].iloc[0]) for c in cols]
+
+
+def read_csv(path):
+    """Read a CSV recording: the long format or a cursor log, told apart by the header.
+
+    Long format (one row per sample): ``trial,t,displacement[,velocity][,acceleration],D,W``
+    (see the module docstring; optional ``target`` and ``perp``).
+
+    Cursor log (one row per sample, as a screen task logs the pointer): ``trial``, time ``t``
+    in s (or ``t_ms`` in ms), pointer ``x``, ``y`` (any unit, e.g. pixels in screen
+    coordinates; integers are fine), the target centre ``target_x``, ``target_y`` and width
+    ``W`` constant within a trial, optionally the start point ``start_x``, ``start_y`` (default:
+    the trial's first sample). Each trial is projected on its start->target axis like a
+    GoFitts trace: D = |target - start|, displacement from the first sample along the axis,
+    the perpendicular deviation kept as ``perp``. Other columns are ignored (a note says
+    which). Worked example: ``docs/recordings.md``.
+    """
+    import pandas as pd
+
+    path = Path(path)
+    try:
+        df = pd.read_csv(path)
+    except (OSError, UnicodeDecodeError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
+        raise RecordingError(f"{path}: cannot read as CSV ({type(exc).__name__}: {exc})".splitlines()[0]) from None
+    df.columns = [str(c).strip() for c in df.columns]
+    found = ",".join(df.columns)
+    if len(found) > 200:
+        found = found[:200] + "..."
+    cursor = "displacement" not in df.columns and {"x", "y"} <= set(df.columns)
+    if cursor:
+        tcol = "t" if "t" in df.columns else "t_ms"
+        need = list(CURSOR_COLUMNS) + [tcol]
+        opt = [c for c in CURSOR_OPTIONAL if c in df.columns]
+        if len(opt) == 1:
+            raise RecordingError(f"{path}: header {found!r} has {opt[0]} without its partner; "
+                                 "give both start_x and start_y or neither")
+    else:
+        tcol = "t"
+        need = list(LONG_COLUMNS)
+        opt = [c for c in LONG_OPTIONAL if c in df.columns]
+    missing = [c for c in need if c not in df.columns]
+    if missing:
+        raise RecordingError(f"{path}: missing column(s) {', '.join(missing)} in header "
+                             f"{found!r}; {_EXPECTED}")
+    if df.empty:
+        raise RecordingError(f"{path}: no rows")
+    known = set(need) | set(opt) | ({"t", "t_ms"} if cursor else set())
+    unknown = [c for c in df.columns if c not in known]
+    notes = [f"{path}: ignored column(s) {', '.join(unknown)}"] if unknown else []
+    bad_line = _numeric(df, need + opt, path)
+    tscale = 1e-3 if tcol == "t_ms" else 1.0
+    trials = Trials(notes=notes)
     for tid, g in df.groupby("trial", sort=True):
         where = f"{path}: trial {tid:g}"
         if tid in bad_line:
             trials.append(RecordingError(bad_line[tid]))
             continue
-        if g["D"].nunique() != 1 or g["W"].nunique() != 1:
-            trials.append(RecordingError(f"{where}: D and W must be constant within a trial"))
-            continue
-        D, W = float(g["D"].iloc[0]), float(g["W"].iloc[0])
-        if not (D > 0 and W > 0):
-            trials.append(RecordingError(f"{where}: D and W must be positive, got D={D} W={W}"))
-            continue
-        trials.append(RecordedTrial(
-            t=g["t"].to_numpy(), theta=g["displacement"].to_numpy(), D=D, W=W,
-            index=int(tid), label=where,
-            target=float(g["target"].iloc[0]) if "target" in g else None,
-            omega=g["velocity"].to_numpy() if "velocity" in g else None,
-            accel=g["acceleration"].to_numpy() if "acceleration" in g else None))
+        try:
+            trials.append(_cursor_trial(g, tid, where, tcol, tscale, opt) if cursor
+                          else _long_trial(g, tid, where))
+        except RecordingError as exc:
+            trials.append(exc)
     return trials
+
+
+def _long_trial(g, tid, where):
+    D, W = _constant(g, ["D", "W"], where)
+    if not (D > 0 and W > 0):
+        raise RecordingError(f"{where}: D and W must be positive, got D={D} W={W}")
+    return RecordedTrial(
+        t=g["t"].to_numpy(), theta=g["displacement"].to_numpy(), D=D, W=W,
+        index=int(tid), label=where,
+        target=float(g["target"].iloc[0]) if "target" in g else None,
+        omega=g["velocity"].to_numpy() if "velocity" in g else None,
+        accel=g["acceleration"].to_numpy() if "acceleration" in g else None,
+        perp=g["perp"].to_numpy() if "perp" in g else None)
+
+
+def _cursor_trial(g, tid, where, tcol, tscale, opt):
+    tx, ty, W = _constant(g, ["target_x", "target_y", "W"], where)
+    x, y = g["x"].to_numpy(), g["y"].to_numpy()
+    if opt:
+        sx, sy = _constant(g, ["start_x", "start_y"], where)
+    else:
+        sx, sy = float(x[0]), float(y[0])
+    D = math.hypot(tx - sx, ty - sy)
+    if not W > 0:
+        raise RecordingError(f"{where}: W must be positive, got W={W}")
+    theta, perp, target, target_perp = axis_frame(x, y, sx, sy, tx, ty, where)
+    return RecordedTrial(t=g[tcol].to_numpy() * tscale, theta=theta, D=D, W=W, index=int(tid),
+                         label=where, target=target, perp=perp, target_perp=target_perp)
