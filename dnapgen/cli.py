@@ -382,6 +382,14 @@ def _lenient_manager(plugins_dir):
     return Manager(plugins_dir, strict=False)
 
 
+def _err(heldout):
+    """Held-out ballistic-duration error, or why there is none."""
+    e = heldout.get("median_abs_rel_error_t_ballistic")
+    if e is None or e != e or e == float("inf"):
+        return f"none ({heldout.get('stalled_share', 1):.0%} of held-out trials stall)"
+    return f"{e:.3f}"
+
+
 def _print_fit(p):
     d = p.diagnostics
     c = d.get("corrector", {})
@@ -389,9 +397,10 @@ def _print_fit(p):
     print(f"  alpha_hat = {p.alpha_model.a:.4g} D^{p.alpha_model.b:.4g} + {p.alpha_model.c:.4g} ID"
           f"   r2 even {d['alpha_model']['r2_even']:.3f} odd {d['alpha_model']['r2_odd']:.3f}")
     print(f"  lam_hat   = {p.lam_model.d:.4g} ID^{p.lam_model.e:.4g} + {p.lam_model.f:.4g} D"
-          f"   held-out t_ballistic error {d['lam_model']['heldout']['median_abs_rel_error_t_ballistic']:.3f}"
-          f" (max tau / alpha: {d['lam_model_alternative']['heldout']['median_abs_rel_error_t_ballistic']:.3f})")
-    print(f"  sigma_alpha {p.noise.sigma_alpha:.3f}  sigma_lambda {p.noise.sigma_lambda:.3f}")
+          f"   held-out t_ballistic error {_err(d['lam_model']['heldout'])}"
+          f" (max tau / alpha: {_err(d['lam_model_alternative']['heldout'])})")
+    print(f"  sigma_alpha {p.noise.sigma_alpha:.3f}  sigma_lambda {p.noise.sigma_lambda:.3f}"
+          f"  (the subject's; {len(d.get('warnings', []))} warning(s) on stderr)")
     s = p.corrector["settings"]
     if "mt_a" in s:
         print(f"  selection time = {s['mt_a']:.3f} s + {s['mt_b']:.3f} s/bit ID"

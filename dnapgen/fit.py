@@ -44,7 +44,7 @@ from .recording import RecordedTrial, Trials
 from . import knots as knotlib
 
 DEFAULTS = dict(fs=500.0, order=9, cutoff=18.0, onset_frac=0.05, decel_frac=0.2, L=100,
-                zeta_max=1.5, rules="robust", smooth=6, dnap="knots")
+                zeta_max=1.5, rules="robust", smooth=6, dnap="knots", balance=True)
 DNAP_RECIPES = ("knots", "mean")
 
 
@@ -93,6 +93,7 @@ def read_recordings(paths, manager, reader=None, *, strict=False):
     return out
 
 
+ONSET_SPEED_LIMIT = 0.2  # onset speed / peak speed above which the start is not recorded
 MAX_TRIAL_SECONDS = 120.0  # a longer "trial" is a unit mistake (ms read as s) or a corrupt time
 
 
@@ -154,9 +155,21 @@ def preprocess(tr, plant, *, scale=1.0, fs, order, cutoff, onset_frac, decel_fra
         on = int(np.argmax(a > onset_frac * pa))
         s = np.arange(on, n - 1)
     else:
-        on = ipa
-        while on > 0 and a[on] > onset_frac * pa:
-            on -= 1
+        # the primary movement starts from rest: after the last sample before peak velocity
+        # slower than onset_frac of the peak (a pause between submovements ends the search),
+        # at the first sample whose acceleration exceeds onset_frac of the peak acceleration
+        # that follows; walking back from the peak acceleration instead stops in any dip of
+        # acceleration during the movement and leaves kinetic energy uncounted at onset
+        rest = np.flatnonzero(v[: ipv + 1] <= onset_frac * v[ipv])
+        r0 = int(rest[-1]) if rest.size else 0
+        pa = float(a[r0: ipv + 1].max())
+        if pa <= 0:
+            raise RecordingError(f"{tr.label}: no positive acceleration before peak velocity")
+        on = r0 + int(np.argmax(a[r0: ipv + 1] > onset_frac * pa))
+        if v[on] > ONSET_SPEED_LIMIT * v[ipv]:
+            raise RecordingError(f"{tr.label}: already moving at {v[on] / v[ipv]:.0%} of peak "
+                                 "speed where the recording starts; the movement's start is "
+                                 "not recorded")
         below = np.flatnonzero(v[ipv:] < decel_frac * v[ipv])
         stop = ipv + (below[0] if below.size else n - 1 - ipv)
         imin = ipv + int(np.argmin(a[ipv:stop + 1]))
@@ -253,6 +266,79 @@ def build_dnap(per_trial, L, smooth=6, dnap="knots"):
     return psi, P, smoothed, mean
 
 
+def scale_braking(psi, c, dnap="knots"):
+    """``psi`` with its braking (negative) lobe multiplied by ``c``. For the knot recipe the
+    knots of the lobe (brake, minimum, end when negative) are scaled and the spline redrawn,
+    so the DNAP stays the eight-knot spline; for the mean, the negative samples."""
+    if dnap == "knots":
+        X, _ = knotlib.extract(psi)
+        X = X.copy()
+        y = X[8:]
+        y[5:] = np.where(y[5:] < 0, c * y[5:], y[5:])
+        return knotlib.grid_dnap(X, psi.size - 1)
+    return np.where(psi < 0, c * psi, psi)
+
+
+def handover_ratio(plant, psi, alpha, lam):
+    """Per trial: velocity at the end of the simulated ballistic phase over alpha / t_b; a
+    stalled phase (velocity 0 before alpha) counts as 0, a timeout as NaN."""
+    b = ballistic(plant, psi, alpha, lam, rate=1000.0, t_max=10.0, record=False)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r = b["omega_s"] / (alpha / b["t_switch"])
+    r = np.where(b["stalled"], 0.0, r)
+    return np.where(b["timeout"], np.nan, r)
+
+
+BALANCE_STEPS = 12
+
+
+def balance_braking(plant, psi, dnap, alpha, t_b, target, progress=None):
+    """Scale the braking lobe of ``psi`` so that, with each trial's duration-matched lam, the
+    median simulated hand-over ratio (velocity at the end of the ballistic phase over
+    alpha / t_b) equals the recorded median ``target``.
+
+    Why: the mean over trials in zeta is flatter than any trial (the trials' peaks sit at
+    different zeta; the mean's peak is 0.3-0.6 of theirs before it is rescaled to 1), so one
+    lam per trial cannot match both the trial's duration and its end speed: matched on
+    duration, the kinetic energy left at k_f (the difference of the two lobes) comes out
+    wrong, most for subjects who brake to a near stop. The scale ``c`` restores the recorded
+    energy balance; the shape of each lobe is unchanged. Returns ``(psi_c, c, info)``."""
+    def ratio(c):
+        q = scale_braking(psi, c, dnap)
+        if problems(q):
+            return None, q
+        lam = match_lambda(plant, q, alpha, t_b, iters=22)
+        return float(np.nanmedian(handover_ratio(plant, q, alpha, lam))), q
+
+    r1, _ = ratio(1.0)
+    info = {"target_recorded_median": float(target), "before": r1}
+    # the ratio falls as the braking lobe grows: bisection on c in [lo, hi]
+    lo, hi = 0.0, 1.0
+    if r1 is not None and r1 < target:
+        lo, hi = 0.0, 1.0
+    else:
+        lo = 1.0
+        hi = 1.0
+        while hi < 8.0:
+            hi *= 1.5
+            r, _ = ratio(hi)
+            if r is None or r <= target:
+                break
+    for k in range(BALANCE_STEPS):
+        mid = 0.5 * (lo + hi)
+        r, _ = ratio(mid)
+        if r is None or r < target:
+            hi = mid
+        else:
+            lo = mid
+        if progress:
+            progress(k + 1, BALANCE_STEPS)
+    c = lo if ratio(lo)[0] is not None else 1.0
+    r, q = ratio(c)
+    info.update(scale=float(c), after=r)
+    return q, float(c), info
+
+
 def heldout_rms(P, even, smooth):
     """Split-half check of the DNAP recipes: RMS (over zeta) between the DNAP built from one
     half of the trials and the plain mean (peak 1) of the other half, averaged over both
@@ -318,13 +404,13 @@ def stall_lambda(plant, psi, alpha, iters=40):
     return np.exp(hi)
 
 
-STALL_SHARE = 0.02
+ALPHA_FLOOR = 0.2  # smallest alpha / alpha_hat a draw may give
 
 
 def sigma_for_stall_share(ratio, lo, hi, share):
     """Largest sigma such that a truncated normal eps on [lo sigma, hi sigma] falls below
     ``1 / ratio - 1`` (the stall threshold for lam_hat = ratio * lam_stall) with probability
-    at most ``share``."""
+    at most ``share`` (used by synthetic-subject sources that bound their stall share)."""
     from scipy import special
     if ratio <= 1.0:
         return 0.0
@@ -332,8 +418,6 @@ def sigma_for_stall_share(ratio, lo, hi, share):
     def p(sig):
         a, b = special.ndtr(lo), special.ndtr(hi)
         return (special.ndtr(max(e_s / sig, lo)) - a) / (b - a)
-    if e_s < lo * 1.0:  # threshold below the bound even for sigma = 1
-        pass
     s_lo, s_hi = 1e-6, 1.0
     if p(s_hi) <= share:
         return s_hi
@@ -341,6 +425,21 @@ def sigma_for_stall_share(ratio, lo, hi, share):
         mid = 0.5 * (s_lo + s_hi)
         s_lo, s_hi = (mid, s_hi) if p(mid) <= share else (s_lo, mid)
     return s_lo
+
+
+def stall_share_for_sigma(ratio, lo, hi, sigma):
+    """Share of ballistic phases that stall when lam_hat = ``ratio`` x lam_stall and
+    eps_lambda is a normal of SD ``sigma`` truncated to [lo, hi] sigma: the probability that
+    eps falls below ``1 / ratio - 1``."""
+    from scipy import special
+    if ratio <= 0:
+        return 1.0
+    e_s = 1.0 / ratio - 1.0
+    if not sigma > 0:
+        return float(e_s >= 0)
+    a, b = special.ndtr(lo), special.ndtr(hi)
+    z = min(max(e_s / sigma, lo), hi)
+    return float((special.ndtr(z) - a) / (b - a))
 
 
 def match_lambda(plant, psi, alpha, t_b, iters=40):
@@ -435,11 +534,23 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
     plant_obj = make_plant(manager, plant, plant_params or {})
     check_stiffness(plant_obj, 1000.0)  # the rate of the fit's own simulations
     files = read_recordings(recordings, manager, reader, strict=strict)
+    tick = _Stages(progress)
+    notes = [n for f in files for n in getattr(f[2], "notes", ())]
+    for n in notes:
+        print(f"dnapgen fit: note: {n}", file=sys.stderr)
     per, skipped = [], [m for f in files for m in f[3]]
     literal = []
     durations = []  # (D, W, MT) of every trial read, also those skipped for the DNAP
+    intervals = []  # median sampling interval (s) of each trial
+    n_read = sum(len(f[2]) for f in files)
     for path, rname, trials, _ in files:
         for tr in trials:
+            tick("reading trials", len(per) + len(skipped), n_read)
+            if tr.t.size >= 2:
+                dt = np.diff(np.asarray(tr.t, float))
+                dt = dt[dt > 0]
+                if dt.size:
+                    intervals.append(float(np.median(dt)))
             if (tr.t.size >= 2 and np.all(np.isfinite(tr.t))
                     and 0 < tr.duration <= MAX_TRIAL_SECONDS and 0 < tr.W < 2 * tr.D):
                 durations.append((tr.D * scale, tr.W * scale, tr.duration))
@@ -459,6 +570,7 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
     if skipped:
         print(f"dnapgen fit: skipped {len(skipped)} trial(s); first: {skipped[0]}", file=sys.stderr)
     psi, P, smoothed, psi_mean = build_dnap(per, opts["L"], opts["smooth"], opts["dnap"])
+    tick("DNAP")
     D = np.array([p["D"] for p in per])
     W = np.array([p["W"] for p in per])
     ID = np.log2(2 * D / W)
@@ -469,7 +581,14 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
     if even.sum() < 3 or odd.sum() < 1:
         even = np.arange(len(per)) % 2 == 0
         odd = ~even
+    ratio_rec = np.array([p["v_b"] / (p["alpha"] / p["t_b"]) for p in per])
+    balance = None
+    if opts["balance"]:
+        psi, _, balance = balance_braking(
+            plant_obj, psi, opts["dnap"], alpha, t_b, float(np.median(ratio_rec)),
+            progress=lambda k, n: tick("balancing the braking lobe", k, n))
     lam = match_lambda(plant_obj, psi, alpha, t_b)
+    tick("lambda per trial")
     lam_alt = np.array([p["taumax"] for p in per]) / alpha
 
     pa, fa = _fit_model("alpha", D[even], ID[even], alpha[even])
@@ -483,24 +602,31 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
     res_a = alpha / a_pred - 1
     res_l = lam / l_pred - 1
     noise0 = Noise()
-    sig_a_raw, sig_l_raw = _robust_sd(res_a[even]), _robust_sd(res_l[even])
-    # alpha stays > 0.2 alpha_hat at the lower bound
-    sig_a = min(sig_a_raw, 0.8 / abs(noise0.alpha_bounds[0]))
-    # stalls: at most STALL_SHARE of the trials of the slowest corner of the calibrated task
-    # box may stall (eps_lambda below lam_stall / lam_hat - 1); sigma_lambda is capped so
+    sig_a, sig_l = _robust_sd(res_a[even]), _robust_sd(res_l[even])
+    # alpha draws stay above ALPHA_FLOOR alpha_hat: the lower truncation bound (in units of
+    # sigma_alpha) moves in for a noisy subject instead of the subject's sigma shrinking
+    a_lo = noise0.alpha_bounds[0]
+    if sig_a > 0 and 1 + a_lo * sig_a < ALPHA_FLOOR:
+        a_lo = -(1 - ALPHA_FLOOR) / sig_a
+        notes.append(f"sigma_alpha {sig_a:.3f} (the subject's): alpha draws truncated at "
+                     f"{a_lo:.2f} sigma so that alpha stays above {ALPHA_FLOOR:g} alpha_hat")
+    # stalls are a hand-over like any other (the corrector starts where the ballistic phase
+    # stopped); the expected share at the slowest corner of the task box is a diagnostic
     tD = np.array([D.min(), D.min(), D.max(), D.max()])
     tID = np.array([ID.min(), ID.max(), ID.min(), ID.max()])
     lam_stall = stall_lambda(plant_obj, psi, amodel(tD, tID))
     ratio = float(np.min(lmodel(tD, tID) / lam_stall))
-    sig_l_cap = sigma_for_stall_share(ratio, *noise0.lambda_bounds, STALL_SHARE)
-    sig_l = min(sig_l_raw, sig_l_cap)
+    stall_share = stall_share_for_sigma(ratio, *noise0.lambda_bounds, sig_l)
+    tick("noise model")
 
     # held-out reproduction of the ballistic duration by each lam definition
     def heldout(lm):
         T, _ = ballistic_time(plant_obj, psi, alpha[odd], lm(D[odd], ID[odd]), 10.0)
-        rel = T / t_b[odd] - 1
-        return {"median_abs_rel_error_t_ballistic": float(np.median(np.abs(rel))),
-                "stalled_share": float(np.mean(~np.isfinite(T)))}
+        fin = np.isfinite(T)
+        rel = T[fin] / t_b[odd][fin] - 1
+        # over the trials that reach alpha; None when every held-out trial stalls
+        return {"median_abs_rel_error_t_ballistic": float(np.median(np.abs(rel))) if rel.size else None,
+                "stalled_share": float(np.mean(~fin))}
 
     T_own, _ = ballistic_time(plant_obj, psi, alpha, lam_alt, 10.0)
     handover_sim = _handover(plant_obj, psi, alpha, lam)
@@ -512,7 +638,6 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
                                 if corrector == "minjerk" else ({}, {}))
 
     tasks = sorted({(float(d), float(w)) for d, w in zip(D, W)})
-    ratio_rec = np.array([p["v_b"] / (p["alpha"] / p["t_b"]) for p in per])
     lit = {}
     if literal:
         lit = {"median_t_ballistic_s": float(np.median([q["t_b"] for q in literal])),
@@ -534,6 +659,7 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
             },
             "literal": lit,
         },
+        "braking_balance": balance,
         "handover_velocity_ratio": {
             "recorded_median": float(np.median(ratio_rec)),
             "recorded_iqr": [float(np.percentile(ratio_rec, 25)), float(np.percentile(ratio_rec, 75))],
@@ -552,10 +678,12 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
         "lam_model_alternative": {"definition": "max tau_j / alpha_j",
                                   "d": lmodel_alt.d, "e": lmodel_alt.e, "f": lmodel_alt.f,
                                   "own_trials_median_abs_rel_error_t_ballistic":
-                                      float(np.median(np.abs(T_own / t_b - 1))),
+                                      (float(np.median(np.abs(T_own / t_b - 1)[np.isfinite(T_own)]))
+                                       if np.isfinite(T_own).any() else None),
                                   "heldout": heldout(lmodel_alt)},
-        "sigma_raw": {"alpha": sig_a_raw, "lambda": sig_l_raw,
-                      "lambda_cap_no_stall": sig_l_cap, "lam_stall": [float(x) for x in lam_stall]},
+        "sigma_raw": {"alpha": sig_a, "lambda": sig_l, "capped": False,
+                      "lam_stall": [float(x) for x in lam_stall],
+                      "stall_share_slowest_corner": stall_share},
         "corrector": corr_diag,
         "recorded_mt_per_task": {f"{d:g},{w:g}": float(np.mean([m for dd, ww, m in durations
                                                                 if dd == d and ww == w]))
@@ -566,7 +694,15 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
                                         "samples after the filter, relative to the trial's peak"},
         "recorded_hit_rate": float(np.mean([abs(p["end"] - p["target"]) <= p["W"] / 2 for p in per])),
     }
+    tick("knot statistics")
     knots = fit_knots(psi, P, smoothed, len(per))
+    warnings = fit_warnings(diagnostics, corr_settings, balance, len(per) + len(skipped),
+                            intervals, opts, stall_share)
+    tick.done()
+    for w in warnings:
+        print(f"dnapgen fit: warning: {w}", file=sys.stderr)
+    diagnostics["warnings"] = warnings
+    diagnostics["notes"] = notes
     provenance = {
         "command": command or "dnapgen.fit_profile(...)",
         "dnapgen_version": __version__,
@@ -584,13 +720,89 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
         description=f"fitted by dnapgen {__version__} from {len(per)} trials",
         plant={"name": plant, "params": plant_obj.params(), "linear": lin},
         dnap=DNAP(psi=psi), alpha_model=amodel, lam_model=lmodel,
-        noise=Noise(sigma_alpha=sig_a, sigma_lambda=sig_l),
+        noise=Noise(sigma_alpha=sig_a, sigma_lambda=sig_l,
+                    alpha_bounds=(float(a_lo), noise0.alpha_bounds[1])),
         corrector={"name": corrector, "settings": corr_settings},
         tasks={"calibrated": [list(t) for t in tasks],
                "D_range": [min(t[0] for t in tasks), max(t[0] for t in tasks)],
                "ID_range": [min(IDs), max(IDs)]},
         max_duration=float(max(10.0, 3 * mt.max())),
         provenance=provenance, diagnostics=diagnostics, knots=knots)
+
+
+class _Stages:
+    """Progress of a fit on stderr, shown once it has taken more than ``after`` s: the stage
+    and, where known, how far it is."""
+
+    def __init__(self, enabled=True, after=2.0, stream=None):
+        import time
+        self.clock = time.monotonic
+        self.t0 = self.clock()
+        self.enabled, self.after = bool(enabled), after
+        self.stream = stream or sys.stderr
+        self.shown = False
+
+    def __call__(self, stage, done=None, total=None):
+        if not self.enabled:
+            return
+        el = self.clock() - self.t0
+        if el < self.after:
+            return
+        self.shown = True
+        part = f" {done}/{total}" if total else ""
+        self.stream.write(f"\rdnapgen fit: {stage}{part}  {el:5.1f}s\033[K")
+        self.stream.flush()
+
+    def done(self):
+        if self.enabled and self.shown:
+            self.stream.write(f"\rdnapgen fit: done in {self.clock() - self.t0:.1f}s\033[K\n")
+            self.stream.flush()
+
+
+SKIPPED_WARN = 0.2  # share of skipped trials worth a warning
+HANDOVER_WARN = 0.15  # |simulated - recorded| median hand-over ratio worth a warning
+STALL_WARN = 0.25  # expected stall share (slowest calibrated corner) worth a warning
+
+
+def fit_warnings(diag, corr_settings, balance, n_trials, intervals, opts, stall_share):
+    """One line per implausible or unreliable figure of a fit (also kept in the profile's
+    ``diagnostics.warnings``): what is wrong, the value, and what it means for the user."""
+    out = []
+    n_skip = diag["trials_skipped"]
+    if n_trials and n_skip / n_trials > SKIPPED_WARN:
+        out.append(f"{n_skip} of {n_trials} trials skipped ({n_skip / n_trials:.0%}); the "
+                   "profile rests on the rest (diagnostics.skipped lists why)")
+    for what, key in (("alpha model", "alpha_model"), ("lambda model", "lam_model")):
+        r2 = diag[key].get("r2_odd")
+        if r2 is not None and math.isfinite(r2) and r2 < 0:
+            out.append(f"{what}: held-out r^2 {r2:.3f} < 0 (it predicts the odd trials worse "
+                       "than their mean)")
+    r2 = diag.get("corrector", {}).get("mt_law_even_fit_r2_odd")
+    if r2 is not None and math.isfinite(r2) and r2 < 0:
+        out.append(f"selection-time law: held-out r^2 {r2:.3f} < 0")
+    for key, what in (("mt_a", "selection-time intercept"), ("sub_a", "submovement-time intercept")):
+        v = corr_settings.get(key)
+        if v is not None and v < 0:
+            out.append(f"{what} {v:.3f} s is negative (implausible: a movement time below zero "
+                       "at low ID); more tasks with low ID would pin it")
+    h = diag["handover_velocity_ratio"]
+    if abs(h["simulated_median"] - h["recorded_median"]) > HANDOVER_WARN:
+        out.append(f"hand-over velocity ratio: simulated median {h['simulated_median']:.2f}, "
+                   f"recorded {h['recorded_median']:.2f}")
+    if balance is not None and balance.get("scale") is not None and not 0.25 <= balance["scale"] <= 4:
+        out.append(f"braking lobe scaled by {balance['scale']:.2f} to match the recorded "
+                   "hand-over; the mean DNAP is far from the trials' energy balance")
+    if stall_share > STALL_WARN:
+        out.append(f"{stall_share:.0%} of ballistic phases are expected to stall at the slowest "
+                   "calibrated task (sigma_lambda {:.3f}); they hand over to the corrector "
+                   "early".format(diag["sigma_raw"]["lambda"]))
+    if intervals:
+        dt = float(np.median(intervals))
+        if 1.0 / dt < 2 * opts["cutoff"]:
+            out.append(f"recording sampled at {1 / dt:.3g} Hz, below twice the {opts['cutoff']:g} Hz "
+                       "low-pass cut-off: accelerations, onset and k_f are poorly resolved "
+                       "(lower --cutoff or record faster)")
+    return out
 
 
 def _handover(plant, psi, alpha, lam):

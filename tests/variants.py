@@ -97,13 +97,13 @@ def braking(path, factor=0.6):
     return write_sd3(tr, path)
 
 
-def cursor_log(path, rate=60.0, dwell=0.0, integer=True, shift=0.0):
+def cursor_log(path, rate=60.0, dwell=0.0, integer=True, shift=0.0, src=P50):
     """The P50 trials as a long-CSV cursor log sampled at ``rate`` frames per second (sample
     and hold of the latest pointer position, as a display loop logs it), pixels rounded to
     integers, ``dwell`` seconds of holding still in the target appended (dwell selection),
     time ``shift`` s per trial offset (a session clock, not per-trial zero)."""
     rows = []
-    for k, f in enumerate(p50_trials()):
+    for k, f in enumerate(p50_trials(src)):
         t = f["t"] / 1000.0
         tf = np.arange(t[0], t[-1] + dwell + 1e-9, 1.0 / rate)
         i = np.clip(np.searchsorted(t, tf, side="right") - 1, 0, t.size - 1)

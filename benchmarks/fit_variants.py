@@ -1,0 +1,115 @@
+"""Fit variants of the shipped P50 recording with default options and compare each profile's
+generated population with its own recording, per task: mean MT error, hit rate and endpoint
+spread (SD of the end position along the axis).
+
+    python benchmarks/fit_variants.py [--trials 300] [--seed 7] [VARIANT ...]
+
+Prints one block per variant: fit ok or the error, sigmas (the subject's; capped?), the fit's
+warnings, the stalled share of the population and the per-task comparison.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from tests import variants as V  # noqa: E402
+
+import dnapgen  # noqa: E402
+from dnapgen.examples import P50  # noqa: E402
+from dnapgen.fit import read_recordings  # noqa: E402
+from dnapgen.plugins import get_manager  # noqa: E402
+
+SCALE = 0.0025
+
+VARIANTS = {
+    "p50": lambda d: P50,
+    "interaction": lambda d: V.header_variant("interaction", d / "i.sd3"),
+    "cursor_column": lambda d: V.header_variant("cursor", d / "c.sd3"),
+    "mirrored": lambda d: V.mirrored(d / "m.sd3"),
+    "slower_x1.4": lambda d: V.retimed(d / "s.sd3", 1.4),
+    "faster_x0.7": lambda d: V.retimed(d / "f.sd3", 0.7),
+    "braking_x0.6": lambda d: V.braking(d / "b6.sd3", 0.6),
+    "braking_x0.4": lambda d: V.braking(d / "b4.sd3", 0.4),
+    "frames_60hz": lambda d: V.cursor_log(d / "f60.csv"),
+    "frames_60hz_dwell": lambda d: V.cursor_log(d / "f60d.csv", dwell=0.6, shift=5.0),
+    "fast_frames_dwell": lambda d: V.cursor_log(d / "ffd.csv", dwell=0.6,
+                                                src=V.retimed(d / "ff.sd3", 0.7)),
+    "frames_30hz": lambda d: V.cursor_log(d / "f30.csv", rate=30.0),
+}
+
+
+def recorded_by_task(path, scale):
+    """Per task (D, W): mean MT, hit rate, endpoint SD along the axis (scaled units)."""
+    files = read_recordings([path], get_manager())
+    rows = {}
+    for tr in files[0][2]:
+        key = (round(tr.D * scale, 9), round(tr.W * scale, 9))
+        end = (tr.theta[-1] - tr.target_distance) * scale
+        rows.setdefault(key, []).append((tr.duration, abs(end) <= tr.W * scale / 2, end))
+    return {k: np.array(v, float) for k, v in rows.items()}
+
+
+def compare(profile, rec, trials, seed):
+    tasks = sorted(rec)
+    pop = dnapgen.generate(profile, tasks=tasks, trials=trials, seed=seed)
+    tt = pop.trials
+    out = []
+    for k, (D, W) in enumerate(tasks):
+        m = np.isclose(tt["D"], D) & np.isclose(tt["W"], W)
+        g = tt[m]
+        r = rec[(D, W)]
+        spread_sim = float(np.std(g["theta_end"] - D))
+        out.append(dict(task=(D, W), mt_err=float(g["mt"].mean() / r[:, 0].mean() - 1),
+                        hit_sim=float(g["hit"].mean()), hit_rec=float(r[:, 1].mean()),
+                        spread_ratio=spread_sim / float(np.std(r[:, 2])),
+                        stalled=float((g["status"] == "stalled").mean())))
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("variants", nargs="*")
+    ap.add_argument("--trials", type=int, default=300)
+    ap.add_argument("--seed", type=int, default=7)
+    a = ap.parse_args(argv)
+    names = a.variants or list(VARIANTS)
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp)
+        for name in names:
+            path = VARIANTS[name](d)
+            print(f"== {name}", flush=True)
+            try:
+                prof = dnapgen.fit_profile([path], scale=SCALE, unit="rad", name=name,
+                                           progress=False)
+            except dnapgen.DnapgenError as exc:
+                print(f"   FIT FAILS: {exc}")
+                continue
+            dg = prof.diagnostics
+            h = dg["handover_velocity_ratio"]
+            print(f"   fit ok: {dg['trials_used']} used, {dg['trials_skipped']} skipped; "
+                  f"sigma_alpha {prof.noise.sigma_alpha:.3f} (raw {dg['sigma_raw']['alpha']:.3f}) "
+                  f"sigma_lambda {prof.noise.sigma_lambda:.3f} (raw {dg['sigma_raw']['lambda']:.3f}); "
+                  f"hand-over rec {h['recorded_median']:.2f} sim {h['simulated_median']:.2f}; "
+                  f"braking scale {dg['braking_balance']['scale']:.2f}")
+            for w in dg["warnings"]:
+                print(f"   warning: {w}")
+            rows = compare(prof, recorded_by_task(path, SCALE), a.trials, a.seed)
+            for r in rows:
+                print(f"   D={r['task'][0]:.3g} W={r['task'][1]:.3g}: MT err {r['mt_err']:+.1%}  "
+                      f"hit {r['hit_sim']:.1%} vs {r['hit_rec']:.1%}  spread x{r['spread_ratio']:.2f}"
+                      f"  stalled {r['stalled']:.1%}")
+            mt = max(abs(r["mt_err"]) for r in rows)
+            hit = max(abs(r["hit_sim"] - r["hit_rec"]) for r in rows)
+            sp = [r["spread_ratio"] for r in rows]
+            print(f"   worst: |MT err| {mt:.1%}, |hit diff| {100 * hit:.1f} points, spread "
+                  f"x{min(sp):.2f}-x{max(sp):.2f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
