@@ -155,17 +155,24 @@ def preprocess(tr, plant, *, scale=1.0, fs, order, cutoff, onset_frac, decel_fra
         on = int(np.argmax(a > onset_frac * pa))
         s = np.arange(on, n - 1)
     else:
-        # the primary movement starts from rest: after the last sample before peak velocity
-        # slower than onset_frac of the peak (a pause between submovements ends the search),
-        # at the first sample whose acceleration exceeds onset_frac of the peak acceleration
-        # that follows; walking back from the peak acceleration instead stops in any dip of
-        # acceleration during the movement and leaves kinetic energy uncounted at onset
+        # the primary movement starts from rest: the acceleration pulse that carries the
+        # velocity through onset_frac of its peak for the last time before peak velocity (a
+        # pause between submovements ends the search), walked back to its start (the last
+        # sample with acceleration at most onset_frac of the peak that follows). Walking back
+        # from the largest acceleration instead stops in any dip of acceleration during the
+        # movement and leaves its kinetic energy uncounted at onset.
         rest = np.flatnonzero(v[: ipv + 1] <= onset_frac * v[ipv])
         r0 = int(rest[-1]) if rest.size else 0
         pa = float(a[r0: ipv + 1].max())
         if pa <= 0:
             raise RecordingError(f"{tr.label}: no positive acceleration before peak velocity")
-        on = r0 + int(np.argmax(a[r0: ipv + 1] > onset_frac * pa))
+        thr = onset_frac * pa
+        on = r0
+        if a[on] > thr:
+            while on > 0 and a[on] > thr:
+                on -= 1
+        else:
+            on = max(r0, r0 + int(np.argmax(a[r0: ipv + 1] > thr)) - 1)
         if v[on] > ONSET_SPEED_LIMIT * v[ipv]:
             raise RecordingError(f"{tr.label}: already moving at {v[on] / v[ipv]:.0%} of peak "
                                  "speed where the recording starts; the movement's start is "
