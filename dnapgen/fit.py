@@ -239,6 +239,20 @@ def knot_dnap(psi):
     return knotlib.grid_dnap(X, psi.size - 1)
 
 
+def _one_braking_lobe(psi, floor=1e-3):
+    """The braking lobe is the negative run that holds the minimum: brief dips below zero
+    before it (a pause between submovements of slow trials, where damping carries most of
+    the actuation) are lifted to ``floor`` x the peak, so that psi crosses zero once."""
+    psi = psi.copy()
+    imin = int(np.argmin(psi))
+    start = imin
+    while start > 0 and psi[start - 1] < 0:
+        start -= 1
+    early = psi[:start] < floor
+    psi[:start] = np.where(early, floor, psi[:start])
+    return psi / psi.max()
+
+
 def build_dnap(per_trial, L, smooth=6, dnap="knots"):
     """The subject's DNAP on zeta = k / L from its per-trial normalized actuations.
 
@@ -260,6 +274,8 @@ def build_dnap(per_trial, L, smooth=6, dnap="knots"):
     while problems(psi) and smoothed < smooth + 20:
         psi = smooth_pass(psi)
         smoothed += 1
+    if problems(psi):
+        psi = _one_braking_lobe(psi)
     bad = problems(psi)
     if bad:
         raise DnapgenError("the recordings do not give a valid DNAP: " + "; ".join(bad))

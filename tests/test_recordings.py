@@ -1,0 +1,171 @@
+"""Readers driven by the header, cursor logs, and fits of P50 variants and of recordings
+whose generating profile is known."""
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import dnapgen
+from dnapgen.errors import RecordingError
+from dnapgen.fit import _Stages, fit_warnings
+from dnapgen.recording import RecordedTrial
+from dnapgen_recorded.readers import read_csv, read_sd3
+
+from tests import variants as V
+
+SCALE = 0.0025
+
+
+def _series(trials):
+    return [(t.theta, t.perp, t.t, t.D, t.W, t.target) for t in trials if isinstance(t, RecordedTrial)]
+
+
+@pytest.mark.parametrize("kind", ["interaction", "cursor", "extra", "shuffled"])
+def test_sd3_header_variants_read_like_the_legacy_file(tmp_path, sd3, kind):
+    legacy = read_sd3(sd3)
+    other = read_sd3(V.header_variant(kind, tmp_path / f"{kind}.sd3"))
+    a, b = _series(legacy), _series(other)
+    assert len(a) == len(b) == 81
+    for x, y in zip(a, b):
+        for u, v in zip(x, y):
+            np.testing.assert_allclose(u, v, rtol=0, atol=1e-9)
+    if kind == "extra":
+        assert len(other.notes) == 1 and "Hand, Notes" in other.notes[0]
+    else:
+        assert other.notes == []
+
+
+def test_sd3_perp_and_theta_rebuild_the_2d_trace(sd3):
+    """theta and perp are the trace in the (from->to, +90 deg) frame from its first sample:
+    rotating them back gives the recorded x, y (independent parse of the file)."""
+    raw = V.p50_trials(sd3)
+    for tr, f in zip(read_sd3(sd3), raw):
+        ux, uy = float(f["to_x"]) - float(f["from_x"]), float(f["to_y"]) - float(f["from_y"])
+        n = math.hypot(ux, uy)
+        ux, uy = ux / n, uy / n
+        x = f["x"][0] + tr.theta * ux - tr.perp * uy
+        y = f["y"][0] + tr.theta * uy + tr.perp * ux
+        np.testing.assert_allclose(x, f["x"], atol=1e-9)
+        np.testing.assert_allclose(y, f["y"], atol=1e-9)
+        tx = f["x"][0] + tr.target * ux - tr.target_perp * uy
+        assert abs(tx - float(f["to_x"])) < 1e-9
+
+
+@pytest.mark.parametrize("header,needle", [
+    ("App,Participant,A,W,Trial,from_x,from_y,to_x,to_y", "no final {t_x_y}"),
+    ("App,A,W,from_x,from_y,to_x,to_y,{t_x_y}", "missing column(s) Trial"),
+])
+def test_sd3_bad_header_names_what_was_found_and_expected(tmp_path, header, needle):
+    p = tmp_path / "h.sd3"
+    p.write_text(f"TRACE DATA\n{header}\n")
+    with pytest.raises(RecordingError) as info:
+        read_sd3(p)
+    msg = str(info.value)
+    assert needle in msg and header[:20] in msg and "expected" in msg and "InteractionMethod" in msg
+
+
+def test_cursor_log_reads_like_the_trace_it_was_sampled_from(tmp_path, sd3):
+    """At the trace's own sample times (no rounding), the cursor log gives the same axis
+    projection as the .sd3 reader."""
+    rows = []
+    for k, f in enumerate(V.p50_trials(sd3)):
+        for t, x, y in zip(f["t"], f["x"], f["y"]):
+            rows.append((k, t, x, y, f["from_x"], f["from_y"], f["to_x"], f["to_y"], f["W"], "L"))
+    df = pd.DataFrame(rows, columns=["trial", "t_ms", "x", "y", "start_x", "start_y",
+                                     "target_x", "target_y", "W", "hand"])
+    p = tmp_path / "log.csv"
+    df.to_csv(p, index=False)
+    got = read_csv(p)
+    assert got.notes and "hand" in got.notes[0]
+    ref = read_sd3(sd3)
+    for a, b in zip(ref, got):
+        np.testing.assert_allclose(a.theta, b.theta, atol=1e-9)
+        np.testing.assert_allclose(a.perp, b.perp, atol=1e-9)
+        np.testing.assert_allclose(a.t, b.t, atol=1e-12)
+        assert abs(a.target - b.target) < 1e-9 and a.W == b.W
+    f0 = V.p50_trials(sd3)[0]
+    assert abs(got[0].D - math.hypot(float(f0["to_x"]) - float(f0["from_x"]),
+                                     float(f0["to_y"]) - float(f0["from_y"]))) < 1e-9
+
+
+def test_cursor_log_errors_name_the_header(tmp_path):
+    p = tmp_path / "bad.csv"
+    p.write_text("trial,t,x,y,W\n0,0,1,2,3\n")
+    with pytest.raises(RecordingError) as info:
+        read_csv(p)
+    msg = str(info.value)
+    assert "target_x, target_y" in msg and "'trial,t,x,y,W'" in msg and "docs/recordings.md" in msg
+
+
+def test_strong_braking_variant_fits_with_the_subjects_sigmas(tmp_path):
+    """Strong braking (the deceleration of every trial 0.6 x as long) used to give a mean DNAP
+    with more braking than driving area: onset detection stopped inside the movement and
+    left its kinetic energy out of the work balance. It fits now, and no sigma is capped."""
+    prof = dnapgen.fit_profile([V.braking(tmp_path / "b.sd3", 0.6)], scale=SCALE, unit="rad",
+                               progress=False)
+    d = prof.diagnostics
+    assert d["trials_used"] >= 70
+    assert prof.noise.sigma_alpha == d["sigma_raw"]["alpha"]
+    assert prof.noise.sigma_lambda == d["sigma_raw"]["lambda"]
+    assert not d["sigma_raw"]["capped"]
+    assert isinstance(d["warnings"], list)
+
+
+def test_mirrored_and_retimed_variants(tmp_path, default_profile):
+    """Mirrored left-right: the same projected trials, so the same profile. Re-timed x1.4:
+    the detected ballistic phases last 1.4 x as long (within 5 %: the filter's cut-off
+    does not scale)."""
+    mir = dnapgen.fit_profile([V.mirrored(tmp_path / "m.sd3")], scale=SCALE, unit="rad",
+                              name="default", progress=False)
+    np.testing.assert_allclose(mir.dnap.psi, default_profile.dnap.psi, atol=1e-9)
+    assert mir.alpha_model == default_profile.alpha_model
+    slow = dnapgen.fit_profile([V.retimed(tmp_path / "s.sd3", 1.4)], scale=SCALE, unit="rad",
+                               progress=False)
+    r = (slow.diagnostics["detection"]["robust"]["median_t_ballistic_s"]
+         / default_profile.diagnostics["detection"]["robust"]["median_t_ballistic_s"])
+    assert abs(r / 1.4 - 1) < 0.05, r
+
+
+def test_warnings_for_implausible_fits():
+    diag = {"trials_skipped": 30, "alpha_model": {"r2_odd": -0.2}, "lam_model": {"r2_odd": 0.5},
+            "corrector": {"mt_law_even_fit_r2_odd": 0.3},
+            "handover_velocity_ratio": {"simulated_median": 0.5, "recorded_median": 0.08},
+            "sigma_raw": {"lambda": 0.4}}
+    w = fit_warnings(diag, {"mt_a": -0.14, "sub_a": 0.1}, {"scale": 1.0}, 100, [1 / 30.0],
+                     {"cutoff": 18.0}, 0.4)
+    text = "\n".join(w)
+    assert len(w) == 6, w
+    for needle in ("30 of 100 trials skipped", "alpha model: held-out r^2 -0.200",
+                   "selection-time intercept -0.140 s", "simulated median 0.50, recorded 0.08",
+                   "40% of ballistic phases", "sampled at 30 Hz"):
+        assert needle in text
+    assert all("\n" not in x for x in w)
+    clean = fit_warnings({**diag, "trials_skipped": 0, "alpha_model": {"r2_odd": 0.5},
+                          "handover_velocity_ratio": {"simulated_median": 0.1, "recorded_median": 0.08}},
+                         {"mt_a": 0.2, "sub_a": 0.1}, {"scale": 1.0}, 100, [0.008],
+                         {"cutoff": 18.0}, 0.01)
+    assert clean == []
+
+
+def test_progress_stage_line(tmp_path):
+    import io
+    s = io.StringIO()
+    tick = _Stages(True, after=0.0, stream=s)
+    tick("reading trials", 3, 10)
+    tick.done()
+    out = s.getvalue()
+    assert "dnapgen fit: reading trials 3/10" in out and out.endswith("\n")
+    quiet = io.StringIO()
+    t2 = _Stages(True, after=3600.0, stream=quiet)
+    t2("x", 1, 2)
+    t2.done()
+    assert quiet.getvalue() == ""
+
+
+def test_all_stalled_heldout_is_not_printed_as_inf():
+    from dnapgen.cli import _err
+    assert _err({"median_abs_rel_error_t_ballistic": None, "stalled_share": 1.0}) == \
+        "none (100% of held-out trials stall)"
+    assert _err({"median_abs_rel_error_t_ballistic": 0.25}) == "0.250"
