@@ -31,7 +31,8 @@ def test_default_dnap_is_valid_and_fit_reports_both_rules(default_profile):
     assert det["literal"]["median_t_ballistic_s"] < 0.15
     assert det["literal"]["median_alpha_over_D"] < 0.2
     assert 0.3 <= det["robust"]["median_t_ballistic_s"] <= 0.6
-    assert 0.55 <= det["robust"]["median_alpha_over_D"] <= 0.8
+    # onset at rest: alpha covers the whole primary movement
+    assert 0.55 <= det["robust"]["median_alpha_over_D"] <= 0.9
     d = default_profile.diagnostics
     for k in ("r2_even", "r2_odd"):
         assert np.isfinite(d["alpha_model"][k])
@@ -121,8 +122,8 @@ def test_csv_missing_columns(tmp_path):
 
 
 def test_strict_turns_skips_into_errors(sd3):
-    # the shipped recording has one trial whose acceleration never crosses zero upwards
-    with pytest.raises(RecordingError, match="never crosses zero"):
+    # the shipped recording has trials already moving at their first sample
+    with pytest.raises(RecordingError, match="already moving"):
         dnapgen.fit_profile([sd3], scale=0.0025, strict=True)
 
 

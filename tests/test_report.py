@@ -153,7 +153,7 @@ def test_recordings_only_report_human_figures(sd3, tmp_path):
     m = json.loads((out / "metrics.json").read_text())
     assert "population" not in m and m["comparison"] is None
     rec = m["recorded"]
-    assert m["recordings"]["trials_used"] == 80 and m["recordings"]["trials_skipped"] == 1
+    assert m["recordings"]["trials_used"] == 75 and m["recordings"]["trials_skipped"] == 6
     # the figures measured on the recording (data README): per-task means give
     # MT = 0.37 s + 0.365 s/bit ID, r^2 = 0.95, from 0.84 s (ID 1.32) to 2.24 s (ID 5.32)
     c5 = rec["C5"]["overall"]
