@@ -19,7 +19,8 @@ from .population import Population  # noqa: E402
 from .generate import generate  # noqa: E402
 from .fit import fit_profile  # noqa: E402
 from .export import export  # noqa: E402
+from . import examples  # noqa: E402  (paths only: no import cost)
 
 __all__ = ["__version__", "hookimpl", "hookspec", "DnapgenError", "PluginError", "ProfileError",
-           "RecordingError", "Profile", "load_profile", "Population", "generate", "fit_profile",
+           "RecordingError", "Profile", "load_profile", "Population", "generate", "fit_profile", "examples",
            "export"]
