@@ -8,7 +8,9 @@ Runs ``bench_engine.run`` (accuracy against the per-trial solve_ivp reference, e
 throughput, ratio to the reference measured in the same run, peak RSS against trials) and,
 when ``benchmarks/bench_export.py`` is present, its ``main`` (exporters against their bare
 libraries, peak RSS of streamed Parquet runs), then prints ONE markdown table with every
-figure, its target and whether it is met. ``--json FILE`` also saves the raw results.
+figure, its target and whether it is met. ``--json FILE`` also saves the raw results;
+``--from-json FILE`` renders a saved run again; ``--docs`` writes the table into
+``docs/benchmarks.md``, so the published figures are always one run's output.
 """
 
 from __future__ import annotations
@@ -143,6 +145,29 @@ def table(eng, exp, exp_note):
     return "\n".join(out)
 
 
+DOCS = HERE.parent / "docs" / "benchmarks.md"
+BEGIN, END = "<!-- run_all:begin -->", "<!-- run_all:end -->"
+
+
+def render(res: dict) -> str:
+    """The heading line and the table of one run's raw results (``--json`` output)."""
+    m = res["engine"]["machine"]
+    head = (f"`{res['command']}` ({res.get('date', 'undated')}) - {m['cpus']} CPUs, Python "
+            f"{m['python']}, numpy {m['numpy']}, load average at start {m['load_avg'][0]:.1f}, "
+            f"one thread, CPU-time rates, {res['wall_s']:.0f} s")
+    return head + "\n\n" + table(res["engine"], res["export"], res.get("export_note"))
+
+
+def write_docs(text: str, path: Path = DOCS) -> None:
+    """Replace the generated block of ``docs/benchmarks.md`` (between its markers) by ``text``."""
+    doc = path.read_text()
+    if BEGIN not in doc or END not in doc:
+        raise SystemExit(f"{path}: markers {BEGIN} / {END} not found")
+    pre, rest = doc.split(BEGIN, 1)
+    post = rest.split(END, 1)[1]
+    path.write_text(f"{pre}{BEGIN}\n{text}\n{END}{post}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
@@ -150,23 +175,34 @@ def main(argv=None):
     ap.add_argument("--export-args", default=None,
                     help=f"arguments for bench_export.py (default: its own; --quick: {QUICK_EXPORT!r})")
     ap.add_argument("--json", default=None, help="also write the raw results to this file")
+    ap.add_argument("--from-json", default=None,
+                    help="render the table of an earlier run's --json file instead of running")
+    ap.add_argument("--docs", action="store_true",
+                    help="write the table into docs/benchmarks.md (between its markers)")
     args = ap.parse_args(argv)
-    t0 = time.perf_counter()
-    eng = bench_engine.run(quick=args.quick, log=lambda *a: print(*a, file=sys.stderr, flush=True))
-    if args.no_export:
-        exp, note = None, "skipped (--no-export)"
+    if args.from_json:
+        res = json.loads(Path(args.from_json).read_text())
     else:
-        print("exporters: benchmarks/bench_export.py ...", file=sys.stderr, flush=True)
-        exp, note = run_export(args.export_args if args.export_args is not None
-                               else (QUICK_EXPORT if args.quick else None))
-    m = eng["machine"]
-    cmd = "python benchmarks/run_all.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    print(f"`{cmd.strip()}` - {m['cpus']} CPUs, Python {m['python']}, numpy {m['numpy']}, "
-          f"load average at start {m['load_avg'][0]:.1f}, one thread, CPU-time rates, "
-          f"{time.perf_counter() - t0:.0f} s\n")
-    print(table(eng, exp, note))
-    if args.json:
-        Path(args.json).write_text(json.dumps(dict(engine=eng, export=exp), indent=1, default=float))
+        t0 = time.perf_counter()
+        eng = bench_engine.run(quick=args.quick,
+                               log=lambda *a: print(*a, file=sys.stderr, flush=True))
+        if args.no_export:
+            exp, note = None, "skipped (--no-export)"
+        else:
+            print("exporters: benchmarks/bench_export.py ...", file=sys.stderr, flush=True)
+            exp, note = run_export(args.export_args if args.export_args is not None
+                                   else (QUICK_EXPORT if args.quick else None))
+        given = [a for a in (argv if argv is not None else sys.argv[1:])
+                 if a not in ("--docs",)]
+        res = dict(engine=eng, export=exp, export_note=note, wall_s=time.perf_counter() - t0,
+                   command=("python benchmarks/run_all.py " + " ".join(given)).strip(),
+                   date=time.strftime("%Y-%m-%d"))
+        if args.json:
+            Path(args.json).write_text(json.dumps(res, indent=1, default=float))
+    text = render(res)
+    print(text)
+    if args.docs:
+        write_docs(text)
 
 
 if __name__ == "__main__":
