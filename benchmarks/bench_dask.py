@@ -1,4 +1,4 @@
-"""Scaling of distributed generation (issue 7), run by hand:
+"""Scaling of distributed generation, run by hand:
 
     python benchmarks/bench_dask.py [--trials 1000] [--chunk-size 500]
                                                    [--workers 1,2] [--repeat 3]

@@ -10,7 +10,7 @@
    writer settings: snappy, dictionary phase/status, 2^20-row groups; CSV without quoting),
    pandas ``to_csv`` for scale,
    ``mcap_protobuf`` ``Writer.write_message`` of the same two messages per sample,
-   ``numpy.savetxt`` of the BVH frame matrix) and, for MCAP (issue 6), the bare ``mcap``
+   ``numpy.savetxt`` of the BVH frame matrix) and, for MCAP, the bare ``mcap``
    ``Writer.add_message`` of the same messages pre-built (serialised before timing; the
    same 1 MiB zstd chunks and registered schemas as the exporter). The pre-built messages
    use the exporter's timeline, so they are the exporter's own messages: an untimed check
@@ -210,7 +210,7 @@ def throughput(trials_per_task: int, workdir: Path, repeat: int) -> list[dict]:
                 w.write_message("/arm/joint_states", js, n_, n_)
             w.finish()
 
-    prebuilt = []  # the serialised messages, built once and not timed (issue 6's baseline)
+    prebuilt = []  # the serialised messages, built once and not timed (the baseline)
 
     def build_messages():
         for n_, tf, js in mcap_messages():

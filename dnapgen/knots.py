@@ -480,7 +480,7 @@ def bootstrap_means(P, n_boot=400, seed=20140):
 
 
 TRIAL_REFERENCE = {"zero_zeta_sd": 0.09, "min_psi_sd": 0.34}
-"""Trial-to-trial SDs on the Balabit users (issue 3), for comparison with a fitted subject."""
+"""Trial-to-trial SDs on the Balabit users, for comparison with a fitted subject."""
 
 
 def knot_statistics(psi, boot_psi, *, n_trials, source, trial_psi=None):
@@ -545,7 +545,7 @@ BALABIT_REFERENCE = {
     "curve_rms_between": 0.067,
 }
 """Between-user spread measured on the Balabit Mouse Dynamics Challenge (users 7, 9, 20, same
-DNAP recipe; issue 3): SDs of peak location, zero crossing, minimum value and negative lobe
+DNAP recipe): SDs of peak location, zero crossing, minimum value and negative lobe
 area, and the mean RMS difference between two users' DNAPs."""
 
 ANCHORS = {2: "peak_zeta_sd", 4: "zero_zeta_sd", 8 + 6: "min_psi_sd"}
@@ -608,7 +608,7 @@ def calibrate_between(mean, cov, L=100, ref=BALABIT_REFERENCE, n=4000, seed=2014
     check_stats(mean, B, "knots.between")
     return {
         "cov": [[float(v) for v in row] for row in B],
-        "source": ("between-subject covariance calibrated to the Balabit reference (issue 3): "
+        "source": ("between-subject covariance calibrated to the Balabit Mouse Dynamics Challenge reference (users 7, 9, 20): "
                    "correlations and relative SDs from the bootstrap covariance; SDs of peak "
                    "zeta, zero zeta and min psi set to the reference; other SDs = bootstrap SD "
                    "x bootstrap_sd_factor, chosen so the mean RMS between two subjects' DNAPs "

@@ -1,4 +1,4 @@
-"""Distributed generation on Dask (issue 7): identical output, worker death, resume, errors.
+"""Distributed generation on Dask: identical output, worker death, resume, errors.
 
 One local cluster of 2 worker processes (1 thread each) on 127.0.0.1 serves every test.
 """

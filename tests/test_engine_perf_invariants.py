@@ -1,4 +1,4 @@
-"""Invariants the fast engine must keep (issue 6): public API, batch independence, physics
+"""Invariants the fast engine must keep: public API, batch independence, physics
 on every sample, exact switch sample, generic (non-linear) plants, alpha-invariance."""
 
 import inspect

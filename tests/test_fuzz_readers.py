@@ -1,4 +1,4 @@
-"""Fuzzing the recording readers (issue 8).
+"""Fuzzing the recording readers.
 
 Every hostile input ends in one of two ways: a RecordingError naming the file (and the
 trial, when the problem is a trial's) and the problem, or the bad trial is skipped by

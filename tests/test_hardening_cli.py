@@ -1,4 +1,4 @@
-"""Hardening (issue 8): hostile options and damaged inputs for every command, in-process.
+"""Hardening: hostile options and damaged inputs for every command, in-process.
 
 Each case must end with exit status 0 (and a complete output) or 2 with exactly one
 'dnapgen: error:' line; no exception escapes main(), nothing partial is left.

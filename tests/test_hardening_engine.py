@@ -1,4 +1,4 @@
-"""Hardening (issue 8): the engine and task validation under random valid inputs.
+"""Hardening: the engine and task validation under random valid inputs.
 
 Properties, for any valid profile, plant and task: every output is finite, the ballistic
 phase is monotone (theta non-decreasing up to t_ballistic, ending on alpha unless stalled

@@ -1,4 +1,4 @@
-"""Hardening (issue 8): output safety for every command that writes.
+"""Hardening: output safety for every command that writes.
 
 Unwritable directory, existing output (refused unless --force), disk full (a small tmpfs
 when this process may mount one, else a file object that fails with ENOSPC), SIGINT and

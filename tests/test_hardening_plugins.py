@@ -1,4 +1,4 @@
-"""Hardening (issue 8): broken plugins are named, the rest of dnapgen keeps working.
+"""Hardening: broken plugins are named, the rest of dnapgen keeps working.
 
 Each case is a plugin file in a --plugins-dir: import failure, a hook that raises, and
 components that return the wrong type (a plant without forward/inverse, an exporter

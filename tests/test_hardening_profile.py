@@ -1,4 +1,4 @@
-"""Hardening (issue 8): hostile profiles either load or raise a ProfileError naming the field.
+"""Hardening: hostile profiles either load or raise a ProfileError naming the field.
 
 Property-based: random mutations of the shipped default profile (types, values, deletions,
 byte edits of the JSON text); a profile that loads must also generate without any exception

@@ -1,4 +1,4 @@
-"""Eight-knot landmarks, the shape-preserving spline and knot statistics (issue 3)."""
+"""Eight-knot landmarks, the shape-preserving spline and knot statistics."""
 
 import json
 
@@ -73,7 +73,7 @@ def test_spline_has_no_wiggles(stats):
 
 
 def test_spline_error_on_the_default_dnap(prof):
-    """Issue 3: the spline through the shipped DNAP's own knots stays within 0.05 of it."""
+    """The spline through the shipped DNAP's own knots stays within 0.05 of it."""
     err = knots.spline_error(prof.dnap.psi)
     assert err == pytest.approx(prof.knots["spline_max_abs_error"], abs=1e-12)
     assert err <= 0.05
@@ -253,7 +253,7 @@ def test_profile_round_trip_keeps_knots(prof, tmp_path):
 
 
 def test_trial_to_trial_spread_is_far_larger_than_the_bootstrap(prof):
-    """Issue 3: bootstrap over trials gives the (small) uncertainty of the subject's mean
+    """Bootstrap over trials gives the (small) uncertainty of the subject's mean
     DNAP, per-trial profiles the (large) trial-to-trial spread; both are in the profile,
     the latter next to the Balabit trial-to-trial reference."""
     k = prof.knots

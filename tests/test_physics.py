@@ -1,4 +1,5 @@
-"""Physics of every exported sample (issue 2, 'What must hold')."""
+"""Physics of every exported sample: the plant equation, the DNAP torque, the switch on alpha
+and the energy balance, rest at the start, the noise model."""
 
 import numpy as np
 import pytest

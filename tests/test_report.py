@@ -51,7 +51,7 @@ def test_default_profile_passes_every_characteristic(default_report):
         if e["ID"] >= 3:
             assert e["peak_endpoint_ratio"] >= 3
     assert pop["C5"]["overall"]["r2"] >= 0.9
-    # the profile's selection-time slope is reproduced (20 %, issue 2)
+    # the profile's selection-time slope is reproduced (20 %)
     slope = dnapgen.load_profile("default").corrector["settings"]["mt_b"]
     assert pop["C5"]["overall"]["b"] == pytest.approx(slope, rel=0.2)
     for e in pop["C6"]["per_task"]:
@@ -163,10 +163,10 @@ def test_recordings_only_report_human_figures(sd3, tmp_path):
     means = {round(e["ID"], 2): e["mean_mt"] for e in rec["C5"]["per_task"]}
     assert means[1.32] == pytest.approx(0.84, abs=0.005)
     assert means[5.32] == pytest.approx(2.24, abs=0.005)
-    # recorded hand-over (issue 2: median about 0.4, IQR about 0.14-0.70)
+    # recorded hand-over (median about 0.4, IQR about 0.14-0.70)
     h = rec["handover"]
     assert 0.3 <= h["ratio"]["median"] <= 0.5 and h["iqr"][0] < 0.25 and h["iqr"][1] > 0.65
-    # acceleration jumps after the paper's filter: 15-25 % of peak (issue 2)
+    # acceleration jumps after the paper's filter: 15-25 % of peak
     assert 0.1 <= rec["C1"]["overall"]["max_jump_rel"]["median"] <= 0.2
     assert rec["C1"]["overall"]["max_jump_rel"]["max"] <= 0.27
     assert rec["C2"]["pass"] is True

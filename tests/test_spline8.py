@@ -1,4 +1,4 @@
-"""Source spline8: synthetic subjects, populations over them, CLI (issue 3)."""
+"""Source spline8: synthetic subjects, populations over them, CLI."""
 
 import json
 

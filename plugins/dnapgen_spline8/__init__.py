@@ -1,4 +1,4 @@
-"""Built-in source ``spline8``: synthetic subjects from eight-knot spline DNAPs (issue 3).
+"""Built-in source ``spline8``: synthetic subjects from eight-knot spline DNAPs.
 
 A synthetic subject is a full profile derived from a parent profile that carries knot
 statistics (``dnapgen fit`` stores them; ``dnapgen pool-knots`` pools several subjects):
