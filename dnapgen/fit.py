@@ -315,17 +315,20 @@ def handover_ratio(plant, psi, alpha, lam):
 BALANCE_STEPS = 12
 
 
-def balance_braking(plant, psi, dnap, alpha, t_b, target, progress=None):
-    """Scale the braking lobe of ``psi`` so that, with each trial's duration-matched lam, the
-    median simulated hand-over ratio (velocity at the end of the ballistic phase over
-    alpha / t_b) equals the recorded median ``target``.
+def balance_braking(plant, psi, dnap, alpha, t_b, iqr, progress=None):
+    """Scale the braking lobe of ``psi`` as little as needed for the median simulated
+    hand-over ratio (velocity at the end of the ballistic phase over alpha / t_b, each trial
+    with its duration-matched lam) to fall inside the recorded interquartile range ``iqr``:
+    unchanged when it already does, else moved inside it (``iqr`` = the recorded 25th, 75th,
+    30th and 70th percentiles).
 
     Why: the mean over trials in zeta is flatter than any trial (the trials' peaks sit at
     different zeta; the mean's peak is 0.3-0.6 of theirs before it is rescaled to 1), so one
     lam per trial cannot match both the trial's duration and its end speed: matched on
     duration, the kinetic energy left at k_f (the difference of the two lobes) comes out
-    wrong, most for subjects who brake to a near stop. The scale ``c`` restores the recorded
-    energy balance; the shape of each lobe is unchanged. Returns ``(psi_c, c, info)``."""
+    wrong, most for subjects who brake to a near stop (dwell selection). The scale ``c``
+    restores the recorded energy balance; the shape of each lobe is unchanged. Returns
+    ``(psi_c, c, info)``."""
     def ratio(c):
         q = scale_braking(psi, c, dnap)
         if problems(q):
@@ -333,20 +336,27 @@ def balance_braking(plant, psi, dnap, alpha, t_b, target, progress=None):
         lam = match_lambda(plant, q, alpha, t_b, iters=22)
         return float(np.nanmedian(handover_ratio(plant, q, alpha, lam))), q
 
-    r1, _ = ratio(1.0)
-    info = {"target_recorded_median": float(target), "before": r1}
-    # the ratio falls as the braking lobe grows: bisection on c in [lo, hi]
-    lo, hi = 0.0, 1.0
-    if r1 is not None and r1 < target:
-        lo, hi = 0.0, 1.0
-    else:
-        lo = 1.0
-        hi = 1.0
+    lam1 = match_lambda(plant, psi, alpha, t_b, iters=22)
+    r1 = float(np.nanmedian(handover_ratio(plant, psi, alpha, lam1)))
+    q25, q75 = (float(x) for x in iqr[:2])
+    info = {"recorded_iqr": [q25, q75], "before": r1, "scale": 1.0, "after": r1}
+    if q25 <= r1 <= q75:
+        return psi, 1.0, info
+    # to the nearer of the 30th / 70th percentiles: inside the IQR by a margin, so that the
+    # sampling noise of a generated population does not put its median back on the edge
+    target = float(iqr[3] if r1 > q75 else iqr[2])
+    info["target"] = target
+    # the ratio falls as the braking lobe grows: bisection on c between lo (ratio above the
+    # target) and hi (below it, or not a valid DNAP)
+    if r1 > target:
+        lo, hi = 1.0, 1.5
         while hi < 8.0:
-            hi *= 1.5
             r, _ = ratio(hi)
             if r is None or r <= target:
                 break
+            lo, hi = hi, hi * 1.5
+    else:
+        lo, hi = 0.0, 1.0
     for k in range(BALANCE_STEPS):
         mid = 0.5 * (lo + hi)
         r, _ = ratio(mid)
@@ -356,10 +366,11 @@ def balance_braking(plant, psi, dnap, alpha, t_b, target, progress=None):
             lo = mid
         if progress:
             progress(k + 1, BALANCE_STEPS)
-    c = lo if ratio(lo)[0] is not None else 1.0
-    r, q = ratio(c)
-    info.update(scale=float(c), after=r)
-    return q, float(c), info
+    r, q = ratio(lo)
+    if r is None:
+        return psi, 1.0, info
+    info.update(scale=float(lo), after=r)
+    return q, float(lo), info
 
 
 def heldout_rms(P, even, smooth):
@@ -608,7 +619,8 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
     balance = None
     if opts["balance"]:
         psi, _, balance = balance_braking(
-            plant_obj, psi, opts["dnap"], alpha, t_b, float(np.median(ratio_rec)),
+            plant_obj, psi, opts["dnap"], alpha, t_b,
+            np.percentile(ratio_rec, [25, 75, 30, 70]),
             progress=lambda k, n: tick("balancing the braking lobe", k, n))
     lam = match_lambda(plant_obj, psi, alpha, t_b)
     tick("lambda per trial")
@@ -783,7 +795,7 @@ class _Stages:
 
 
 SKIPPED_WARN = 0.2  # share of skipped trials worth a warning
-HANDOVER_WARN = 0.15  # |simulated - recorded| median hand-over ratio worth a warning
+HANDOVER_SLACK = 0.02  # simulated median hand-over ratio this far outside the recorded IQR: warning
 STALL_WARN = 0.25  # expected stall share (slowest calibrated corner) worth a warning
 
 
@@ -809,9 +821,11 @@ def fit_warnings(diag, corr_settings, balance, n_trials, intervals, opts, stall_
             out.append(f"{what} {v:.3f} s is negative (implausible: a movement time below zero "
                        "at low ID); more tasks with low ID would pin it")
     h = diag["handover_velocity_ratio"]
-    if abs(h["simulated_median"] - h["recorded_median"]) > HANDOVER_WARN:
-        out.append(f"hand-over velocity ratio: simulated median {h['simulated_median']:.2f}, "
-                   f"recorded {h['recorded_median']:.2f}")
+    lo, hi = h.get("recorded_iqr", (h["recorded_median"],) * 2)
+    if not lo - HANDOVER_SLACK <= h["simulated_median"] <= hi + HANDOVER_SLACK:
+        out.append(f"hand-over velocity ratio: simulated median {h['simulated_median']:.2f} "
+                   f"outside the recorded interquartile range {lo:.2f}-{hi:.2f} "
+                   f"(median {h['recorded_median']:.2f})")
     if balance is not None and balance.get("scale") is not None and not 0.25 <= balance["scale"] <= 4:
         out.append(f"braking lobe scaled by {balance['scale']:.2f} to match the recorded "
                    "hand-over; the mean DNAP is far from the trials' energy balance")

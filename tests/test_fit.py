@@ -133,10 +133,14 @@ def test_dnap_recipes(sd3, default_profile):
     from dnapgen import knots
     from dnapgen.fit import knot_dnap
     scale = default_profile.provenance["scale"]
+    # the braking balance is computed on each recipe's own DNAP; without it the two recipes
+    # share the smoothed mean
     mean = dnapgen.fit_profile([sd3], scale=scale, unit="rad", name="m", dnap="mean",
-                               progress=False)
+                               balance=False, progress=False)
+    spline = dnapgen.fit_profile([sd3], scale=scale, unit="rad", name="k", balance=False,
+                                 progress=False)
     assert mean.diagnostics["dnap_recipe"] == "mean"
-    assert np.array_equal(knot_dnap(mean.dnap.psi), default_profile.dnap.psi)
+    assert np.array_equal(knot_dnap(mean.dnap.psi), spline.dnap.psi)
     assert knots.spline_error(mean.dnap.psi) == pytest.approx(
         default_profile.diagnostics["dnap_mean_spline_max_abs_error"], abs=1e-12)
     with pytest.raises(dnapgen.DnapgenError, match="dnap must be one of knots, mean"):

@@ -114,36 +114,41 @@ def test_strong_braking_variant_fits_with_the_subjects_sigmas(tmp_path):
 
 
 def test_mirrored_and_retimed_variants(tmp_path, default_profile):
-    """Mirrored left-right: the same projected trials, so the same profile. Re-timed x1.4:
-    the detected ballistic phases last 1.4 x as long (within 5 %: the filter's cut-off
-    does not scale)."""
+    """Mirrored left-right: the same projected trials, so the same profile. Re-timed x1.4
+    with the low-pass cut-off divided by 1.4 (the filter scaled with the clock): detection
+    scales with time, so the ballistic phases last 1.4 x as long (within 1 %: the 500 Hz
+    resampling grid does not scale) and cover the same displacement."""
     mir = dnapgen.fit_profile([V.mirrored(tmp_path / "m.sd3")], scale=SCALE, unit="rad",
                               name="default", progress=False)
     np.testing.assert_allclose(mir.dnap.psi, default_profile.dnap.psi, atol=1e-9)
     assert mir.alpha_model == default_profile.alpha_model
     slow = dnapgen.fit_profile([V.retimed(tmp_path / "s.sd3", 1.4)], scale=SCALE, unit="rad",
-                               progress=False)
-    r = (slow.diagnostics["detection"]["robust"]["median_t_ballistic_s"]
-         / default_profile.diagnostics["detection"]["robust"]["median_t_ballistic_s"])
-    assert abs(r / 1.4 - 1) < 0.05, r
+                               cutoff=18.0 / 1.4, progress=False)
+    a = default_profile.diagnostics["detection"]["robust"]
+    b = slow.diagnostics["detection"]["robust"]
+    r = b["median_t_ballistic_s"] / a["median_t_ballistic_s"]
+    assert abs(r / 1.4 - 1) < 0.01, r
+    assert abs(b["median_alpha_over_D"] / a["median_alpha_over_D"] - 1) < 0.01
 
 
 def test_warnings_for_implausible_fits():
     diag = {"trials_skipped": 30, "alpha_model": {"r2_odd": -0.2}, "lam_model": {"r2_odd": 0.5},
             "corrector": {"mt_law_even_fit_r2_odd": 0.3},
-            "handover_velocity_ratio": {"simulated_median": 0.5, "recorded_median": 0.08},
+            "handover_velocity_ratio": {"simulated_median": 0.5, "recorded_median": 0.08,
+                                        "recorded_iqr": [0.05, 0.12]},
             "sigma_raw": {"lambda": 0.4}}
     w = fit_warnings(diag, {"mt_a": -0.14, "sub_a": 0.1}, {"scale": 1.0}, 100, [1 / 30.0],
                      {"cutoff": 18.0}, 0.4)
     text = "\n".join(w)
     assert len(w) == 6, w
     for needle in ("30 of 100 trials skipped", "alpha model: held-out r^2 -0.200",
-                   "selection-time intercept -0.140 s", "simulated median 0.50, recorded 0.08",
+                   "selection-time intercept -0.140 s", "simulated median 0.50 outside the recorded interquartile range 0.05-0.12",
                    "40% of ballistic phases", "sampled at 30 Hz"):
         assert needle in text
     assert all("\n" not in x for x in w)
     clean = fit_warnings({**diag, "trials_skipped": 0, "alpha_model": {"r2_odd": 0.5},
-                          "handover_velocity_ratio": {"simulated_median": 0.1, "recorded_median": 0.08}},
+                          "handover_velocity_ratio": {"simulated_median": 0.1, "recorded_median": 0.08,
+                                                      "recorded_iqr": [0.05, 0.12]}},
                          {"mt_a": 0.2, "sub_a": 0.1}, {"scale": 1.0}, 100, [0.008],
                          {"cutoff": 18.0}, 0.01)
     assert clean == []
