@@ -646,9 +646,9 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
         notes.append(f"sigma_alpha {sig_a:.3f} (the subject's): alpha draws truncated at "
                      f"{a_lo:.2f} sigma so that alpha stays above {ALPHA_FLOOR:g} alpha_hat")
     # stalls are a hand-over like any other (the corrector starts where the ballistic phase
-    # stopped); the expected share at the slowest corner of the task box is a diagnostic
-    tD = np.array([D.min(), D.min(), D.max(), D.max()])
-    tID = np.array([ID.min(), ID.max(), ID.min(), ID.max()])
+    # stopped); the expected share at the calibrated task most prone to them is a diagnostic
+    tk = np.array(sorted({(float(d), float(w)) for d, w in zip(D, W)}))
+    tD, tID = tk[:, 0], np.log2(2 * tk[:, 0] / tk[:, 1])
     lam_stall = stall_lambda(plant_obj, psi, amodel(tD, tID))
     ratio = float(np.min(lmodel(tD, tID) / lam_stall))
     stall_share = stall_share_for_sigma(ratio, *noise0.lambda_bounds, sig_l)
@@ -718,7 +718,7 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
                                   "heldout": heldout(lmodel_alt)},
         "sigma_raw": {"alpha": sig_a, "lambda": sig_l, "capped": False,
                       "lam_stall": [float(x) for x in lam_stall],
-                      "stall_share_slowest_corner": stall_share},
+                      "stall_share_worst_task": stall_share},
         "corrector": corr_diag,
         "recorded_mt_per_task": {f"{d:g},{w:g}": float(np.mean([m for dd, ww, m in durations
                                                                 if dd == d and ww == w]))

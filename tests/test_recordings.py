@@ -174,3 +174,42 @@ def test_all_stalled_heldout_is_not_printed_as_inf():
     assert _err({"median_abs_rel_error_t_ballistic": None, "stalled_share": 1.0}) == \
         "none (100% of held-out trials stall)"
     assert _err({"median_abs_rel_error_t_ballistic": 0.25}) == "0.250"
+
+
+def test_recovery_from_a_cursor_log_of_a_known_profile(tmp_path):
+    """Generate a population from the shipped profile, export it as a cursor log (pixels,
+    a tilted screen axis, 125 Hz, a session clock), fit it, and compare with the truth.
+
+    Tolerances and why:
+    - sigma_alpha, sigma_lambda within 25 %: ~150 even trials give a robust-SD sampling
+      error of ~9 %, and detection adds its own scatter;
+    - alpha_hat within 20 % at every calibrated task: the fit's k_f (upward zero crossing of
+      the filtered acceleration) falls 3-15 % of alpha after the generator's switch, whose
+      hand-over to the corrector is not an acceleration zero crossing after filtering;
+    - lam_hat within a factor 1.7 at every task (it absorbs that later k_f as a longer
+      ballistic time), and its median over tasks within 35 %;
+    - the DNAP within 0.25 RMS of the truth (issue 3's split-half RMS of this recording is
+      0.2-0.3)."""
+    true = dnapgen.load_profile("default")
+    tasks = [tuple(t) for t in true.tasks["calibrated"]]
+    pop = dnapgen.generate(true, tasks=tasks, trials=40, seed=5, rate=125.0)
+    px, ang, sx, sy = SCALE, math.radians(-20), 1500.0, 700.0
+    s = pop.samples.merge(pop.trials[["trial", "D", "W"]], on="trial")
+    c, si = math.cos(ang), math.sin(ang)
+    pd.DataFrame({"trial": s.trial, "t": s.t + 3.0 * s.trial,
+                  "x": sx + s.theta / px * c, "y": sy + s.theta / px * si,
+                  "start_x": sx, "start_y": sy, "target_x": sx + s.D / px * c,
+                  "target_y": sy + s.D / px * si, "W": s.W / px}).to_csv(tmp_path / "log.csv",
+                                                                       index=False)
+    fit = dnapgen.fit_profile([tmp_path / "log.csv"], scale=px, unit="rad", progress=False)
+    assert fit.diagnostics["trials_used"] >= 0.8 * len(pop.trials)
+    assert abs(fit.noise.sigma_alpha / true.noise.sigma_alpha - 1) < 0.25
+    assert abs(fit.noise.sigma_lambda / true.noise.sigma_lambda - 1) < 0.25
+    D = np.array([t[0] for t in tasks])
+    ID = np.log2(2 * D / np.array([t[1] for t in tasks]))
+    ra = fit.alpha_model(D, ID) / true.alpha_model(D, ID)
+    assert np.all(np.abs(ra - 1) < 0.2), ra
+    rl = fit.lam_model(D, ID) / true.lam_model(D, ID)
+    assert np.all((rl > 1 / 1.7) & (rl < 1.7)), rl
+    assert abs(np.median(rl) - 1) < 0.35, rl
+    assert np.sqrt(np.mean((fit.dnap.psi - true.dnap.psi) ** 2)) < 0.25
