@@ -212,6 +212,7 @@ def test_overflowing_profile_is_a_one_line_error():
     d = copy.deepcopy(BASE)
     d["plant"]["params"]["J"] = 1e308
     d["lam_model"]["d"] = 1e308
+    d["lam_model"]["e"] = -0.5  # ID**e < 1: lam stays finite, the torque is what overflows
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         plan = Plan(_check_loads_or_names_field(d, ["plant", "lam_model"]), None, 1, 3)

@@ -100,8 +100,9 @@ def braking(path, factor=0.6):
 def cursor_log(path, rate=60.0, dwell=0.0, integer=True, shift=0.0, src=P50):
     """The P50 trials as a long-CSV cursor log sampled at ``rate`` frames per second (sample
     and hold of the latest pointer position, as a display loop logs it), pixels rounded to
-    integers, ``dwell`` seconds of holding still in the target appended (dwell selection),
-    time ``shift`` s per trial offset (a session clock, not per-trial zero)."""
+    integers, the nominal distance A as ``D``, ``dwell`` seconds of holding still in the
+    target appended (dwell selection), time ``shift`` s per trial offset (a session clock,
+    not per-trial zero)."""
     rows = []
     for k, f in enumerate(p50_trials(src)):
         t = f["t"] / 1000.0
@@ -113,9 +114,9 @@ def cursor_log(path, rate=60.0, dwell=0.0, integer=True, shift=0.0, src=P50):
         t0 = k * shift
         for a, b, c in zip(tf, x, y):
             rows.append([k, f"{t0 + a:.6f}", f"{b:g}", f"{c:g}", f["from_x"], f["from_y"],
-                         f["to_x"], f["to_y"], f["W"]])
+                         f["to_x"], f["to_y"], f["W"], f["A"]])
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["trial", "t", "x", "y", "start_x", "start_y", "target_x", "target_y", "W"])
+        w.writerow(["trial", "t", "x", "y", "start_x", "start_y", "target_x", "target_y", "W", "D"])
         w.writerows(rows)
     return Path(path)

@@ -193,10 +193,10 @@ def read_sd3(path):
 LONG_COLUMNS = ("trial", "t", "displacement", "D", "W")
 LONG_OPTIONAL = ("velocity", "acceleration", "target", "perp")
 CURSOR_COLUMNS = ("trial", "x", "y", "target_x", "target_y", "W")
-CURSOR_OPTIONAL = ("start_x", "start_y")
+CURSOR_OPTIONAL = ("start_x", "start_y", "D")
 _EXPECTED = ("expected either the long format trial,t,displacement[,velocity][,acceleration]"
              "[,target][,perp],D,W or a cursor log trial,t (s) or t_ms (ms),x,y[,start_x,start_y],"
-             "target_x,target_y,W (see docs/recordings.md)")
+             "target_x,target_y,W[,D] (see docs/recordings.md)")
 
 
 def _numeric(df, cols, path):
@@ -239,8 +239,9 @@ def read_csv(path):
     in s (or ``t_ms`` in ms), pointer ``x``, ``y`` (any unit, e.g. pixels in screen
     coordinates; integers are fine), the target centre ``target_x``, ``target_y`` and width
     ``W`` constant within a trial, optionally the start point ``start_x``, ``start_y`` (default:
-    the trial's first sample). Each trial is projected on its start->target axis like a
-    GoFitts trace: D = |target - start|, displacement from the first sample along the axis,
+    the trial's first sample) and the task's nominal distance ``D`` (default |target - start|,
+    which differs from trial to trial when start points vary). Each trial is projected on its
+    start->target axis like a GoFitts trace, displacement from the first sample along the axis,
     the perpendicular deviation kept as ``perp``. Other columns are ignored (a note says
     which). Worked example: ``docs/recordings.md``.
     """
@@ -260,8 +261,9 @@ def read_csv(path):
         tcol = "t" if "t" in df.columns else "t_ms"
         need = list(CURSOR_COLUMNS) + [tcol]
         opt = [c for c in CURSOR_OPTIONAL if c in df.columns]
-        if len(opt) == 1:
-            raise RecordingError(f"{path}: header {found!r} has {opt[0]} without its partner; "
+        start = [c for c in opt if c != "D"]
+        if len(start) == 1:
+            raise RecordingError(f"{path}: header {found!r} has {start[0]} without its partner; "
                                  "give both start_x and start_y or neither")
     else:
         tcol = "t"
@@ -308,13 +310,15 @@ def _long_trial(g, tid, where):
 def _cursor_trial(g, tid, where, tcol, tscale, opt):
     tx, ty, W = _constant(g, ["target_x", "target_y", "W"], where)
     x, y = g["x"].to_numpy(), g["y"].to_numpy()
-    if opt:
+    if "start_x" in opt:
         sx, sy = _constant(g, ["start_x", "start_y"], where)
     else:
         sx, sy = float(x[0]), float(y[0])
-    D = math.hypot(tx - sx, ty - sy)
-    if not W > 0:
-        raise RecordingError(f"{where}: W must be positive, got W={W}")
+    # the task's nominal distance when given (trials of one task then share it), else the
+    # start-to-target distance of this trial
+    D = _constant(g, ["D"], where)[0] if "D" in opt else math.hypot(tx - sx, ty - sy)
+    if not (W > 0 and D > 0):
+        raise RecordingError(f"{where}: W and D must be positive, got W={W} D={D}")
     theta, perp, target, target_perp = axis_frame(x, y, sx, sy, tx, ty, where)
     return RecordedTrial(t=g[tcol].to_numpy() * tscale, theta=theta, D=D, W=W, index=int(tid),
                          label=where, target=target, perp=perp, target_perp=target_perp)
