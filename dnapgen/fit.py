@@ -571,7 +571,7 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
     tick = _Stages(progress)
     notes = [n for f in files for n in getattr(f[2], "notes", ())]
     for n in notes:
-        print(f"dnapgen fit: note: {n}", file=sys.stderr)
+        tick.say(f"dnapgen fit: note: {n}")
     per, skipped = [], [m for f in files for m in f[3]]
     literal = []
     durations = []  # (D, W, MT) of every trial read, also those skipped for the DNAP
@@ -602,7 +602,7 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
         raise RecordingError(f"only {len(per)} usable trials in {', '.join(str(f[0]) for f in files)} "
                              f"(skipped {len(skipped)}: {skipped[:1]}); need at least 4")
     if skipped:
-        print(f"dnapgen fit: skipped {len(skipped)} trial(s); first: {skipped[0]}", file=sys.stderr)
+        tick.say(f"dnapgen fit: skipped {len(skipped)} trial(s); first: {skipped[0]}")
     psi, P, smoothed, psi_mean = build_dnap(per, opts["L"], opts["smooth"], opts["dnap"])
     tick("DNAP")
     D = np.array([p["D"] for p in per])
@@ -735,7 +735,7 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
                             intervals, opts, stall_share)
     tick.done()
     for w in warnings:
-        print(f"dnapgen fit: warning: {w}", file=sys.stderr)
+        tick.say(f"dnapgen fit: warning: {w}")
     diagnostics["warnings"] = warnings
     diagnostics["notes"] = notes
     provenance = {
@@ -774,7 +774,7 @@ class _Stages:
         self.clock = time.monotonic
         self.t0 = self.clock()
         self.enabled, self.after = bool(enabled), after
-        self.stream = stream or sys.stderr
+        self.stream = stream if stream is not None else sys.stderr
         self.shown = False
 
     def __call__(self, stage, done=None, total=None):
@@ -786,6 +786,13 @@ class _Stages:
         self.shown = True
         part = f" {done}/{total}" if total else ""
         self.stream.write(f"\rdnapgen fit: {stage}{part}  {el:5.1f}s\033[K")
+        self.stream.flush()
+
+    def say(self, line):
+        """Print one message line on stderr, clearing a progress line first."""
+        if self.shown:
+            self.stream.write("\r\033[K")
+        print(line, file=self.stream)
         self.stream.flush()
 
     def done(self):
