@@ -1,125 +1,21 @@
-"""Choosing an exporter and writing outputs atomically (temporary name, rename when complete)."""
+"""Choosing an exporter and streaming chunks to it; the atomic-output seam itself is
+:mod:`dnapgen.outputs` (re-exported here for exporters: ``AtomicPath``, ``write_file_atomic``,
+``write_json_atomic``)."""
 
 from __future__ import annotations
 
-import contextlib
-import json
 import os
-import shutil
-import signal
-import threading
 import warnings
 from pathlib import Path
 
 from .errors import DnapgenError, PluginError
+from .outputs import Output, signals_held, write_file_atomic, write_json_atomic  # noqa: F401
 from .plugins import Manager, get_manager
 
 
-@contextlib.contextmanager
-def _signals_held():
-    """Hold SIGINT and SIGTERM back for the duration and deliver them right after (to the
-    handlers that were installed). Python-level handlers, as a process-directed signal may
-    reach any thread; outside the main thread (where handlers cannot be set) a no-op."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    got = []
-    held = (signal.SIGINT, signal.SIGTERM)
-    previous = {s: signal.signal(s, lambda signum, frame: got.append(signum)) for s in held}
-    try:
-        yield
-    finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
-        if got:
-            h = previous[got[0]]
-            if callable(h):
-                h(got[0], None)  # e.g. the CLI's handler or Python's: KeyboardInterrupt
-            elif h != signal.SIG_IGN:
-                os.kill(os.getpid(), got[0])  # default action
-
-
-class AtomicPath:
-    """A temporary sibling of ``final`` that becomes ``final`` on :meth:`commit`.
-
-    Nothing ever appears under the final name until the output is complete; :meth:`abort`
-    removes the temporary. ``force`` allows replacing an existing output.
-    """
-
-    def __init__(self, final, *, is_dir: bool, force: bool = False):
-        self.final = Path(final)
-        self.is_dir = is_dir
-        parent = self.final.parent
-        if str(self.final).strip() == "" or self.final.name in ("", ".", ".."):
-            raise DnapgenError(f"output path {str(final)!r} has no name; give e.g. --out run/")
-        if not parent.exists():
-            raise DnapgenError(f"output directory {str(parent)!r} does not exist; create it first")
-        if not os.access(parent, os.W_OK):
-            raise DnapgenError(f"output directory {str(parent)!r} is not writable; choose another --out")
-        if self.final.exists() and not force:
-            raise DnapgenError(f"output {str(self.final)!r} already exists; remove it or pass --force")
-        self.tmp = parent / f".{self.final.name}.partial-{os.getpid()}"
-        if self.tmp.exists():
-            self._remove(self.tmp)
-        try:
-            if is_dir:
-                self.tmp.mkdir()
-        except OSError as exc:
-            raise DnapgenError(f"cannot create output {str(self.tmp)!r}: {exc.strerror}") from None
-
-    @staticmethod
-    def _remove(p: Path):
-        if p.is_dir() and not p.is_symlink():
-            shutil.rmtree(p, ignore_errors=True)
-        elif p.exists() or p.is_symlink():
-            p.unlink()
-
-    def commit(self):
-        """Make the temporary the final output. SIGINT / SIGTERM are held back while an old
-        output is swapped out (delivered right after), and a failed swap puts the old output
-        back: the final name always holds a complete output, the old or the new one."""
-        with _signals_held():
-            if self.final.exists():
-                old = self.final.parent / f".{self.final.name}.old-{os.getpid()}"
-                os.replace(self.final, old) if not self.final.is_dir() else self.final.rename(old)
-                try:
-                    os.replace(self.tmp, self.final)
-                except BaseException:
-                    os.replace(old, self.final)
-                    raise
-                self._remove(old)
-            else:
-                os.replace(self.tmp, self.final)
-
-    def abort(self):
-        self._remove(self.tmp)
-
-
-def write_file_atomic(final, write) -> None:
-    """``write(tmp)`` a sibling temporary (named after host and pid, so writers on a shared
-    filesystem never collide), then rename it to ``final``; the temporary is removed if
-    anything fails."""
-    import socket
-    final = Path(final)
-    tmp = final.with_name(f".{final.name}.{socket.gethostname()}-{os.getpid()}.tmp")
-    try:
-        write(tmp)
-        os.replace(tmp, final)
-    except BaseException:
-        try:
-            tmp.unlink()
-        except OSError:
-            pass
-        raise
-
-
-def write_json_atomic(final, obj, **dump) -> None:
-    """A JSON file written through :func:`write_file_atomic` (``allow_nan=False``)."""
-    def write(tmp):
-        with open(tmp, "w") as f:
-            json.dump(obj, f, indent=1, allow_nan=False, **dump)
-            f.write("\n")
-    write_file_atomic(final, write)
+# The output seam lives in dnapgen.outputs; exporters import these names from here.
+AtomicPath = Output
+_signals_held = signals_held
 
 
 def sha256_file(path) -> str:

@@ -24,7 +24,8 @@ rare case the switch falls exactly on a grid time, the second of two samples wit
 grid index). Angles are written with the shortest decimal that round-trips exactly.
 
 The file is streamed chunk by chunk under a temporary name (the frame count in the header
-is patched in place at the end) and renamed when complete.
+is patched in place at the end) and renamed when complete. ``--force`` recognises a file
+this exporter wrote by its skeleton header (:func:`owns`).
 """
 
 from __future__ import annotations
@@ -79,6 +80,16 @@ _PREFIX = " ".join(["0"] * ELBOW_CHANNEL) + " "
 _SUFFIX = " " + " ".join(["0"] * (N_CHANNELS - ELBOW_CHANNEL - 1))
 
 
+def owns(path) -> bool:
+    """Whether ``path`` is a BVH file with this exporter's skeleton and motion header."""
+    head = (HIERARCHY + "MOTION\nFrames: ").encode()
+    try:
+        with open(path, "rb") as f:
+            return f.read(len(head)) == head
+    except OSError:
+        return False
+
+
 def grid_mask(trial, t, rate: float) -> np.ndarray:
     """Samples kept as frames: on the ``k / rate`` grid, first of each (trial, k)."""
     trial = np.asarray(trial)
@@ -105,7 +116,7 @@ class BVHWriter:
             raise DnapgenError(f"manifest rate {self.rate} is not a positive number; "
                                "generate with --rate HZ")
         warn_if_not_radians(manifest, "BVH")
-        self.atomic = AtomicPath(path, is_dir=False, force=force)
+        self.atomic = AtomicPath(path, is_dir=False, force=force, owned=owns)
         self.frames = 0
         try:
             self._f = open(self.atomic.tmp, "w", newline="\n")
@@ -146,6 +157,7 @@ class BVHWriter:
 class BVHExporter:
     name = "bvh"
     elbow_channel = ELBOW_CHANNEL
+    owns = staticmethod(owns)
 
     def open(self, path, manifest, force=False):
         return BVHWriter(path, manifest, force)

@@ -5,8 +5,11 @@ rad/s^2, N m for the rotary default; phase ``ballistic`` or ``corrective``).
 ``trials.csv``: ``trial, subject, task, D, W, ID, alpha, lam, eps_alpha, eps_lambda,
 t_ballistic, mt, theta_end, hit, status`` (``hit`` is ``true``/``false``). Floats are written
 with the shortest text that round-trips exactly (pyarrow's CSV writer, streamed chunk by
-chunk). The directory is written under a temporary name and renamed when
-complete.
+chunk). ``manifest.json`` is the population manifest plus ``"dataset": {"format":
+"dnapgen-csv", "format_version": 1}``, which is how ``--force`` recognises a directory this
+exporter wrote (:func:`owns`). The directory is written under a temporary name and renamed
+when complete (:mod:`dnapgen.outputs`); :func:`read` reads all three files of one output even
+while a ``--force`` run replaces it.
 """
 
 from __future__ import annotations
@@ -20,9 +23,22 @@ import pyarrow.csv as pacsv
 import dnapgen
 from dnapgen.engine import STATUS
 from dnapgen.export import AtomicPath, label_codes
+from dnapgen.outputs import only_files, read_consistent, read_json_marker
 from dnapgen.population import PHASES, SAMPLE_COLUMNS, TRIAL_COLUMNS
 
 __version__ = dnapgen.__version__
+
+FORMAT = "dnapgen-csv"
+FORMAT_VERSION = 1
+FILES = ("manifest.json", "samples.csv", "trials.csv")
+
+
+def owns(path) -> bool:
+    """Whether directory ``path`` is a CSV output of this exporter holding nothing else."""
+    from pathlib import Path
+    m = read_json_marker(Path(path) / "manifest.json")
+    return (m is not None and isinstance(m.get("dataset"), dict)
+            and m["dataset"].get("format") == FORMAT and only_files(path, FILES))
 
 
 def _table(columns: dict, names, labels: dict):
@@ -44,8 +60,9 @@ class CSVWriter:
     """Streams chunks through pyarrow's CSV writer (shortest round-trip float text)."""
 
     def __init__(self, path, manifest, force=False):
-        self.atomic = AtomicPath(path, is_dir=True, force=force)
-        self.manifest = manifest
+        self.atomic = AtomicPath(path, is_dir=True, force=force, owned=owns)
+        self.manifest = dict(manifest)
+        self.manifest["dataset"] = {"format": FORMAT, "format_version": FORMAT_VERSION}
         self._s = self._t = None
         self._files = []
 
@@ -96,17 +113,22 @@ class CSVExporter:
         """(trials, samples, manifest) of a CSV population directory."""
         return read(path)
 
+    owns = staticmethod(owns)
+
     def open(self, path, manifest, force=False):
         return CSVWriter(path, manifest, force)
 
 
 def read(path):
-    """Read a CSV population directory back: (trials, samples, manifest)."""
+    """Read a CSV population directory back: (trials, samples, manifest), all three from
+    the same output (one directory handle)."""
     import pandas as pd
-    from pathlib import Path
-    p = Path(path)
-    return (pd.read_csv(p / "trials.csv"), pd.read_csv(p / "samples.csv"),
-            json.loads((p / "manifest.json").read_text()))
+
+    def read_all(open_member):
+        with open_member("trials.csv") as ft, open_member("samples.csv") as fs, \
+                open_member("manifest.json") as fm:
+            return pd.read_csv(ft), pd.read_csv(fs), json.loads(fm.read())
+    return read_consistent(path, read_all)
 
 
 @dnapgen.hookimpl

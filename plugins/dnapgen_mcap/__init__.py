@@ -44,6 +44,8 @@ A metadata record ``dnapgen`` holds ``profile`` (name), ``plant``, ``corrector``
 ``command`` and ``manifest`` (the full manifest, JSON).
 
 The file is streamed chunk by chunk under a temporary name and renamed when complete.
+``--force`` recognises a file this exporter wrote by its ``dnapgen`` metadata record, found
+through the summary section (:func:`owns`).
 """
 
 from __future__ import annotations
@@ -139,6 +141,22 @@ class _ProtobufMcap:
         self.mcap.finish()
 
 
+def owns(path) -> bool:
+    """Whether ``path`` is an MCAP file whose summary indexes a ``dnapgen`` metadata record
+    (every file this exporter writes has one)."""
+    from mcap.reader import make_reader
+    try:
+        with open(path, "rb") as f:
+            if f.read(8) != b"\x89MCAP0\r\n":
+                return False
+            f.seek(0)
+            summary = make_reader(f).get_summary()
+    except Exception:  # anything unreadable is not ours
+        return False
+    return summary is not None and any(
+        getattr(m, "name", None) == "dnapgen" for m in summary.metadata_indexes)
+
+
 def _encode_samples(ns, theta, omega, accel, torque, phase):
     """The ``/tf`` and ``/arm/joint_states`` messages of a run of samples (log times ``ns``,
     int64 nanoseconds), serialised by the vectorised encoder (:mod:`dnapgen_mcap._wire`):
@@ -159,7 +177,7 @@ class MCAPWriter:
         self.gap_ns = int(round(self.gap * _NS))
         warn_if_not_radians(manifest, "MCAP")
         self.manifest = manifest
-        self.atomic = AtomicPath(path, is_dir=False, force=force)
+        self.atomic = AtomicPath(path, is_dir=False, force=force, owned=owns)
         self._file = None
         self._w = None
         try:
@@ -349,6 +367,7 @@ class MCAPExporter:
 
     name = "mcap"
     topics = (TOPIC_TF, TOPIC_STATE, TOPIC_SCENE, TOPIC_TRIALS)
+    owns = staticmethod(owns)
 
     def __init__(self, link_length=None, gap=None):
         self.link_length = link_length

@@ -51,7 +51,8 @@ resume compares reused files against their sha256) writes ``sha256`` by default.
 Partition API (stable; used for parallel writers such as the Dask backend):
 :meth:`ParquetExporter.write_partition` writes one chunk's two part files atomically and
 returns its partition record; :meth:`ParquetExporter.finalize` writes ``manifest.json``
-last. The serial writer is these two calls inside an :class:`~dnapgen.export.AtomicPath`.
+last. The serial writer is these two calls inside an :class:`~dnapgen.outputs.Output`;
+:func:`owns` is how ``--force`` recognises a dataset this exporter wrote.
 """
 
 from __future__ import annotations
@@ -69,6 +70,7 @@ from dnapgen.engine import STATUS
 from dnapgen.errors import DnapgenError
 from dnapgen.export import (AtomicPath, env_choice, label_codes, sha256_file, write_file_atomic,
                             write_json_atomic)
+from dnapgen.outputs import only_files, read_consistent, read_json_marker
 from dnapgen.population import PHASES, SAMPLE_COLUMNS, TRIAL_COLUMNS
 
 __version__ = dnapgen.__version__
@@ -146,6 +148,23 @@ def _write_atomic(table: pa.Table, final: Path, compression: str, page_checksum:
         write_page_checksum=page_checksum))
 
 
+def owns(path) -> bool:
+    """Whether directory ``path`` is a dataset of this exporter holding nothing but its
+    manifest and the part files the manifest lists (how ``--force`` recognises it)."""
+    m = read_json_marker(Path(path) / "manifest.json")
+    ds = m.get("dataset") if m is not None else None
+    if not (isinstance(ds, dict) and ds.get("format") == FORMAT
+            and isinstance(ds.get("partitions"), list)):
+        return False
+    files = {"manifest.json"}
+    for p in ds["partitions"]:
+        f = p.get("files") if isinstance(p, dict) else None
+        if not isinstance(f, dict) or not all(isinstance(v, str) for v in f.values()):
+            return False
+        files.update(f.values())
+    return only_files(path, files)
+
+
 def _schema_doc(schema: pa.Schema) -> list:
     return [{"name": f.name, "type": str(f.type)} for f in schema]
 
@@ -158,7 +177,7 @@ class ParquetWriter:
     def __init__(self, path, manifest, force=False):
         self.compression = _compression()
         self.checksum = _checksum_setting()
-        self.atomic = AtomicPath(path, is_dir=True, force=force)
+        self.atomic = AtomicPath(path, is_dir=True, force=force, owned=owns)
         self.manifest = manifest
         self.partitions = []
         self._buf = []
@@ -206,6 +225,7 @@ class ParquetExporter:
     name = "parquet"
     samples_schema = SAMPLES_SCHEMA
     trials_schema = TRIALS_SCHEMA
+    owns = staticmethod(owns)
 
     def open(self, path, manifest, force=False):
         return ParquetWriter(path, manifest, force)
@@ -286,17 +306,25 @@ class ParquetExporter:
 
 
 def read(path, *, verify=False):
-    """Read a Parquet population directory back: (trials, samples, manifest)."""
-    import pandas as pd
-
+    """Read a Parquet population directory back: (trials, samples, manifest), every file
+    from the same dataset (one directory handle) even while a ``--force`` run replaces it."""
     d = Path(path)
-    mpath = d / "manifest.json"
-    if not mpath.is_file():
+    if not (d / "manifest.json").is_file():
         raise DnapgenError(f"{str(d)!r} has no manifest.json: not a complete dnapgen Parquet "
                            "dataset (interrupted export?); regenerate it")
-    manifest = json.loads(mpath.read_text())
-    ds = manifest.get("dataset", {})
-    if ds.get("format") != FORMAT:
+    return read_consistent(d, lambda open_member: _read(d, open_member, verify))
+
+
+def _read(d, open_member, verify):
+    import hashlib
+
+    import pandas as pd
+
+    mpath = d / "manifest.json"
+    with open_member("manifest.json") as f:
+        manifest = json.loads(f.read())
+    ds = manifest.get("dataset", {}) if isinstance(manifest, dict) else {}
+    if not isinstance(ds, dict) or ds.get("format") != FORMAT:
         raise DnapgenError(f"{str(mpath)!r} is not a {FORMAT} manifest; point at a directory "
                            "written by the parquet exporter")
     frames = {}
@@ -304,19 +332,26 @@ def read(path, *, verify=False):
                                         ("samples", SAMPLES_SCHEMA, "phase", PHASES)):
         tables = []
         for p in ds["partitions"]:
-            f = d / p["files"][name]
+            rel = p["files"][name]
+            f = d / rel
             want = (p.get("sha256") or {}).get(name)
-            if verify and want is not None and sha256_file(f) != want:
-                raise DnapgenError(f"{str(f)!r} does not match its sha256 in the manifest; "
-                                   "the dataset is corrupt, regenerate it")
-            try:
-                tables.append(pq.read_table(f, schema=schema,
-                                            page_checksum_verification=verify))
-            except OSError as exc:
-                if not verify:
-                    raise
-                raise DnapgenError(f"{str(f)!r} failed its page checksums ({exc}); the dataset "
-                                   "is corrupt, regenerate it") from None
+            with open_member(rel) as fh:
+                if verify and want is not None:
+                    h = hashlib.sha256()
+                    for block in iter(lambda: fh.read(1 << 20), b""):
+                        h.update(block)
+                    if h.hexdigest() != want:
+                        raise DnapgenError(f"{str(f)!r} does not match its sha256 in the "
+                                           "manifest; the dataset is corrupt, regenerate it")
+                    fh.seek(0)
+                try:
+                    tables.append(pq.read_table(fh, schema=schema,
+                                                page_checksum_verification=verify))
+                except OSError as exc:
+                    if not verify:
+                        raise
+                    raise DnapgenError(f"{str(f)!r} failed its page checksums ({exc}); the "
+                                       "dataset is corrupt, regenerate it") from None
         table = pa.concat_tables(tables) if tables else schema.empty_table()
         df = table.to_pandas()
         if not isinstance(df[cat_col].dtype, pd.CategoricalDtype):
