@@ -238,7 +238,24 @@ def main(argv=None) -> int:
         return 2
 
 
+def _inputs(args) -> list:
+    """Paths the command reads, which no output of it may be, contain or lie inside."""
+    found = [getattr(args, "plugins_dir", None)]
+    for name in ("profile", "from_profile", "run"):
+        found.append(getattr(args, name, None))
+    for name in ("recordings", "profiles"):
+        found.extend(getattr(args, name, None) or [])
+    return [p for p in found if p is not None]
+
+
 def _run(args, argv) -> int:
+    from .outputs import reading
+
+    with reading(*_inputs(args)):
+        return _run_command(args, argv)
+
+
+def _run_command(args, argv) -> int:
     from .plugins import get_manager
 
     command = "dnapgen " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
@@ -258,17 +275,19 @@ def _run(args, argv) -> int:
         return 0
     if args.command == "fit":
         from pathlib import Path
-        from .export import AtomicPath
         from .fit import fit_profile
+        from .outputs import Output
+        from .profile import owns_profile_file
         out = Path(args.out)
-        atomic = AtomicPath(out, is_dir=False, force=args.force)
-        profile = fit_profile(args.recordings, plant=args.plant, plant_params=dict(args.plant_param),
-                              scale=args.scale, unit=args.unit, name=args.name or out.stem,
-                              reader=args.reader, strict=args.strict, manager=manager,
-                              command=command, rules=args.rules, cutoff=args.cutoff,
-                              order=args.order, onset_frac=args.onset_frac,
-                              dnap=args.dnap, smooth=args.smooth)
+        atomic = Output(out, is_dir=False, force=args.force, owned=owns_profile_file,
+                        inputs=args.recordings)
         try:
+            profile = fit_profile(args.recordings, plant=args.plant,
+                                  plant_params=dict(args.plant_param), scale=args.scale,
+                                  unit=args.unit, name=args.name or out.stem, reader=args.reader,
+                                  strict=args.strict, manager=manager, command=command,
+                                  rules=args.rules, cutoff=args.cutoff, order=args.order,
+                                  onset_frac=args.onset_frac, dnap=args.dnap, smooth=args.smooth)
             atomic.tmp.write_text(profile.to_json())
             atomic.commit()
         except BaseException:
@@ -309,10 +328,12 @@ def _run(args, argv) -> int:
         return 0
     if args.command == "pool-knots":
         from pathlib import Path
-        from .export import AtomicPath
+        from .outputs import Output
+        from .profile import owns_profile_file
         from .subjects import pool_profiles
         out = Path(args.out)
-        atomic = AtomicPath(out, is_dir=False, force=args.force)
+        atomic = Output(out, is_dir=False, force=args.force, owned=owns_profile_file,
+                        inputs=args.profiles)
         try:
             pooled = pool_profiles(args.profiles, name=args.name or out.stem, command=command)
             atomic.tmp.write_text(pooled.to_json())

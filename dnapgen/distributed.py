@@ -60,6 +60,7 @@ import numpy as np
 
 from .errors import DnapgenError
 from .export import sha256_file, write_json_atomic
+from .outputs import Output
 from .validate import whole
 
 DEFAULT_TIMEOUT = 5.0  # s, to connect to a scheduler
@@ -357,6 +358,23 @@ def _valid_sidecar(path: Path, key, index, start, stop, data_dir: Path, code: di
     return rec
 
 
+def _check_discardable(part: Path):
+    """``--force`` discards a partial run only if it is one: a real directory holding
+    nothing but dnapgen's run.json, data/ and done/."""
+    if part.is_symlink() or not part.is_dir():
+        raise DnapgenError(f"{str(part)!r} is not a dnapgen partial run directory; move it away")
+    try:
+        names = {p.name for p in part.iterdir()}
+        info = json.loads((part / "run.json").read_text()) if "run.json" in names else {}
+    except (OSError, ValueError):
+        info = None
+    if (not names <= {"run.json", "data", "done"} or not isinstance(info, dict)
+            or ("run.json" in names and info.get("format") != RUN_FORMAT)
+            or any((part / n).is_symlink() for n in names)):
+        raise DnapgenError(f"{str(part)!r} holds files that are not a dnapgen partial run; "
+                           "move them away or remove it yourself")
+
+
 def _remove(p: Path):
     if p.is_dir() and not p.is_symlink():
         shutil.rmtree(p)
@@ -515,15 +533,21 @@ def generate_distributed(plan, out, *, workers=None, scheduler=None, client=None
             f"exporter {comp.name!r} cannot write partitions, which distributed runs need; "
             f"use a partitioned format ({', '.join(parts) or 'install dnapgen_parquet'}), "
             "e.g. --out run.parquet")
-    if out.name in ("", ".", ".."):
-        raise DnapgenError(f"output path {str(out)!r} has no name; give e.g. --out run.parquet")
-    if not out.parent.is_dir():
-        raise DnapgenError(f"output directory {str(out.parent)!r} does not exist; create it first")
-    if not os.access(out.parent, os.W_OK):
-        raise DnapgenError(f"output directory {str(out.parent)!r} is not writable; "
-                           "choose another --out")
-    if out.exists() and not force:
-        raise DnapgenError(f"output {str(out)!r} already exists; remove it or pass --force")
+    # checks, ownership of an existing output and the lock on the name, for the whole run
+    output = Output(out, is_dir=True, force=force, owned=getattr(cls, "owns", None),
+                    make_tmp=False)
+    try:
+        return _generate(plan, out, output, comp, cls, manager, workers, scheduler, client,
+                         chunk_size, force, resume, retries, plugins_dir, command, quiet,
+                         timeout, stream, t0)
+    except BaseException:
+        output.abort()
+        raise
+
+
+def _generate(plan, out, output, comp, cls, manager, workers, scheduler, client, chunk_size,
+              force, resume, retries, plugins_dir, command, quiet, timeout, stream, t0):
+    from .generate import Progress
 
     manifest = plan.manifest(command)
     n = plan.n_trials
@@ -543,7 +567,7 @@ def generate_distributed(plan, out, *, workers=None, scheduler=None, client=None
                 old = json.loads(run_file.read_text())
             except (OSError, ValueError):
                 old = None
-            if old is None or old.get("format") != RUN_FORMAT:
+            if not isinstance(old, dict) or old.get("format") != RUN_FORMAT:
                 raise DnapgenError(f"{str(part)!r} is not a dnapgen partial run; remove it")
             if old.get("run_key") != key:
                 diff = [k for k in ("seed", "chunk_size", "n_trials", "exporter")
@@ -553,6 +577,7 @@ def generate_distributed(plan, out, *, workers=None, scheduler=None, client=None
                     f"{', '.join(diff)}; rerun with the same options to resume it, or pass "
                     "--force (without --resume) to discard it")
         elif force:
+            _check_discardable(part)
             discard = True
         else:
             raise DnapgenError(
@@ -623,13 +648,7 @@ def generate_distributed(plan, out, *, workers=None, scheduler=None, client=None
             keep.add(f)
     _prune(data_dir, keep)
     cls().finalize(data_dir, manifest, partitions)
-    if out.exists():  # force: replace the old output
-        old = out.parent / f".{out.name}.old-{os.getpid()}"
-        os.replace(out, old)
-        os.replace(data_dir, out)
-        _remove(old)
-    else:
-        os.replace(data_dir, out)
+    output.commit(data_dir)
     _remove(part)
     report.seconds = time.monotonic() - t0
     return report

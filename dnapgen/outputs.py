@@ -178,7 +178,8 @@ def input_conflict(final, inputs=None) -> str | None:
     """Why ``final`` may not be written because of an input, or None."""
     real = Path(os.path.realpath(final))
     for inp in (list(_inputs) if inputs is None else
-                [Path(os.path.realpath(p)) for p in inputs if p is not None]):
+                [Path(os.path.realpath(p)) for p in inputs
+                 if p is not None and os.path.lexists(p)]):
         if real == inp:
             return f"it is an input of this command ({str(inp)!r})"
         if real in inp.parents:
@@ -444,9 +445,12 @@ class Output:
                 os.close(fd)
                 raise DnapgenError(f"{str(self.lock_path)!r} exists and is not a dnapgen lock; "
                                    "move it away or choose another --out")
-            os.ftruncate(fd, 0)
-            os.pwrite(fd, LOCK_MAGIC + f" pid {os.getpid()} host {_host()}\n".encode(), 0)
             self._lock_fd = fd
+            try:  # who holds it, for a person looking; the lock itself is the flock
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, LOCK_MAGIC + f" pid {os.getpid()} host {_host()}\n".encode(), 0)
+            except OSError:  # a full disk: the empty file still locks
+                pass
             return
         raise DnapgenError(f"cannot lock output {str(self.final)!r}: its lock file keeps "
                            "changing; is another run starting? retry")

@@ -353,6 +353,14 @@ class Profile:
         return cls.from_dict(d, where)
 
 
+def owns_profile_file(path) -> bool:
+    """Whether ``path`` is a profile JSON file (its ``format`` field names this format):
+    how ``fit --force`` / ``pool-knots --force`` recognise a file dnapgen wrote."""
+    from .outputs import read_json_marker
+    m = read_json_marker(path)
+    return m is not None and m.get("format") == FORMAT
+
+
 def profiles_dir() -> Path:
     """Directory of shipped profiles (installed copy first, then the source tree)."""
     installed = Path(str(resources.files("dnapgen"))) / "_profiles"

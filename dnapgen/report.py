@@ -1392,6 +1392,23 @@ def write_markdown(path, result, figures):
     Path(path).write_text("\n".join(lines))
 
 
+REPORT_FORMAT = "dnapgen-report"
+"""``metrics.json``'s ``format``: how ``report --force`` recognises a report directory."""
+
+
+def owns_report(path) -> bool:
+    """Whether directory ``path`` is a report (metrics.json of this format) holding nothing
+    but metrics.json, report.md and the figures metrics.json lists."""
+    from .outputs import only_files, read_json_marker
+    m = read_json_marker(Path(path) / "metrics.json")
+    if m is None or m.get("format") != REPORT_FORMAT:
+        return False
+    figs = m.get("figures", [])
+    if not (isinstance(figs, list) and all(isinstance(f, str) and "/" not in f for f in figs)):
+        return False
+    return only_files(path, {"metrics.json", "report.md", *figs})
+
+
 def make_report(out, run=None, *, recordings=(), trials=200, seed=0, tasks=None, rate=RATE,
                 fmt=None, reader=None, scale=None, unit=None, fig_trials=2000, force=False,
                 manager=None, command=None, population=None) -> dict:
@@ -1404,8 +1421,8 @@ def make_report(out, run=None, *, recordings=(), trials=200, seed=0, tasks=None,
     :func:`dnapgen.fit.preprocess`, displacement times ``scale``: by default the run's
     profile's fit scale, else 1). Returns the metrics dictionary.
     """
-    from .export import AtomicPath
     from .fit import DEFAULTS, read_recordings
+    from .outputs import Output
     from .generate import generate, make_corrector, make_plant
     from .plugins import get_manager
 
@@ -1419,7 +1436,8 @@ def make_report(out, run=None, *, recordings=(), trials=200, seed=0, tasks=None,
         if not Path(f).is_file():
             raise RecordingError(f"recording {str(f)!r} does not exist or is not a file")
     fig_trials = whole(fig_trials, "fig_trials", minimum=0)
-    atomic = AtomicPath(out, is_dir=True, force=force)
+    atomic = Output(out, is_dir=True, force=force, owned=owns_report,
+                    inputs=[run, *recordings] if run is not None else recordings)
     try:
         desc = None
         if population is not None:
@@ -1538,6 +1556,7 @@ def make_report(out, run=None, *, recordings=(), trials=200, seed=0, tasks=None,
         fig_mt_hist(plt, tmp / "mt_hist.png", sim, rec)
         figures.append(("mt_hist.png", "MT histograms"))
         result["figures"] = [f[0] for f in figures]
+        result["format"] = REPORT_FORMAT
         (tmp / "metrics.json").write_text(json.dumps(_jsonable(result), indent=1, allow_nan=False) + "\n")
         write_markdown(tmp / "report.md", result, figures)
         atomic.commit()

@@ -17,7 +17,7 @@ from . import __version__
 from . import knots as knotlib
 from .validate import whole
 from .errors import DnapgenError
-from .export import AtomicPath
+from .outputs import Output, only_files
 from .plugins import get_manager
 from .profile import Profile, load_profile
 
@@ -38,10 +38,24 @@ def make_subjects(profile, n, seed, *, source="spline8", manager=None, **options
     return subs
 
 
+def owns_subjects(path) -> bool:
+    """Whether directory ``path`` holds nothing but ``subject-K.json`` profile files (what
+    :func:`write_subjects` writes)."""
+    import re
+    from .profile import owns_profile_file
+    try:
+        names = [e.name for e in Path(path).iterdir()]
+    except OSError:
+        return False
+    return (all(re.fullmatch(r"subject-\d+\.json", n) for n in names)
+            and only_files(path, names)
+            and all(owns_profile_file(Path(path) / n) for n in names))
+
+
 def write_subjects(subjects, out, *, force=False) -> list[Path]:
     """Write each subject as ``OUT/subject-KKK.json`` (``KKK`` its index), atomically: the
     directory appears complete or not at all."""
-    atomic = AtomicPath(out, is_dir=True, force=force)
+    atomic = Output(out, is_dir=True, force=force, owned=owns_subjects)
     names = []
     try:
         width = max(3, len(str(max((s.subject or {}).get("index", i) for i, s in enumerate(subjects)))))

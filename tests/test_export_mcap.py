@@ -207,7 +207,8 @@ def test_killed_cli_leaves_no_final_output(tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=20)
     assert not (tmp_path / "k.mcap").exists()
-    assert all(p.name.startswith(".k.mcap.partial-") for p in tmp_path.iterdir())
+    assert all(p.name.startswith(".k.mcap.partial-") or p.name == ".k.mcap.lock"
+               for p in tmp_path.iterdir())
 
 
 # --- the vectorised wire encoder (dnapgen_mcap._wire) against the official serializer ---

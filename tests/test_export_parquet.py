@@ -159,8 +159,13 @@ def test_killed_cli_leaves_no_final_output(tmp_path):
     proc.wait(timeout=20)
     assert not (tmp_path / "k.parquet").exists()
     left = list(tmp_path.iterdir())  # the hidden partial has no manifest: nothing looks complete
-    assert all(p.name.startswith(".k.parquet.partial-") for p in left)
+    assert all(p.name.startswith(".k.parquet.partial-") or p.name == ".k.parquet.lock" for p in left)
     assert not any((p / "manifest.json").exists() for p in left)
+    # the next run to that name removes what the killed one left
+    r = subprocess.run([str(DNAPGEN), "generate", "--task", "0.5,0.1",
+                        "--trials", "2", "--out", "k.parquet", "--quiet"], cwd=tmp_path)
+    assert r.returncode == 0
+    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".k.parquet")]
 
 
 def test_serial_writer_checksums(pop, tmp_path, monkeypatch):

@@ -294,21 +294,22 @@ def _atomic_with_new_output(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
     (out / "data.txt").write_text("old")
-    a = AtomicPath(out, is_dir=True, force=True)
+    a = AtomicPath(out, is_dir=True, force=True,
+                   owned=lambda p: sorted(x.name for x in p.iterdir()) == ["data.txt"])
     (a.tmp / "data.txt").write_text("new")
     return a, out
 
 
 def test_signal_during_commit_never_loses_the_output(tmp_path, monkeypatch):
     """SIGINT while --force swaps the old output out: held back until the swap is done."""
-    ex = sys.modules["dnapgen.export"]
+    import dnapgen.outputs as outputs
     a, out = _atomic_with_new_output(tmp_path)
-    real = os.replace
+    real = outputs._rename2
 
-    def replace_with_signal(src, dst):
-        os.kill(os.getpid(), signal.SIGINT)  # arrives between the two renames
-        return real(src, dst)
-    monkeypatch.setattr(ex.os, "replace", replace_with_signal)
+    def rename_with_signal(src, dst, flags):
+        os.kill(os.getpid(), signal.SIGINT)  # arrives in the middle of the swap
+        return real(src, dst, flags)
+    monkeypatch.setattr(outputs, "_rename2", rename_with_signal)
     with pytest.raises(KeyboardInterrupt):
         a.commit()
     monkeypatch.undo()
@@ -317,16 +318,12 @@ def test_signal_during_commit_never_loses_the_output(tmp_path, monkeypatch):
 
 
 def test_failed_swap_restores_the_old_output(tmp_path, monkeypatch):
-    ex = sys.modules["dnapgen.export"]
+    import dnapgen.outputs as outputs
     a, out = _atomic_with_new_output(tmp_path)
-    real, calls = os.replace, []
 
-    def flaky(src, dst):
-        calls.append(src)
-        if Path(src) == a.tmp:
-            raise OSError(errno.EIO, "I/O error", str(src))
-        return real(src, dst)
-    monkeypatch.setattr(ex.os, "replace", flaky)
+    def failing(src, dst, flags):
+        raise OSError(errno.EIO, "I/O error", str(src))
+    monkeypatch.setattr(outputs, "_rename2", failing)
     with pytest.raises(OSError):
         a.commit()
     a.abort()
