@@ -34,6 +34,103 @@ def _num(where: str, value, *, positive=False, finite=True) -> float:
     return v
 
 
+MAX_PROFILE_BYTES = 64 << 20  # largest profile file read (a shipped profile is ~60 kB)
+MAX_DEPTH = 64  # deepest nesting of objects/lists accepted in a profile
+MAX_INT_DIGITS = 30  # longest integer literal accepted in a profile
+MAX_DNAP_POINTS = 100_001  # largest DNAP grid (a fitted one has 101 points)
+CLOSED_FIELDS = {
+    "plant": {"name", "params", "linear"},
+    "dnap": {"zeta", "psi", "interpolation"},
+    "alpha_model": {"form", "a", "b", "c"},
+    "lam_model": {"form", "d", "e", "f"},
+    "noise": {"sigma_alpha", "alpha_bounds", "sigma_lambda", "lambda_bounds"},
+    "corrector": {"name", "settings"},
+    "tasks": {"calibrated", "D_range", "ID_range"},
+}
+"""Fields each object of the profile may hold: anything else is a misspelling, an error
+(``provenance``, ``diagnostics`` are free-form records; ``corrector.settings`` is checked by
+the corrector, ``knots`` by :func:`dnapgen.knots.check_knots_field`)."""
+
+
+def _pairs_no_duplicates(pairs):
+    d = {}
+    for k, v in pairs:
+        if k in d:
+            raise ProfileError(f"duplicate field {k!r} in one object (JSON would keep the last "
+                               "silently); keep one")
+        d[k] = v
+    return d
+
+
+def _parse_int(text):
+    digits = len(text.lstrip("-"))
+    if digits > MAX_INT_DIGITS:
+        raise ProfileError(f"an integer with {digits} digits (at most {MAX_INT_DIGITS}); "
+                           "write a number a profile can hold")
+    return int(text)
+
+
+def _parse_float(text):
+    v = float(text)
+    if not math.isfinite(v):
+        raise ProfileError(f"number {text[:40]!r} overflows a double; write a finite number")
+    return v
+
+
+def _parse_constant(text):
+    raise ProfileError(f"{text} is not a number a profile can hold; write a finite number")
+
+
+def _depth_exceeds(obj, limit: int) -> bool:
+    stack = [(obj, 1)]
+    while stack:
+        o, depth = stack.pop()
+        if isinstance(o, (dict, list)):
+            if depth > limit:
+                return True
+            stack.extend((v, depth + 1) for v in (o.values() if isinstance(o, dict) else o))
+    return False
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _strict_fields(d: dict, where: str) -> None:
+    """Closed key sets of the nested objects and strict number types (no strings)."""
+    for field, allowed in CLOSED_FIELDS.items():
+        obj = d.get(field)
+        if isinstance(obj, dict):
+            unknown = sorted(set(obj) - allowed)
+            if unknown:
+                raise ProfileError(f"{where}: unknown field(s) "
+                                   f"{', '.join(field + '.' + str(u) for u in unknown)} "
+                                   f"(known: {', '.join(sorted(allowed))})")
+    dn = d.get("dnap")
+    if isinstance(dn, dict):
+        for n in ("psi", "zeta"):
+            v = dn.get(n)
+            if n in dn and not isinstance(v, list):
+                raise ProfileError(f"{where}: field dnap.{n} must be a list of numbers")
+            if isinstance(v, list):
+                if len(v) > MAX_DNAP_POINTS:
+                    raise ProfileError(f"{where}: field dnap.{n} has {len(v)} points (at most "
+                                       f"{MAX_DNAP_POINTS}); resample the DNAP")
+                bad = next((i for i, x in enumerate(v) if not _is_number(x)), None)
+                if bad is not None:
+                    raise ProfileError(f"{where}: field dnap.{n}[{bad}] must be a number, got "
+                                       f"{v[bad]!r}")
+    pl = d.get("plant")
+    if isinstance(pl, dict) and isinstance(pl.get("params"), dict):
+        for k, v in pl["params"].items():
+            if not _is_number(v):
+                raise ProfileError(f"{where}: field plant.params.{k} must be a number, got {v!r}")
+    for field in ("alpha_model", "lam_model"):
+        obj = d.get(field)
+        if isinstance(obj, dict) and "form" in obj and not isinstance(obj["form"], str):
+            raise ProfileError(f"{where}: field {field}.form must be a string")
+
+
 MAX_DURATION_LIMIT = 600.0  # s, largest accepted max_duration (bounds samples per trial)
 MAX_BOUND_SIGMAS = 10.0  # largest accepted truncation bound of a noise term, in sigmas
 
@@ -222,6 +319,10 @@ class Profile:
         unknown = sorted(set(d) - known)
         if unknown:
             raise ProfileError(f"{where}: unknown field(s) {', '.join(unknown)}")
+        if _depth_exceeds(d, MAX_DEPTH):
+            raise ProfileError(f"{where}: nested deeper than {MAX_DEPTH} levels; a profile "
+                               "is not that deep")
+        _strict_fields(d, where)
         for key in ("name", "unit", "plant", "dnap", "alpha_model", "lam_model", "noise",
                     "corrector", "tasks"):
             if key not in d:
@@ -345,11 +446,26 @@ class Profile:
 
     @classmethod
     def from_json(cls, text: str, where: str = "profile") -> "Profile":
+        """Parse strictly: duplicate keys, NaN/Infinity, numbers that overflow, integers of
+        more than :data:`MAX_INT_DIGITS` digits and nesting beyond :data:`MAX_DEPTH` are
+        errors naming the problem."""
+        if len(text) > MAX_PROFILE_BYTES:
+            raise ProfileError(f"{where}: {len(text)} characters is too large for a profile "
+                               f"(at most {MAX_PROFILE_BYTES}); is this a profile?")
         try:
-            d = json.loads(text)
+            d = json.loads(text, object_pairs_hook=_pairs_no_duplicates, parse_int=_parse_int,
+                           parse_float=_parse_float, parse_constant=_parse_constant)
+        except ProfileError as exc:
+            raise ProfileError(f"{where}: {exc}") from None
+        except RecursionError:
+            raise ProfileError(f"{where}: nested deeper than {MAX_DEPTH} levels; a profile "
+                               "is not that deep") from None
         except json.JSONDecodeError as exc:
             raise ProfileError(f"{where}: not valid JSON ({exc.msg} at line {exc.lineno}); "
                                "fix the file or re-create it with `dnapgen fit`") from None
+        except ValueError as exc:  # e.g. an integer beyond Python's conversion limit
+            raise ProfileError(f"{where}: not a valid profile number ({exc}); "
+                               "fix the file") from None
         return cls.from_dict(d, where)
 
 
@@ -388,6 +504,10 @@ def load_profile(profile: "str | os.PathLike | Profile" = "default") -> Profile:
         raise ProfileError(f"unknown profile {text_name!r}: not a file and not a shipped "
                            f"profile (shipped: {names}); see `dnapgen profiles`")
     try:
+        size = path.stat().st_size
+        if size > MAX_PROFILE_BYTES:
+            raise ProfileError(f"profile {str(path)!r} is {size} bytes, too large for a "
+                               f"profile (at most {MAX_PROFILE_BYTES}); is it a profile?")
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as exc:
         raise ProfileError(f"cannot read profile {str(path)!r}: {exc}") from None
