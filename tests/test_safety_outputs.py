@@ -324,3 +324,17 @@ def test_two_runs_to_one_name(tmp_path, fmt, force):
     n = read_back(fmt, out)
     assert n == 40 if fmt != "bvh" else n > 40
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([out.name, "ready.fifo", "go.fifo"])
+
+
+@pytest.mark.slow
+def test_sigkill_at_random_points(tmp_path):
+    """10 SIGKILLs across exporters (benchmarks/kill_safety.py does 40): the final name holds
+    nothing (only if there was no old output), the old or the new complete output, read
+    back; the next run leaves no temporary; no user byte lost."""
+    from benchmarks.kill_safety import run
+    rows = run(10, 7, tmp_path)
+    assert {r["exporter"] for r in rows} == set(EXPORTERS)
+    for r in rows:
+        assert r["ok"], r
+        assert r["user bytes lost"] == 0
+        assert r["stale after next run"] == 0
