@@ -65,11 +65,13 @@ def test_an_unknown_top_level_field_is_rejected_by_both():
 @pytest.mark.parametrize("path", [("noise", "sigma_alpah"), ("plant", "lineer"),
                                   ("alpha_model", "aa"), ("tasks", "calibrate"),
                                   ("dnap", "psy")])
-def test_an_unknown_nested_field_is_rejected_by_the_schema(path):
+def test_an_unknown_nested_field_is_rejected_by_both(path):
     d = copy.deepcopy(_default_dict())
     d[path[0]][path[1]] = 0
     errors = list(VALIDATOR.iter_errors(d))
     assert errors and any(path[1] in e.message for e in errors)
+    with pytest.raises(ProfileError, match=f"{path[0]}.{path[1]}"):
+        Profile.from_dict(d)
 
 
 def test_wrong_types_are_rejected_by_the_schema():
