@@ -261,11 +261,11 @@ def _k_node_samples(go, Vt, Tt, last, zs, ps, c_om, c_th, g2, rate, scale, la, p
             cb0 = cb1
 
 
-def _k_assemble(nb, nm, nc, offsets, ts, rate, th_rest, tq_rest, t, theta, omega, accel,
+def _k_assemble(nb, kc, nm, nc, offsets, ts, rate, th_rest, tq_rest, t, theta, omega, accel,
                 tau, phase, trial_local):
     """``t = k / rate`` (the switch: its time), phase and trial of every sample, and the
     samples at rest at the end of each trial (the ballistic and moving corrective values are
-    written elsewhere)."""
+    written elsewhere). ``kc``: the first corrective grid index (k / rate > the switch)."""
     for i in range(nb.size):
         p = offsets[i]
         n1 = nb[i] + 1
@@ -276,13 +276,13 @@ def _k_assemble(nb, nm, nc, offsets, ts, rate, th_rest, tq_rest, t, theta, omega
         t[p + nb[i]] = ts[i]
         p += n1
         for j in range(nm[i]):
-            t[p + j] = (nb[i] + j) / rate
+            t[p + j] = (kc[i] + j) / rate
             phase[p + j] = 1
             trial_local[p + j] = i
         thr = th_rest[i]
         tqr = tq_rest[i]
         for j in range(nm[i], nc[i]):
-            t[p + j] = (nb[i] + j) / rate
+            t[p + j] = (kc[i] + j) / rate
             theta[p + j] = thr
             omega[p + j] = 0.0
             accel[p + j] = 0.0
@@ -949,9 +949,10 @@ def ballistic(plant, psi, alpha, lam, *, rate=500.0, t_max=10.0, record=True):
     return out
 
 
-def _moving_counts(corrector, plan, nb, nc, n, rate):
+def _moving_counts(corrector, plan, kc, nc, n, rate):
     """Corrective samples per trial that need the reference (the rest are at rest at
-    ``theta_rest``: the corrector's optional ``rest(plan)``), and ``theta_rest`` (or None)."""
+    ``theta_rest``: the corrector's optional ``rest(plan)``), and ``theta_rest`` (or None).
+    ``kc``: the first corrective grid index of each trial, ``nc``: its corrective samples."""
     rest = getattr(corrector, "rest", None)
     if rest is None:
         return nc, None
@@ -962,10 +963,10 @@ def _moving_counts(corrector, plan, nb, nc, n, rate):
                            f"{theta_rest.shape}")
     # grid points k / rate < t_rest are moving (count_before; t_rest past the end: all)
     ok = np.isfinite(t_rest) & (t_rest > 0)
-    tr = np.where(ok, np.minimum(t_rest, (nb + nc + 1) / rate), (nb + nc + 1) / rate)
+    tr = np.where(ok, np.minimum(t_rest, (kc + nc + 1) / rate), (kc + nc + 1) / rate)
     km = count_before(tr, rate)
     km += km / rate < tr  # first k with k / rate >= t_rest, exactly as the engine's t
-    nm = np.clip(km - nb, 0, nc)
+    nm = np.clip(km - kc, 0, nc)
     return nm, theta_rest
 
 
@@ -993,9 +994,12 @@ def simulate(*, plant, psi, corrector, D, W, alpha, lam, uniforms, rate=500.0, t
     # per trial: grid points k/rate < t_switch, the switch, grid points k/rate in (ts, t_end]
     # (moving: the reference evaluated; at rest: the corrector's constant tail)
     nb = count_before(ts, rate)
+    # a switch exactly on a grid point (a timeout at t_max, or a crossing that lands on the
+    # grid) is that grid point: the corrective grid starts after it, so no time repeats
+    kc = nb + (nb / rate <= ts)
     ne = np.floor(t_end * rate + 1e-9).astype(np.int64) + 1  # grid points <= t_end
-    nc = np.maximum(ne - nb, 0)
-    nm, theta_rest = _moving_counts(corrector, plan, nb, nc, n, rate)
+    nc = np.maximum(ne - kc, 0)
+    nm, theta_rest = _moving_counts(corrector, plan, kc, nc, n, rate)
     counts = nb + 1 + nc
     offsets = np.zeros(n + 1, np.int64)
     np.cumsum(counts, out=offsets[1:])
@@ -1056,7 +1060,7 @@ def simulate(*, plant, psi, corrector, D, W, alpha, lam, uniforms, rate=500.0, t
             rows = np.repeat(np.arange(i0, i1, dtype=np.int64), nm[i0:i1])
             within = np.arange(c1 - c0, dtype=np.int64)
             within -= ccum[rows] - c0
-            tc = (nb[rows] + within) / rate
+            tc = (kc[rows] + within) / rate
             rt, ro, ra = (np.ascontiguousarray(x, float).reshape(-1)
                           for x in corrector.reference(plan, rows, tc))
             tq = np.ascontiguousarray(plant.inverse(rt, ro, ra), float).reshape(-1)
@@ -1070,7 +1074,7 @@ def simulate(*, plant, psi, corrector, D, W, alpha, lam, uniforms, rate=500.0, t
         tau_rest = np.asarray(plant.inverse(theta_rest, zeros, zeros), float)
     else:
         theta_rest = tau_rest = zeros  # no samples at rest
-    _kernel(_k_assemble)(nb, nm, nc, offsets, ts, float(rate), theta_rest, tau_rest, *cols)
+    _kernel(_k_assemble)(nb, kc, nm, nc, offsets, ts, float(rate), theta_rest, tau_rest, *cols)
 
     theta_end = theta[offsets[1:] - 1]
     hit = np.abs(theta_end - D) <= W / 2
