@@ -578,6 +578,8 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
     unit = unit or ("rad" if scale != 1.0 else "recording unit")
     lin = bool(getattr(plant_obj, "linear", False))
     IDs = [math.log2(2 * d / w) for d, w in tasks]
+    from .lateral import from_recorded
+    lateral = from_recorded([tr for f in files for tr in f[2]], scale)
     return Profile(
         name=name, unit=unit,
         description=f"fitted by dnapgen {__version__} from {len(per)} trials",
@@ -589,7 +591,8 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
                "D_range": [min(t[0] for t in tasks), max(t[0] for t in tasks)],
                "ID_range": [min(IDs), max(IDs)]},
         max_duration=float(max(10.0, 3 * mt.max())),
-        provenance=provenance, diagnostics=diagnostics, knots=knots)
+        provenance=provenance, diagnostics=diagnostics, knots=knots,
+        lateral=lateral)
 
 
 def _handover(plant, psi, alpha, lam):

@@ -131,6 +131,8 @@ class Profile:
     diagnostics: dict = attrs.field(factory=dict)
     knots: dict | None = None
     subject: dict | None = None
+    lateral: dict | None = None
+    """Optional perpendicular channel of 2-D movements (:mod:`dnapgen.lateral`)."""
 
     # -- tasks -----------------------------------------------------------------------------
     @property
@@ -158,7 +160,9 @@ class Profile:
         if "D_range" in tasks:
             tasks["D_range"] = [x * k for x in tasks["D_range"]]
         corr = json.loads(json.dumps(self.corrector))
-        return attrs.evolve(self, unit=unit, alpha_model=self.alpha_model.rescaled(k),
+        from .lateral import rescaled as lateral_rescaled
+        return attrs.evolve(self, unit=unit, lateral=lateral_rescaled(self.lateral, k),
+                            alpha_model=self.alpha_model.rescaled(k),
                             lam_model=self.lam_model.rescaled(k), tasks=tasks, corrector=corr)
 
     # -- JSON ------------------------------------------------------------------------------
@@ -187,6 +191,8 @@ class Profile:
             d["knots"] = self.knots
         if self.subject is not None:
             d["subject"] = self.subject
+        if self.lateral is not None:
+            d["lateral"] = self.lateral
         return d
 
     def to_json(self) -> str:
@@ -218,7 +224,7 @@ class Profile:
             raise ProfileError(f"{where}: field version must be >= 1")
         known = {"format", "version", "name", "description", "unit", "plant", "dnap",
                  "alpha_model", "lam_model", "noise", "corrector", "tasks", "max_duration",
-                 "provenance", "diagnostics", "knots", "subject"}
+                 "provenance", "diagnostics", "knots", "subject", "lateral"}
         unknown = sorted(set(d) - known)
         if unknown:
             raise ProfileError(f"{where}: unknown field(s) {', '.join(unknown)}")
@@ -332,6 +338,9 @@ class Profile:
                 check_knots_field(d["knots"])
             except ProfileError as exc:
                 raise ProfileError(f"{where}: {exc}") from None
+        if d.get("lateral") is not None:
+            from .lateral import check_lateral_field
+            check_lateral_field(d["lateral"])
         return cls(
             name=d["name"], unit=d["unit"], description=str(d.get("description", "")),
             plant={"name": plant["name"], "params": {k: float(v) for k, v in params.items()},
@@ -341,6 +350,7 @@ class Profile:
                                                 "settings": corr.get("settings", {})},
             tasks=tasks, max_duration=maxdur, provenance=d.get("provenance", {}),
             diagnostics=d.get("diagnostics", {}), knots=d.get("knots"), subject=d.get("subject"),
+            lateral=d.get("lateral"),
         )
 
     @classmethod

@@ -1,0 +1,300 @@
+"""The perpendicular channel of a 2-D aimed movement (see docs/pointing2d.md).
+
+The along-axis motion is the 1-D engine's (DNAP ballistic phase, corrector). The
+perpendicular deviation ``perp`` from the straight line start -> target centre is modelled as a
+function of the normalized displacement along that line, ``z = clip(theta / theta_end, 0, 1)``
+(``theta_end`` the trial's final along-axis displacement)::
+
+    perp(z) = e z + D z (1 - z) sum_k s_k P_k(2 z - 1)
+
+``e`` is the endpoint's offset across the axis (profile unit), ``s`` the shape coefficients
+(dimensionless: deviation per unit of D) on shifted Legendre polynomials ``P_k``, k < K. The
+basis vanishes at z = 0 and z = 1, so a path starts at the start point and ends at the
+trial's endpoint exactly whatever its shape, and ``perp`` is a smooth function of the
+along-axis displacement (its velocity is continuous wherever the engine's is).
+
+Trial-to-trial variation (fitted from the recorded trials' deviations, one call in ``fit``):
+``s = mean + V c`` with ``V`` the principal directions of the recorded shape coefficients
+(functional principal components of the deviation in z, in the basis above) and independent
+scores ``c_j``; ``e ~ mu_e W + sd_e``. Every score's and the endpoint's standard deviation
+depends on the task through ``ln sd = a + b ln D + c ln W`` (least squares of the log of the
+squared scores, corrected for the mean of log chi^2_1), so paths and endpoints scatter more
+or less with distance and width as the subject's do. Scores and endpoint are truncated
+normal (+-3 sd) drawn by inverse CDF from the trial's own counter-based uniforms (streams
+after ``STREAM0``), so they depend only on (seed, subject, trial).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numpy.polynomial import legendre as npleg
+from numpy.polynomial import polynomial as nppoly
+
+from .errors import ProfileError, RecordingError
+from .rng import _GOLDEN, _STREAM, _mix, truncnorm_from_uniform
+
+K_SHAPE = 6  # shape basis functions: enough for one or two bends and an end hook
+Z_GRID = np.linspace(0.0, 1.0, 101)
+STREAM0 = 1001  # first uniform stream of the perpendicular channel (1-D streams come first)
+TRUNC = 3.0  # scores truncated at +-3 sd: no wild paths from the far tails
+LOG_CHI2_1_MEAN = -1.2703628454614782  # E[ln X], X ~ chi^2_1 (= -gamma - ln 2)
+MIN_TRIALS = 8
+MIN_PROGRESS = 0.5  # a trial whose final displacement is below half of D teaches no shape
+
+
+# -- the basis ---------------------------------------------------------------------------------
+def basis(z: np.ndarray, k: int = K_SHAPE) -> np.ndarray:
+    """(len(z), k) matrix of z (1 - z) P_j(2 z - 1)."""
+    z = np.asarray(z, float)
+    L = npleg.legvander(2 * z - 1, k - 1)
+    return (z * (1 - z))[:, None] * L
+
+
+def power_coefficients(s: np.ndarray) -> np.ndarray:
+    """Rows of shape coefficients -> power-series coefficients (ascending, degree K+1) of
+    ``z (1 - z) sum_k s_k P_k(2 z - 1)`` for Horner evaluation."""
+    s = np.atleast_2d(np.asarray(s, float))
+    k = s.shape[1]
+    # P_j(2z - 1) in powers of z, one row per j
+    rows = np.zeros((k, k))
+    for j in range(k):
+        c = np.zeros(j + 1)
+        c[j] = 1.0
+        pz = npleg.leg2poly(c)  # powers of u = 2z - 1
+        acc = np.zeros(1)
+        for p, a in enumerate(pz):
+            acc = nppoly.polyadd(acc, a * nppoly.polypow([-1.0, 2.0], p))
+        rows[j, :acc.size] = acc
+    inner = s @ rows  # (n, k): powers 0..k-1
+    out = np.zeros((s.shape[0], k + 2))
+    out[:, 1:k + 1] += inner      # * z
+    out[:, 2:k + 2] -= inner      # * -z^2
+    return out
+
+
+# -- recorded deviations ---------------------------------------------------------------------
+def frame(x, y, start, target):
+    """Along and perpendicular coordinates of the samples (x, y) in the frame of the line
+    from ``start`` to ``target`` (perpendicular positive to the left of the direction of
+    movement in a y-up frame). Returns (along, perp, D) in the input unit."""
+    sx, sy = start
+    ux, uy = target[0] - sx, target[1] - sy
+    D = math.hypot(ux, uy)
+    if not D > 0:
+        raise RecordingError("start and target coincide; no movement axis")
+    ux, uy = ux / D, uy / D
+    dx, dy = np.asarray(x, float) - sx, np.asarray(y, float) - sy
+    return dx * ux + dy * uy, -dx * uy + dy * ux, D
+
+
+def shape_of(along, perp, D):
+    """Curve of one recorded trial: (e, s) with e the final perpendicular offset and s the
+    least-squares shape coefficients of (perp - e z) / D sampled at the first passage of each
+    z on ``Z_GRID`` (z = along / along_end). None when the trial does not progress."""
+    along = np.asarray(along, float)
+    perp = np.asarray(perp, float)
+    end = along[-1]
+    if not (np.isfinite(end) and end >= MIN_PROGRESS * D) or along.size < 4:
+        return None
+    z = np.maximum.accumulate(np.clip(along / end, 0.0, 1.0))
+    # first passage of every grid level (z is non-decreasing; interpolate between samples)
+    idx = np.searchsorted(z, Z_GRID, side="left")
+    idx = np.clip(idx, 1, z.size - 1)
+    z0, z1 = z[idx - 1], z[idx]
+    w = np.where(z1 > z0, (Z_GRID - z0) / np.where(z1 > z0, z1 - z0, 1.0), 1.0)
+    w = np.clip(w, 0.0, 1.0)
+    g = perp[idx - 1] + w * (perp[idx] - perp[idx - 1])
+    g[0] = 0.0
+    e = float(perp[-1])
+    g[-1] = e
+    r = (g - e * Z_GRID) / D
+    B = basis(Z_GRID)
+    s, *_ = np.linalg.lstsq(B, r, rcond=None)
+    return e, s
+
+
+def _logsd_fit(score, D, W):
+    """ln sd = a + b ln D + c ln W from single observations (E ln chi^2_1 corrected)."""
+    X = np.column_stack([np.ones_like(D), np.log(D), np.log(W)])
+    y = np.log(np.maximum(score ** 2, 1e-300))
+    if np.unique(np.round(np.log(D), 9)).size < 2:
+        X[:, 1] = 0.0
+    if np.unique(np.round(np.log(W), 9)).size < 2:
+        X[:, 2] = 0.0
+    coef, *_ = np.linalg.lstsq(X, y, rcond=None)
+    coef[0] -= LOG_CHI2_1_MEAN
+    return [float(0.5 * c) for c in coef]
+
+
+def fit_lateral(curves) -> dict:
+    """The profile's ``lateral`` block from recorded trials.
+
+    ``curves``: iterable of dicts with ``along``, ``perp`` (arrays in the profile unit, in the
+    frame of the line from the trial's start to the target centre; see :func:`frame`),
+    ``D`` (length of that line) and ``W``. Raises RecordingError with fewer than
+    ``MIN_TRIALS`` usable trials.
+    """
+    E, S, Ds, Ws = [], [], [], []
+    for c in curves:
+        got = shape_of(c["along"], c["perp"], c["D"])
+        if got is None:
+            continue
+        E.append(got[0])
+        S.append(got[1])
+        Ds.append(float(c["D"]))
+        Ws.append(float(c["W"]))
+    if len(E) < MIN_TRIALS:
+        raise RecordingError(f"only {len(E)} trials with a usable 2-D trace; the perpendicular "
+                             f"channel needs at least {MIN_TRIALS}")
+    E, S, Ds, Ws = map(np.asarray, (E, S, Ds, Ws))
+    mean = S.mean(axis=0)
+    U, sv, Vt = np.linalg.svd(S - mean, full_matrices=False)
+    scores = (S - mean) @ Vt.T
+    mu_e = float(np.mean(E / Ws))
+    sd_models = [_logsd_fit(scores[:, j], Ds, Ws) for j in range(Vt.shape[0])]
+    end_model = _logsd_fit(E - mu_e * Ws, Ds, Ws)
+    var = sv ** 2 / max(len(E) - 1, 1)
+    return {
+        "model": "perp(z) = e z + D z (1 - z) sum_k s_k P_k(2z - 1), z = clip(theta / theta_end, 0, 1)",
+        "K": int(S.shape[1]),
+        "shape_mean": mean.tolist(),
+        "components": Vt.tolist(),
+        "component_sd_model": sd_models,
+        "endpoint_mean_per_W": mu_e,
+        "endpoint_sd_model": end_model,
+        "sd_model_form": "ln sd = a + b ln D + c ln W (profile unit)",
+        "explained_variance": (var / var.sum()).tolist() if var.sum() > 0 else [],
+        "n_trials": int(len(E)),
+    }
+
+
+def check_lateral_field(d) -> None:
+    """Validate a profile's ``lateral`` block (ProfileError naming the field)."""
+    if not isinstance(d, dict):
+        raise ProfileError("field lateral must be an object")
+    try:
+        K = int(d["K"])
+        mean = np.asarray(d["shape_mean"], float)
+        V = np.asarray(d["components"], float)
+        sdm = np.asarray(d["component_sd_model"], float)
+        em = np.asarray(d["endpoint_sd_model"], float)
+        float(d["endpoint_mean_per_W"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ProfileError(f"field lateral is malformed ({type(exc).__name__}: {exc}); refit "
+                           "with `dnapgen fit` from a 2-D recording") from None
+    if not (K >= 1 and mean.shape == (K,) and V.ndim == 2 and V.shape[1] == K
+            and sdm.shape == (V.shape[0], 3) and em.shape == (3,)):
+        raise ProfileError("field lateral has inconsistent shapes; refit with `dnapgen fit`")
+    if not all(np.all(np.isfinite(a)) for a in (mean, V, sdm, em)):
+        raise ProfileError("field lateral has non-finite numbers; refit with `dnapgen fit`")
+
+
+# -- drawing -------------------------------------------------------------------------------------
+def stream_uniforms(key, trial, first: int, n: int) -> np.ndarray:
+    """Uniforms of streams ``first .. first+n-1`` of each trial: the same numbers
+    :func:`dnapgen.rng.uniforms` gives for those streams (one SplitMix64 hash each)."""
+    trial = np.asarray(trial, dtype=np.uint64)
+    with np.errstate(over="ignore"):
+        base = _mix(np.uint64(key) ^ (trial * _GOLDEN + _GOLDEN))
+        s = (np.arange(first, first + n, dtype=np.uint64) * _STREAM)[None, :]
+        z = _mix(base[:, None] + s)
+    return ((z >> np.uint64(11)).astype(np.float64) + 0.5) * 2.0**-53
+
+
+def draw(lat: dict, D, W, u) -> tuple[np.ndarray, np.ndarray]:
+    """Endpoint offsets ``e`` (profile unit) and shape coefficient rows ``s`` for trials of
+    tasks (D, W) (profile unit) from their uniforms ``u`` (n, 1 + n_components)."""
+    D = np.asarray(D, float)
+    W = np.asarray(W, float)
+    V = np.asarray(lat["components"], float)
+    sdm = np.asarray(lat["component_sd_model"], float)
+    z = truncnorm_from_uniform(u, 1.0, -TRUNC, TRUNC)
+    a, b, c = np.asarray(lat["endpoint_sd_model"], float)
+    e = lat["endpoint_mean_per_W"] * W + np.exp(a + b * np.log(D) + c * np.log(W)) * z[:, 0]
+    sd = np.exp(sdm[:, 0][None, :] + sdm[:, 1][None, :] * np.log(D)[:, None]
+                + sdm[:, 2][None, :] * np.log(W)[:, None])
+    s = np.asarray(lat["shape_mean"], float)[None, :] + (sd * z[:, 1:1 + V.shape[0]]) @ V
+    return e, s
+
+
+def n_uniforms(lat: dict) -> int:
+    return 1 + len(lat["components"])
+
+
+@numba.njit(cache=True, nogil=True)
+def _paths(row, theta, theta_end, D, e, P, start, ux, uy, k, x, y, along, perp):
+    for i in range(theta.size):
+        r = row[i]
+        te = theta_end[r]
+        th = theta[i]
+        z = th / te if te > 0 else th / D[r]
+        if z < 0.0:
+            z = 0.0
+        elif z > 1.0:
+            z = 1.0
+        acc = 0.0
+        for j in range(P.shape[1] - 1, -1, -1):
+            acc = acc * z + P[r, j]
+        p = (e[r] * z + D[r] * acc) * k
+        a = th * k
+        along[i] = a
+        perp[i] = p
+        x[i] = start[r, 0] + a * ux[r] - p * uy[r]
+        y[i] = start[r, 1] + a * uy[r] + p * ux[r]
+
+
+def paths(row, theta, theta_end, D, e, s, start, direction, k):
+    """Sample columns of 2-D paths. ``row`` maps each sample to its trial row, ``theta``
+    along-axis displacement (profile unit), ``theta_end``/``D``/``e`` per row (profile unit),
+    ``s`` shape rows, ``start`` (n, 2) and unit ``direction`` (n, 2) in output units, ``k``
+    output units per profile unit. Returns x, y, along, perp (output unit)."""
+    n = theta.size
+    x, y, along, perp = (np.empty(n) for _ in range(4))
+    P = power_coefficients(s)
+    _paths(np.ascontiguousarray(row, np.int64), np.ascontiguousarray(theta, float),
+           np.ascontiguousarray(theta_end, float), np.ascontiguousarray(D, float),
+           np.ascontiguousarray(e, float), np.ascontiguousarray(P), np.ascontiguousarray(start, float),
+           np.ascontiguousarray(direction[:, 0], float), np.ascontiguousarray(direction[:, 1], float),
+           float(k), x, y, along, perp)
+    return x, y, along, perp
+
+
+def rescaled(lat: dict | None, k: float) -> dict | None:
+    """The block for displacements expressed ``k`` times larger (theta' = k theta): shape
+    scores are per unit of D (sd' = sd), the endpoint offset a length (sd' = k sd), each
+    taken at D' = k D, W' = k W."""
+    if lat is None:
+        return None
+    lk = math.log(k)
+    out = dict(lat)
+    out["component_sd_model"] = [[a - (b + c) * lk, b, c] for a, b, c in lat["component_sd_model"]]
+    a, b, c = lat["endpoint_sd_model"]
+    out["endpoint_sd_model"] = [a + (1 - b - c) * lk, b, c]
+    return out
+
+
+def from_recorded(trials, scale: float = 1.0) -> dict | None:
+    """``fit_lateral`` of the recorded trials that carry a perpendicular trace (attribute
+    ``perp``: deviation across the task axis from the trial's first sample, as ``theta`` is
+    along it; optional ``target_perp``: the target centre's offset across that axis), with
+    displacements times ``scale``. None when no trial carries one (a 1-D recording)."""
+    curves = []
+    for tr in trials:
+        perp = getattr(tr, "perp", None)
+        if perp is None:
+            continue
+        T = float(tr.target_distance) * scale
+        c = float(getattr(tr, "target_perp", None) or 0.0) * scale
+        D = math.hypot(T, c)
+        if not D > 0:
+            continue
+        cs, sn = T / D, c / D
+        a, p = np.asarray(tr.theta, float) * scale, np.asarray(perp, float) * scale
+        curves.append({"along": a * cs + p * sn, "perp": -a * sn + p * cs, "D": D,
+                       "W": float(tr.W) * scale})
+    if not curves:
+        return None
+    return fit_lateral(curves)

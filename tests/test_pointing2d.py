@@ -1,0 +1,169 @@
+"""2-D pointing: the perpendicular channel, cursor paths, and the 2-D checks on P50."""
+
+import numpy as np
+import pytest
+from numpy.polynomial import legendre as npleg
+
+from dnapgen import lateral, load_profile
+from dnapgen.errors import DnapgenError, ProfileError
+from dnapgen.examples import P50
+from dnapgen.pointing import Plan2D, generate_2d, path, paths, ring, tasks_2d
+from dnapgen.profile import Profile
+from dnapgen_recorded.trace2d import read_sd3_2d
+
+
+def test_power_coefficients_match_legendre_basis():
+    rng = np.random.default_rng(0)
+    s = rng.normal(size=(5, lateral.K_SHAPE))
+    z = np.linspace(0, 1, 37)
+    want = lateral.basis(z) @ s.T
+    P = lateral.power_coefficients(s)
+    got = np.array([np.polynomial.polynomial.polyval(z, p) for p in P]).T
+    np.testing.assert_allclose(got, want, atol=1e-12)
+    # the basis is z (1 - z) P_k(2z - 1) with numpy's Legendre polynomials
+    np.testing.assert_allclose(lateral.basis(z)[:, 3], z * (1 - z) * npleg.legval(2 * z - 1, [0, 0, 0, 1]),
+                               atol=1e-14)
+
+
+def _synthetic_block():
+    lat = dict(load_profile("default").lateral)
+    lat["component_sd_model"] = [[-2.0, -0.8, -0.1], [-2.5, -0.3, 0.0]] + \
+        [[-4.0, 0.0, 0.0]] * (len(lat["components"]) - 2)
+    lat["endpoint_sd_model"] = [-1.5, 0.0, 1.0]
+    lat["endpoint_mean_per_W"] = 0.05
+    return lat
+
+
+def test_fit_lateral_recovers_a_known_channel():
+    """Curves drawn from a known block, sampled like a recording (along-axis progress with a
+    hold at the start and an overshoot), are fitted back: mean shape, endpoint offset and the
+    sd models' D and W dependence within their sampling error."""
+    lat = _synthetic_block()
+    rng = np.random.default_rng(4)
+    n = 6000
+    D = rng.choice([0.25, 0.5, 1.0], n)
+    W = rng.choice([0.05, 0.1, 0.2], n)
+    u = rng.uniform(size=(n, lateral.n_uniforms(lat)))
+    e, s = lateral.draw(lat, D, W, u)
+    t = np.linspace(0, 1, 200)
+    prog = np.concatenate([np.zeros(20), 1.08 * np.sin(np.linspace(0, np.pi / 2, 150)),
+                           np.linspace(1.08, 1.0, 30)])
+    curves = []
+    P = lateral.power_coefficients(s)
+    for i in range(n):
+        theta = prog * D[i] * 0.97
+        z = np.clip(theta / theta[-1], 0, 1)
+        perp = e[i] * z + D[i] * np.polynomial.polynomial.polyval(z, P[i])
+        curves.append({"along": theta, "perp": perp, "D": D[i], "W": W[i]})
+    fit = lateral.fit_lateral(curves)
+    np.testing.assert_allclose(fit["shape_mean"], lat["shape_mean"], atol=0.004)
+    assert fit["endpoint_mean_per_W"] == pytest.approx(0.05, abs=0.01)
+    a, b, c = fit["endpoint_sd_model"]
+    assert b == pytest.approx(0.0, abs=0.1) and c == pytest.approx(1.0, abs=0.1)
+    # the leading component: direction and sd model
+    v0 = np.asarray(fit["components"][0])
+    assert abs(v0 @ np.asarray(lat["components"][0])) > 0.99
+    a0, b0, c0 = fit["component_sd_model"][0]
+    # truncation at 3 sd lowers the sd by 1.3 %: ln 0.987 = -0.013
+    assert a0 == pytest.approx(-2.0 - 0.013, abs=0.1)
+    assert b0 == pytest.approx(-0.8, abs=0.1) and c0 == pytest.approx(-0.1, abs=0.1)
+
+
+def test_path_geometry_start_end_and_frame():
+    p = paths([(100, 200), (500, 500)], [(500, 200), (300, 100)], [40, 20], seed=3)
+    for i, (s, t) in enumerate([((100, 200), (500, 200)), ((500, 500), (300, 100))]):
+        q = p[i]
+        assert q["x"][0] == pytest.approx(s[0], abs=1e-9) and q["y"][0] == pytest.approx(s[1], abs=1e-9)
+        assert q["x"][-1] == pytest.approx(p.trials["end_x"][i], abs=1e-9)
+        assert q["y"][-1] == pytest.approx(p.trials["end_y"][i], abs=1e-9)
+        d = np.subtract(t, s) / np.hypot(*np.subtract(t, s))
+        dx, dy = q["x"] - s[0], q["y"] - s[1]
+        np.testing.assert_allclose(dx * d[0] + dy * d[1], q["along"], atol=1e-9)
+        np.testing.assert_allclose(-dx * d[1] + dy * d[0], q["perp"], atol=1e-9)
+        # along-axis motion is the 1-D engine's theta in output units (scale 0.0025 rad/px)
+        np.testing.assert_allclose(q["along"], q["theta"] / 0.0025, rtol=1e-12)
+        assert p.trials["target_x"][i] == pytest.approx(t[0]) and p.trials["target_y"][i] == pytest.approx(t[1])
+
+
+def test_same_seed_same_paths_whatever_the_chunks():
+    tasks = ring(9, 400, 40, centre=(960, 540))
+    plan = Plan2D("default", tasks, trials=3, seed=11)
+    whole = plan.chunk(0, plan.n_trials)
+    parts = [plan.chunk(a, min(a + 5, plan.n_trials)) for a in range(0, plan.n_trials, 5)]
+    for k in ("x", "y", "perp"):
+        joined = np.concatenate([c.samples[k] for c in parts])
+        assert joined.tobytes() == whole.samples[k].tobytes()
+    again = Plan2D("default", tasks, trials=3, seed=11).chunk(0, plan.n_trials)
+    assert again.samples["x"].tobytes() == whole.samples["x"].tobytes()
+    other = Plan2D("default", tasks, trials=3, seed=12).chunk(0, plan.n_trials)
+    assert other.samples["x"].size != whole.samples["x"].size or \
+        not np.array_equal(other.samples["x"], whole.samples["x"])
+
+
+def test_ring_is_iso_sequence():
+    tasks = ring(9, 400, 40, centre=(0, 0))
+    assert len(tasks) == 9
+    starts = np.array([t.start for t in tasks])
+    assert np.allclose(np.hypot(starts[:, 0], starts[:, 1]), 200)
+    # every target is the next start and every chord spans 4 of 9 steps (160 degrees)
+    for a, b in zip(tasks[:-1], tasks[1:]):
+        assert a.target == b.start
+    chord = 400 * np.sin(np.pi * 4 / 9)
+    assert all(t.distance == pytest.approx(chord) for t in tasks)
+    with pytest.raises(DnapgenError, match="odd"):
+        ring(8, 400, 40)
+
+
+@pytest.mark.parametrize("args,msg", [
+    (([(0, 0)], [(0, 0)], [10]), "coincide"),
+    (([(0, 0)], [(10, 0)], [25]), "twice"),
+    (([(0, 0)], [(10, 0), (5, 5)], [2]), "as many"),
+    ((["a,b"], [(10, 0)], [2]), "X,Y"),
+])
+def test_bad_tasks_are_one_line_errors(args, msg):
+    with pytest.raises(DnapgenError, match=msg):
+        tasks_2d(*args)
+
+
+def test_profile_without_lateral_is_a_clear_error():
+    d = load_profile("default").to_dict()
+    d.pop("lateral")
+    prof = Profile.from_dict(d)
+    with pytest.raises(ProfileError, match="lateral"):
+        path((0, 0), (400, 0), 40, profile=prof)
+    d["lateral"] = {"K": 2}
+    with pytest.raises(ProfileError, match="lateral"):
+        Profile.from_dict(d)
+
+
+def test_rescaled_profile_gives_the_same_paths():
+    """The block's units: a profile re-expressed k times smaller with the scale k times
+    smaller draws the same paths (up to rounding)."""
+    prof = load_profile("default")
+    k = 0.25
+    small = prof.rescaled(k, "quarter-rad")
+    a = path((0, 0), (300, 120), 30, profile=prof, seed=2)
+    b = path((0, 0), (300, 120), 30, profile=small, seed=2, scale=0.0025 * k)
+    assert a["x"].size == b["x"].size
+    np.testing.assert_allclose(b["x"], a["x"], atol=1e-6)
+    np.testing.assert_allclose(b["y"], a["y"], atol=1e-6)
+
+
+def test_p50_2d_checks_hold():
+    """The issue's 2-D checks on the shipped recording: generated (20 per recorded trial's
+    geometry) vs recorded max |perp| / D median and IQR, endpoint SD across the axis and the
+    along/across ratio within x0.67-1.5, effective throughput within 15 %."""
+    from dnapgen import report2d
+    res = report2d.against_recording(read_sd3_2d(P50), trials_per_trial=20, seed=0)
+    c = res["comparison"]
+    for k in ("max_dev_median", "max_dev_iqr", "endpoint_sd_across", "along_across_ratio"):
+        assert 0.67 <= c[k]["ratio"] <= 1.5, (k, c[k])
+    assert abs(c["effective_throughput"]["rel_error"]) <= 0.15
+    assert c["perp_profile_rms_diff_over_D"] < 0.02
+
+
+def test_generate_2d_tables():
+    pop = generate_2d("default", ring(5, 300, 30), trials=2, seed=0)
+    assert {"x", "y", "along", "perp"} <= set(pop.samples.columns)
+    assert {"start_x", "end_perp", "width"} <= set(pop.trials.columns)
+    assert len(pop.trials) == 10
