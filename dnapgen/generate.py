@@ -65,6 +65,9 @@ def check_plant(plant, name: str, plugin: str):
     """A plant built by a plugin factory must have forward/inverse/params that work on
     arrays; otherwise a PluginError names the plugin (not a traceback later)."""
     who = f"plant {name!r} of plugin {plugin!r}"
+    if getattr(plant, "dof", 1) != 1:
+        raise DnapgenError(f"{who} has {plant.dof} degrees of freedom; the 1-D engine needs a "
+                           "1-DOF plant (a multi-DOF plant follows 2-D paths: dnapgen.multidof)")
     miss = _missing(plant, ("forward", "inverse", "params"))
     if miss:
         raise PluginError(f"{who}: its factory returned {type(plant).__name__!r}, which lacks "

@@ -2,16 +2,17 @@
 
 The along-axis motion is the 1-D engine's (DNAP ballistic phase, corrector). The
 perpendicular deviation ``perp`` from the straight line start -> target centre is modelled as a
-function of the normalized displacement along that line, ``z = clip(theta / theta_end, 0, 1)``
+function of the normalized displacement along that line, ``z = theta / theta_end``
 (``theta_end`` the trial's final along-axis displacement)::
 
     perp(z) = e z + D z (1 - z) sum_k s_k P_k(2 z - 1)
 
-``e`` is the endpoint's offset across the axis (profile unit), ``s`` the shape coefficients
+(continued along its tangent for theta outside [0, theta_end]: an overshoot or a start
+backwards keeps the path's direction, so the path stays C1). ``e`` is the endpoint's offset across the axis (profile unit), ``s`` the shape coefficients
 (dimensionless: deviation per unit of D) on shifted Legendre polynomials ``P_k``, k < K. The
 basis vanishes at z = 0 and z = 1, so a path starts at the start point and ends at the
-trial's endpoint exactly whatever its shape, and ``perp`` is a smooth function of the
-along-axis displacement (its velocity is continuous wherever the engine's is).
+trial's endpoint exactly whatever its shape, and ``perp`` is a C1 function of the along-axis
+displacement (its velocity is continuous wherever the engine's is).
 
 Trial-to-trial variation (fitted from the recorded trials' deviations, one call in ``fit``):
 ``s = mean + V c`` with ``V`` the principal directions of the recorded shape coefficients
@@ -158,7 +159,7 @@ def fit_lateral(curves) -> dict:
     end_model = _logsd_fit(E - mu_e * Ws, Ds, Ws)
     var = sv ** 2 / max(len(E) - 1, 1)
     return {
-        "model": "perp(z) = e z + D z (1 - z) sum_k s_k P_k(2z - 1), z = clip(theta / theta_end, 0, 1)",
+        "model": "perp(z) = e z + D z (1 - z) sum_k s_k P_k(2z - 1), z = theta / theta_end, continued along its tangent outside [0, 1]",
         "K": int(S.shape[1]),
         "shape_mean": mean.tolist(),
         "components": Vt.tolist(),
@@ -231,14 +232,14 @@ def _paths(row, theta, theta_end, D, e, P, start, ux, uy, k, x, y, along, perp):
         te = theta_end[r]
         th = theta[i]
         z = th / te if te > 0 else th / D[r]
-        if z < 0.0:
-            z = 0.0
-        elif z > 1.0:
-            z = 1.0
+        zc = min(max(z, 0.0), 1.0)
         acc = 0.0
+        der = 0.0
         for j in range(P.shape[1] - 1, -1, -1):
-            acc = acc * z + P[r, j]
-        p = (e[r] * z + D[r] * acc) * k
+            der = der * zc + acc
+            acc = acc * zc + P[r, j]
+        # beyond [0, 1] (a start backwards, an overshoot) the curve goes on along its tangent
+        p = (e[r] * z + D[r] * (acc + der * (z - zc))) * k
         a = th * k
         along[i] = a
         perp[i] = p
@@ -298,3 +299,31 @@ def from_recorded(trials, scale: float = 1.0) -> dict | None:
     if not curves:
         return None
     return fit_lateral(curves)
+
+
+def path_derivatives(row, theta, omega, accel, theta_end, D, e, s, direction, k):
+    """Exact velocity and acceleration (output unit/s, /s^2) of the 2-D path of
+    :func:`paths`: along-axis ``omega``, ``accel`` from the engine, perpendicular by the chain
+    rule through z = theta / theta_end (zero where z is clipped). Returns vx, vy, ax, ay."""
+    te = np.where(theta_end > 0, theta_end, D)[row]
+    z_raw = theta / te
+    inside = (z_raw > 0) & (z_raw < 1)  # outside, the curve is its tangent: g'' = 0
+    z = np.clip(z_raw, 0.0, 1.0)
+    P = power_coefficients(s)
+    d1 = np.array([nppoly.polyder(p) for p in P])
+    d2 = np.array([nppoly.polyder(p, 2) for p in P])
+    g1 = e[row] + D[row] * _horner(d1, row, z)
+    g2 = D[row] * _horner(d2, row, z)
+    zd, zdd = omega / te, accel / te
+    pd = g1 * zd * k
+    pdd = (np.where(inside, g2 * zd ** 2, 0.0) + g1 * zdd) * k
+    ad, add = omega * k, accel * k
+    ux, uy = direction[row, 0], direction[row, 1]
+    return ad * ux - pd * uy, ad * uy + pd * ux, add * ux - pdd * uy, add * uy + pdd * ux
+
+
+def _horner(P, row, z):
+    acc = np.zeros_like(z)
+    for j in range(P.shape[1] - 1, -1, -1):
+        acc = acc * z + P[row, j]
+    return acc

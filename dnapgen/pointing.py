@@ -180,8 +180,19 @@ class Plan2D:
                   target_x=st[:, 0] + dr[:, 0] * tr["D"] * k,
                   target_y=st[:, 1] + dr[:, 1] * tr["D"] * k, width=self._width[task],
                   end_x=st[:, 0] + ea * dr[:, 0] - ep * dr[:, 1],
-                  end_y=st[:, 1] + ea * dr[:, 1] + ep * dr[:, 0], end_along=ea, end_perp=ep)
+                  end_y=st[:, 1] + ea * dr[:, 1] + ep * dr[:, 0], end_along=ea, end_perp=ep,
+                  lateral_shape=shp)
         return Chunk(tr, sa)
+
+    def derivatives(self, chunk: Chunk):
+        """Exact hand velocity and acceleration (output unit/s, /s^2) of a chunk from
+        :meth:`chunk`: vx, vy, ax, ay per sample."""
+        tr, sa = chunk.trials, chunk.samples
+        row = np.searchsorted(tr["trial"], sa["trial"])
+        return lateral.path_derivatives(row, sa["theta"], sa["omega"], sa["accel"],
+                                        tr["theta_end"], tr["D"], tr["end_perp"] * self.scale,
+                                        tr["lateral_shape"], self._dir[tr["task"]],
+                                        1.0 / self.scale)
 
     def iter_chunks(self, chunk_size=2000):
         n = self.n_trials

@@ -1,0 +1,107 @@
+"""Multi-DOF plants: a hand that follows a generated 2-D path (see docs/pointing2d.md).
+
+The DNAP drives the ballistic progress along the path: the along-axis motion is the 1-D
+engine's, through the profile's own (calibrated) 1-DOF plant, and the perpendicular channel
+bends it into a 2-D path. A multi-DOF plant (``dof > 1``; e.g. a planar arm) then realises
+that hand path exactly: joint angles by its inverse kinematics, joint rates and
+accelerations from the path's exact velocity and acceleration through its Jacobian, and
+joint torques by its inverse dynamics on every sample. The actuation is thereby split across
+the joints as the arm's dynamics require; the work each joint does is reported
+(:func:`joint_work`), and the balance sum_i tau_i q_i' = d/dt KE + q'^T B q' holds on every
+sample.
+
+A multi-DOF plant provides ``dof``, ``joints`` (names), ``limits`` ((dof, 2) rad),
+``follow(p, v, a) -> (q, qd, qdd)``, ``fk(q) -> (hand, elbow-like inner joint positions)``,
+``inverse(q, qd, qdd) -> tau``, ``kinetic_energy(q, qd)``, ``dissipation(qd)`` and
+``params()``, all on arrays with the sample axis first (metres, radians, N m).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import DnapgenError, PluginError
+from .plugins import get_manager
+
+MULTIDOF_METHODS = ("follow", "fk", "inverse", "kinetic_energy", "dissipation", "params")
+DEFAULT_ORIGIN_M = (0.0, 0.40)  # hand in front of the shoulder, elbow about 90 degrees
+DEFAULT_M_PER_UNIT = 0.00025  # 0.25 mm of hand travel per screen pixel (about 1:1 at 100 dpi)
+LIMIT_TOL = 1e-12
+
+
+def make_multidof_plant(name: str, params: dict | None = None, manager=None):
+    """The registered plant ``name`` built with ``params``; it must have ``dof > 1``."""
+    manager = manager or get_manager()
+    comp = manager.get("plant", name)
+    try:
+        plant = comp.obj(**(params or {}))
+    except (TypeError, ValueError) as exc:
+        raise DnapgenError(f"plant {name!r}: bad parameters {params}: {exc}") from None
+    if int(getattr(plant, "dof", 1)) < 2:
+        raise DnapgenError(f"plant {name!r} has one degree of freedom; a hand that follows a "
+                           "2-D path needs a multi-DOF plant (dof > 1)")
+    miss = [m for m in MULTIDOF_METHODS if not callable(getattr(plant, m, None))]
+    if miss:
+        raise PluginError(f"plant {name!r} of plugin {comp.plugin!r} lacks {', '.join(miss)} "
+                          "(a multi-DOF plant needs follow, fk, inverse, kinetic_energy, "
+                          "dissipation and params)")
+    return plant
+
+
+def hand_mapping(plan2d, origin=DEFAULT_ORIGIN_M, m_per_unit=DEFAULT_M_PER_UNIT, y_down=True,
+                 centre=None):
+    """(centre, origin, matrix): hand = origin + matrix @ (xy - centre), metres. ``centre``
+    (output unit) defaults to the centroid of the tasks' start and target points; with
+    ``y_down`` (screen coordinates) moving the pointer up the screen moves the hand forward."""
+    if not (np.isfinite(m_per_unit) and m_per_unit > 0):
+        raise DnapgenError(f"metres per output unit {m_per_unit} must be a positive number")
+    if centre is None:
+        pts = np.array([t.start for t in plan2d.tasks2d] + [t.target for t in plan2d.tasks2d])
+        centre = pts.mean(axis=0)
+    A = m_per_unit * np.diag([1.0, -1.0 if y_down else 1.0])
+    return np.asarray(centre, float), np.asarray(origin, float), A
+
+
+def joint_trajectories(plant, plan2d, chunk, mapping=None) -> dict:
+    """Joint columns of a 2-D chunk (from ``plan2d.chunk``): q, qd, qdd, tau (n, dof), hand
+    and inner joint positions (n, 2) m, and the IK error |fk(q) - hand| (m) per sample.
+    A path that leaves the joint limits is a DnapgenError naming the fix."""
+    centre, origin, A = mapping if mapping is not None else hand_mapping(plan2d)
+    s = chunk.samples
+    xy = np.column_stack([s["x"], s["y"]]) - centre
+    vx, vy, ax, ay = plan2d.derivatives(chunk)
+    p = origin + xy @ A.T
+    v = np.column_stack([vx, vy]) @ A.T
+    a = np.column_stack([ax, ay]) @ A.T
+    q, qd, qdd = plant.follow(p, v, a)
+    lim = np.asarray(plant.limits, float)
+    bad = (q < lim[:, 0] - LIMIT_TOL) | (q > lim[:, 1] + LIMIT_TOL)
+    if np.any(bad):
+        i, j = np.argwhere(bad)[0]
+        raise DnapgenError(f"the hand path needs {plant.joints[j]} angle {q[i, j]:.3f} rad, "
+                           f"outside its limits {lim[j].tolist()}; move the hand origin or "
+                           "lower the metres per output unit")
+    tau = plant.inverse(q, qd, qdd)
+    hand, inner = plant.fk(q)
+    return {"q": q, "qd": qd, "qdd": qdd, "tau": tau, "hand": hand, "inner": inner,
+            "target_hand": p, "ik_error": np.hypot(*(hand - p).T)}
+
+
+def joint_work(plant, trial, t, joints) -> dict:
+    """Per trial: the work each joint's torque does (J), the kinetic energy change and the
+    viscous loss, by the trapezoidal rule over the samples ``t`` of each trial."""
+    power = joints["tau"] * joints["qd"]
+    loss = plant.dissipation(joints["qd"])
+    ke = plant.kinetic_energy(joints["q"], joints["qd"])
+    starts = np.flatnonzero(np.r_[True, trial[1:] != trial[:-1]])
+    ends = np.r_[starts[1:], trial.size]
+    same = (trial[1:] == trial[:-1]).astype(float)
+    dt = np.diff(t) * same
+
+    def integral(f):
+        seg = 0.5 * (f[1:] + f[:-1]) * (dt if f.ndim == 1 else dt[:, None])
+        seg = np.concatenate([seg, np.zeros((1,) + seg.shape[1:])])
+        return np.add.reduceat(seg, starts, axis=0)
+
+    return {"trial": trial[starts], "joint_work": integral(power),
+            "kinetic_change": ke[ends - 1] - ke[starts], "viscous_loss": integral(loss)}
