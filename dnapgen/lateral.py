@@ -2,17 +2,20 @@
 
 The along-axis motion is the 1-D engine's (DNAP ballistic phase, corrector). The
 perpendicular deviation ``perp`` from the straight line start -> target centre is modelled as a
-function of the normalized displacement along that line, ``z = theta / theta_end``
-(``theta_end`` the trial's final along-axis displacement)::
+function of the normalized displacement along that line, ``z = theta / theta_max``
+(``theta_max`` the trial's furthest along-axis displacement)::
 
     perp(z) = e z + D z (1 - z) sum_k s_k P_k(2 z - 1)
 
-(continued along its tangent for theta outside [0, theta_end]: an overshoot or a start
-backwards keeps the path's direction, so the path stays C1). ``e`` is the endpoint's offset across the axis (profile unit), ``s`` the shape coefficients
+(continued along its tangent for theta < 0, a start backwards). ``e`` is the offset across the
+axis at the furthest point (profile unit; the endpoint of a movement that does not
+overshoot), ``s`` the shape coefficients
 (dimensionless: deviation per unit of D) on shifted Legendre polynomials ``P_k``, k < K. The
-basis vanishes at z = 0 and z = 1, so a path starts at the start point and ends at the
-trial's endpoint exactly whatever its shape, and ``perp`` is a C1 function of the along-axis
-displacement (its velocity is continuous wherever the engine's is).
+basis vanishes at z = 0 and z = 1, so a path starts at the start point and reaches the
+offset ``e`` at its furthest point whatever its shape. A movement that overshoots returns
+along the same curve (z < 1 again) to its endpoint; at the turn the along-axis velocity is
+zero, so ``perp`` = D g(z) has continuous velocity and acceleration wherever the engine's
+displacement does.
 
 Trial-to-trial variation (fitted from the recorded trials' deviations, one call in ``fit``):
 ``s = mean + V c`` with ``V`` the principal directions of the recorded shape coefficients
@@ -94,10 +97,11 @@ def frame(x, y, start, target):
 def shape_of(along, perp, D):
     """Curve of one recorded trial: (e, s) with e the final perpendicular offset and s the
     least-squares shape coefficients of (perp - e z) / D sampled at the first passage of each
-    z on ``Z_GRID`` (z = along / along_end). None when the trial does not progress."""
+    z on ``Z_GRID`` (z = along / max along, up to the first arrival at the furthest point).
+    None when the trial does not progress."""
     along = np.asarray(along, float)
     perp = np.asarray(perp, float)
-    end = along[-1]
+    end = float(np.max(along))
     if not (np.isfinite(end) and end >= MIN_PROGRESS * D) or along.size < 4:
         return None
     z = np.maximum.accumulate(np.clip(along / end, 0.0, 1.0))
@@ -109,8 +113,7 @@ def shape_of(along, perp, D):
     w = np.clip(w, 0.0, 1.0)
     g = perp[idx - 1] + w * (perp[idx] - perp[idx - 1])
     g[0] = 0.0
-    e = float(perp[-1])
-    g[-1] = e
+    e = float(g[-1])  # the offset at the first arrival at the furthest point
     r = (g - e * Z_GRID) / D
     B = basis(Z_GRID)
     s, *_ = np.linalg.lstsq(B, r, rcond=None)
@@ -138,34 +141,44 @@ def fit_lateral(curves) -> dict:
     ``D`` (length of that line) and ``W``. Raises RecordingError with fewer than
     ``MIN_TRIALS`` usable trials.
     """
-    E, S, Ds, Ws = [], [], [], []
+    E, F, S, Ds, Ws = [], [], [], [], []
     for c in curves:
         got = shape_of(c["along"], c["perp"], c["D"])
         if got is None:
             continue
         E.append(got[0])
+        F.append(float(np.asarray(c["perp"])[-1]))
         S.append(got[1])
         Ds.append(float(c["D"]))
         Ws.append(float(c["W"]))
     if len(E) < MIN_TRIALS:
         raise RecordingError(f"only {len(E)} trials with a usable 2-D trace; the perpendicular "
                              f"channel needs at least {MIN_TRIALS}")
-    E, S, Ds, Ws = map(np.asarray, (E, S, Ds, Ws))
+    E, F, S, Ds, Ws = map(np.asarray, (E, F, S, Ds, Ws))
     mean = S.mean(axis=0)
     U, sv, Vt = np.linalg.svd(S - mean, full_matrices=False)
     scores = (S - mean) @ Vt.T
     mu_e = float(np.mean(E / Ws))
     sd_models = [_logsd_fit(scores[:, j], Ds, Ws) for j in range(Vt.shape[0])]
     end_model = _logsd_fit(E - mu_e * Ws, Ds, Ws)
+    mu_f = float(np.mean(F / Ws))
+    final_model = _logsd_fit(F - mu_f * Ws, Ds, Ws)
+
+    def standardized(x, mu, m):
+        return (x - mu * Ws) / np.exp(m[0] + m[1] * np.log(Ds) + m[2] * np.log(Ws))
+    rho = float(np.corrcoef(standardized(E, mu_e, end_model), standardized(F, mu_f, final_model))[0, 1])
     var = sv ** 2 / max(len(E) - 1, 1)
     return {
-        "model": "perp(z) = e z + D z (1 - z) sum_k s_k P_k(2z - 1), z = theta / theta_end, continued along its tangent outside [0, 1]",
+        "model": "perp(z) = e z + D z (1 - z) sum_k s_k P_k(2z - 1), z = theta / theta_max (furthest point), tangent for z < 0",
         "K": int(S.shape[1]),
         "shape_mean": mean.tolist(),
         "components": Vt.tolist(),
         "component_sd_model": sd_models,
         "endpoint_mean_per_W": mu_e,
         "endpoint_sd_model": end_model,
+        "final_mean_per_W": mu_f,
+        "final_sd_model": final_model,
+        "final_offset_correlation": rho,
         "sd_model_form": "ln sd = a + b ln D + c ln W (profile unit)",
         "explained_variance": (var / var.sum()).tolist() if var.sum() > 0 else [],
         "n_trials": int(len(E)),
@@ -183,13 +196,17 @@ def check_lateral_field(d) -> None:
         sdm = np.asarray(d["component_sd_model"], float)
         em = np.asarray(d["endpoint_sd_model"], float)
         float(d["endpoint_mean_per_W"])
+        float(d["final_mean_per_W"])
+        fm = np.asarray(d["final_sd_model"], float)
+        rho = float(d["final_offset_correlation"])
     except (KeyError, TypeError, ValueError) as exc:
         raise ProfileError(f"field lateral is malformed ({type(exc).__name__}: {exc}); refit "
                            "with `dnapgen fit` from a 2-D recording") from None
     if not (K >= 1 and mean.shape == (K,) and V.ndim == 2 and V.shape[1] == K
-            and sdm.shape == (V.shape[0], 3) and em.shape == (3,)):
+            and sdm.shape == (V.shape[0], 3) and em.shape == (3,) and fm.shape == (3,)
+            and -1 <= rho <= 1):
         raise ProfileError("field lateral has inconsistent shapes; refit with `dnapgen fit`")
-    if not all(np.all(np.isfinite(a)) for a in (mean, V, sdm, em)):
+    if not all(np.all(np.isfinite(a)) for a in (mean, V, sdm, em, fm)):
         raise ProfileError("field lateral has non-finite numbers; refit with `dnapgen fit`")
 
 
@@ -205,9 +222,10 @@ def stream_uniforms(key, trial, first: int, n: int) -> np.ndarray:
     return ((z >> np.uint64(11)).astype(np.float64) + 0.5) * 2.0**-53
 
 
-def draw(lat: dict, D, W, u) -> tuple[np.ndarray, np.ndarray]:
-    """Endpoint offsets ``e`` (profile unit) and shape coefficient rows ``s`` for trials of
-    tasks (D, W) (profile unit) from their uniforms ``u`` (n, 1 + n_components)."""
+def draw(lat: dict, D, W, u):
+    """Offsets ``e`` at the furthest point (profile unit), shape coefficient rows ``s`` and
+    final offsets ``f`` (profile unit) for trials of tasks (D, W) (profile unit) from their
+    uniforms ``u`` (n, :func:`n_uniforms`)."""
     D = np.asarray(D, float)
     W = np.asarray(W, float)
     V = np.asarray(lat["components"], float)
@@ -218,18 +236,22 @@ def draw(lat: dict, D, W, u) -> tuple[np.ndarray, np.ndarray]:
     sd = np.exp(sdm[:, 0][None, :] + sdm[:, 1][None, :] * np.log(D)[:, None]
                 + sdm[:, 2][None, :] * np.log(W)[:, None])
     s = np.asarray(lat["shape_mean"], float)[None, :] + (sd * z[:, 1:1 + V.shape[0]]) @ V
-    return e, s
+    fa, fb, fc = np.asarray(lat["final_sd_model"], float)
+    rho = float(lat["final_offset_correlation"])
+    zf = rho * z[:, 0] + math.sqrt(max(1 - rho * rho, 0.0)) * z[:, -1]
+    f = lat["final_mean_per_W"] * W + np.exp(fa + fb * np.log(D) + fc * np.log(W)) * zf
+    return e, s, f
 
 
 def n_uniforms(lat: dict) -> int:
-    return 1 + len(lat["components"])
+    return 2 + len(lat["components"])
 
 
 @numba.njit(cache=True, nogil=True)
-def _paths(row, theta, theta_end, D, e, P, start, ux, uy, k, x, y, along, perp):
+def _paths(row, theta, theta_max, D, e, P, start, ux, uy, k, x, y, along, perp):
     for i in range(theta.size):
         r = row[i]
-        te = theta_end[r]
+        te = theta_max[r]
         th = theta[i]
         z = th / te if te > 0 else th / D[r]
         zc = min(max(z, 0.0), 1.0)
@@ -238,7 +260,7 @@ def _paths(row, theta, theta_end, D, e, P, start, ux, uy, k, x, y, along, perp):
         for j in range(P.shape[1] - 1, -1, -1):
             der = der * zc + acc
             acc = acc * zc + P[r, j]
-        # beyond [0, 1] (a start backwards, an overshoot) the curve goes on along its tangent
+        # below 0 (a start backwards) the curve goes on along its tangent
         p = (e[r] * z + D[r] * (acc + der * (z - zc))) * k
         a = th * k
         along[i] = a
@@ -247,16 +269,16 @@ def _paths(row, theta, theta_end, D, e, P, start, ux, uy, k, x, y, along, perp):
         y[i] = start[r, 1] + a * uy[r] + p * ux[r]
 
 
-def paths(row, theta, theta_end, D, e, s, start, direction, k):
+def paths(row, theta, theta_max, D, e, s, start, direction, k):
     """Sample columns of 2-D paths. ``row`` maps each sample to its trial row, ``theta``
-    along-axis displacement (profile unit), ``theta_end``/``D``/``e`` per row (profile unit),
+    along-axis displacement (profile unit), ``theta_max``/``D``/``e`` per row (profile unit),
     ``s`` shape rows, ``start`` (n, 2) and unit ``direction`` (n, 2) in output units, ``k``
     output units per profile unit. Returns x, y, along, perp (output unit)."""
     n = theta.size
     x, y, along, perp = (np.empty(n) for _ in range(4))
     P = power_coefficients(s)
     _paths(np.ascontiguousarray(row, np.int64), np.ascontiguousarray(theta, float),
-           np.ascontiguousarray(theta_end, float), np.ascontiguousarray(D, float),
+           np.ascontiguousarray(theta_max, float), np.ascontiguousarray(D, float),
            np.ascontiguousarray(e, float), np.ascontiguousarray(P), np.ascontiguousarray(start, float),
            np.ascontiguousarray(direction[:, 0], float), np.ascontiguousarray(direction[:, 1], float),
            float(k), x, y, along, perp)
@@ -274,6 +296,8 @@ def rescaled(lat: dict | None, k: float) -> dict | None:
     out["component_sd_model"] = [[a - (b + c) * lk, b, c] for a, b, c in lat["component_sd_model"]]
     a, b, c = lat["endpoint_sd_model"]
     out["endpoint_sd_model"] = [a + (1 - b - c) * lk, b, c]
+    a, b, c = lat["final_sd_model"]
+    out["final_sd_model"] = [a + (1 - b - c) * lk, b, c]
     return out
 
 
@@ -301,13 +325,13 @@ def from_recorded(trials, scale: float = 1.0) -> dict | None:
     return fit_lateral(curves)
 
 
-def path_derivatives(row, theta, omega, accel, theta_end, D, e, s, direction, k):
+def path_derivatives(row, theta, omega, accel, theta_max, D, e, s, direction, k):
     """Exact velocity and acceleration (output unit/s, /s^2) of the 2-D path of
     :func:`paths`: along-axis ``omega``, ``accel`` from the engine, perpendicular by the chain
-    rule through z = theta / theta_end (zero where z is clipped). Returns vx, vy, ax, ay."""
-    te = np.where(theta_end > 0, theta_end, D)[row]
+    rule through z = theta / theta_max. Returns vx, vy, ax, ay."""
+    te = np.where(theta_max > 0, theta_max, D)[row]
     z_raw = theta / te
-    inside = (z_raw > 0) & (z_raw < 1)  # outside, the curve is its tangent: g'' = 0
+    inside = z_raw > 0  # below 0 the curve is its tangent: g'' = 0
     z = np.clip(z_raw, 0.0, 1.0)
     P = power_coefficients(s)
     d1 = np.array([nppoly.polyder(p) for p in P])
@@ -327,3 +351,42 @@ def _horner(P, row, z):
     for j in range(P.shape[1] - 1, -1, -1):
         acc = acc * z + P[row, j]
     return acc
+
+
+@numba.njit(cache=True, nogil=True)
+def _blend(row, t, t_a, t_s, delta, ux, uy, x, y, perp):
+    for i in range(t.size):
+        r = row[i]
+        T = t_s[r] - t_a[r]
+        u = (t[i] - t_a[r]) / T if T > 0 else 1.0
+        if u <= 0.0:
+            continue
+        if u > 1.0:
+            u = 1.0
+        w = u * u * u * (10.0 + u * (-15.0 + 6.0 * u)) * delta[r]
+        perp[i] += w
+        x[i] -= w * uy[r]
+        y[i] += w * ux[r]
+
+
+def blend(row, t, t_a, t_s, delta, direction, x, y, perp):
+    """Add the corrective phase's perpendicular correction in place: ``delta`` (output
+    unit, per row) times the minimum-jerk blend 10u^3 - 15u^4 + 6u^5 of
+    u = (t - t_a) / (t_s - t_a) (zero velocity and acceleration at both ends)."""
+    _blend(np.ascontiguousarray(row, np.int64), np.ascontiguousarray(t, float),
+           np.ascontiguousarray(t_a, float), np.ascontiguousarray(t_s, float),
+           np.ascontiguousarray(delta, float), np.ascontiguousarray(direction[:, 0], float),
+           np.ascontiguousarray(direction[:, 1], float), x, y, perp)
+
+
+def blend_derivatives(row, t, t_a, t_s, delta):
+    """First and second time derivatives (per sample) of the correction of :func:`blend`."""
+    T = (t_s - t_a)[row]
+    ok = T > 0
+    u = np.where(ok, (t - t_a[row]) / np.where(ok, T, 1.0), 1.0)
+    inside = ok & (u > 0) & (u < 1)
+    u = np.clip(u, 0, 1)
+    Ts = np.where(ok, T, 1.0)
+    d1 = np.where(inside, 30 * u ** 2 * (1 - u) ** 2 / Ts, 0.0) * delta[row]
+    d2 = np.where(inside, 60 * u * (1 - u) * (1 - 2 * u) / Ts ** 2, 0.0) * delta[row]
+    return d1, d2

@@ -27,6 +27,7 @@ from .engine import STATUS
 from .profile import load_profile
 from .rng import subject_key
 
+MIN_BLEND_S = 0.05  # s: the shortest perpendicular correction (a trial with no corrective phase)
 SAMPLE_COLUMNS_2D = ("x", "y", "along", "perp")
 TRIAL_COLUMNS_2D = ("start_x", "start_y", "target_x", "target_y", "width", "end_x", "end_y",
                     "end_along", "end_perp")
@@ -167,21 +168,33 @@ class Plan2D:
             m = subj == s
             u[m] = lateral.stream_uniforms(subject_key(self.plan.seed, int(s)), gid[m] - s * per,
                                            lateral.STREAM0, n_u)
-        e, shp = lateral.draw(self.profile.lateral, tr["D"], tr["W"], u)
+        e, shp, f = lateral.draw(self.profile.lateral, tr["D"], tr["W"], u)
         row = np.searchsorted(gid, sa["trial"])
+        first = np.searchsorted(sa["trial"], gid)
+        last = np.r_[first[1:], sa["trial"].size] - 1
+        theta_max = np.maximum.reduceat(sa["theta"], first) if gid.size else np.zeros(0)
         task = tr["task"]
         k = 1.0 / self.scale
-        x, y, along, perp = lateral.paths(row, sa["theta"], tr["theta_end"], tr["D"], e, shp,
+        x, y, along, perp = lateral.paths(row, sa["theta"], theta_max, tr["D"], e, shp,
                                           self._start[task], self._dir[task], k)
+        # the corrective phase also corrects across the axis: from the curve's offset at the
+        # endpoint to the trial's final offset f, between the hand-over (t_ballistic) and the
+        # last moving sample, by a minimum-jerk blend
+        idx = np.where(sa["omega"] != 0, np.arange(sa["t"].size), first[row])
+        stop = np.maximum.reduceat(idx, first) if gid.size else np.zeros(0, np.int64)
+        t_s = sa["t"][stop]
+        t_a = np.clip(np.minimum(tr["t_ballistic"], t_s - MIN_BLEND_S), 0.0, None)
+        delta = f * k - perp[last]
+        lateral.blend(row, sa["t"], t_a, t_s, delta, self._dir[task], x, y, perp)
         sa = dict(sa, x=x, y=y, along=along, perp=perp)
         st, dr = self._start[task], self._dir[task]
-        ea, ep = tr["theta_end"] * k, e * k
+        ea, ep = along[last], perp[last]
         tr = dict(tr, start_x=st[:, 0], start_y=st[:, 1],
                   target_x=st[:, 0] + dr[:, 0] * tr["D"] * k,
                   target_y=st[:, 1] + dr[:, 1] * tr["D"] * k, width=self._width[task],
-                  end_x=st[:, 0] + ea * dr[:, 0] - ep * dr[:, 1],
-                  end_y=st[:, 1] + ea * dr[:, 1] + ep * dr[:, 0], end_along=ea, end_perp=ep,
-                  lateral_shape=shp)
+                  end_x=x[last], end_y=y[last], end_along=ea, end_perp=ep,
+                  theta_max=theta_max, lateral_offset=e, lateral_shape=shp, blend_start=t_a,
+                  blend_stop=t_s, lateral_correction=delta)
         return Chunk(tr, sa)
 
     def derivatives(self, chunk: Chunk):
@@ -189,10 +202,14 @@ class Plan2D:
         :meth:`chunk`: vx, vy, ax, ay per sample."""
         tr, sa = chunk.trials, chunk.samples
         row = np.searchsorted(tr["trial"], sa["trial"])
-        return lateral.path_derivatives(row, sa["theta"], sa["omega"], sa["accel"],
-                                        tr["theta_end"], tr["D"], tr["end_perp"] * self.scale,
-                                        tr["lateral_shape"], self._dir[tr["task"]],
-                                        1.0 / self.scale)
+        dr = self._dir[tr["task"]]
+        vx, vy, ax, ay = lateral.path_derivatives(row, sa["theta"], sa["omega"], sa["accel"],
+                                                  tr["theta_max"], tr["D"], tr["lateral_offset"],
+                                                  tr["lateral_shape"], dr, 1.0 / self.scale)
+        d1, d2 = lateral.blend_derivatives(row, sa["t"], tr["blend_start"], tr["blend_stop"],
+                                           tr["lateral_correction"])
+        ux, uy = dr[row, 0], dr[row, 1]
+        return vx - d1 * uy, vy + d1 * ux, ax - d2 * uy, ay + d2 * ux
 
     def iter_chunks(self, chunk_size=2000):
         n = self.n_trials

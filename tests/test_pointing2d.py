@@ -31,6 +31,8 @@ def _synthetic_block():
         [[-4.0, 0.0, 0.0]] * (len(lat["components"]) - 2)
     lat["endpoint_sd_model"] = [-1.5, 0.0, 1.0]
     lat["endpoint_mean_per_W"] = 0.05
+    lat["final_sd_model"] = [-2.0, 0.0, 1.0]
+    lat["final_offset_correlation"] = 0.5
     return lat
 
 
@@ -44,7 +46,7 @@ def test_fit_lateral_recovers_a_known_channel():
     D = rng.choice([0.25, 0.5, 1.0], n)
     W = rng.choice([0.05, 0.1, 0.2], n)
     u = rng.uniform(size=(n, lateral.n_uniforms(lat)))
-    e, s = lateral.draw(lat, D, W, u)
+    e, s, f = lateral.draw(lat, D, W, u)
     t = np.linspace(0, 1, 200)
     prog = np.concatenate([np.zeros(20), 1.08 * np.sin(np.linspace(0, np.pi / 2, 150)),
                            np.linspace(1.08, 1.0, 30)])
@@ -52,14 +54,18 @@ def test_fit_lateral_recovers_a_known_channel():
     P = lateral.power_coefficients(s)
     for i in range(n):
         theta = prog * D[i] * 0.97
-        z = np.clip(theta / theta[-1], 0, 1)
+        z = theta / theta.max()  # the model: z relative to the furthest point
         perp = e[i] * z + D[i] * np.polynomial.polynomial.polyval(z, P[i])
+        # a corrective phase moves the final offset from e to f after the furthest point
+        perp = perp + np.where(np.arange(perp.size) >= 170, f[i] - perp[-1], 0.0)
         curves.append({"along": theta, "perp": perp, "D": D[i], "W": W[i]})
     fit = lateral.fit_lateral(curves)
     np.testing.assert_allclose(fit["shape_mean"], lat["shape_mean"], atol=0.004)
     assert fit["endpoint_mean_per_W"] == pytest.approx(0.05, abs=0.01)
     a, b, c = fit["endpoint_sd_model"]
     assert b == pytest.approx(0.0, abs=0.1) and c == pytest.approx(1.0, abs=0.1)
+    assert fit["final_offset_correlation"] == pytest.approx(lat["final_offset_correlation"], abs=0.05)
+    assert fit["final_sd_model"][2] == pytest.approx(lat["final_sd_model"][2], abs=0.1)
     # the leading component: direction and sd model
     v0 = np.asarray(fit["components"][0])
     assert abs(v0 @ np.asarray(lat["components"][0])) > 0.99
