@@ -248,41 +248,73 @@ def n_uniforms(lat: dict) -> int:
 
 
 @numba.njit(cache=True, nogil=True)
-def _paths(row, theta, theta_max, D, e, P, start, ux, uy, k, x, y, along, perp):
-    for i in range(theta.size):
-        r = row[i]
-        te = theta_max[r]
-        th = theta[i]
-        z = th / te if te > 0 else th / D[r]
-        zc = min(max(z, 0.0), 1.0)
-        acc = 0.0
-        der = 0.0
-        for j in range(P.shape[1] - 1, -1, -1):
-            der = der * zc + acc
-            acc = acc * zc + P[r, j]
-        # below 0 (a start backwards) the curve goes on along its tangent
-        p = (e[r] * z + D[r] * (acc + der * (z - zc))) * k
-        a = th * k
-        along[i] = a
-        perp[i] = p
-        x[i] = start[r, 0] + a * ux[r] - p * uy[r]
-        y[i] = start[r, 1] + a * uy[r] + p * ux[r]
+def _paths(first, end, t, theta, omega, t_ballistic, D, e, f, P, start, ux, uy, k, min_blend,
+           x, y, along, perp, theta_max, t_a, t_s, delta):
+    for r in range(first.size):
+        a0, a1 = first[r], end[r]
+        if a1 <= a0:
+            theta_max[r], t_a[r], t_s[r], delta[r] = 0.0, 0.0, 0.0, 0.0
+            continue
+        tm = theta[a0]
+        stop = a0
+        for i in range(a0, a1):
+            if theta[i] > tm:
+                tm = theta[i]
+            if omega[i] != 0.0:
+                stop = i
+        theta_max[r] = tm
+        te = tm if tm > 0 else D[r]
+        for i in range(a0, a1):
+            th = theta[i]
+            z = th / te
+            zc = min(max(z, 0.0), 1.0)
+            acc = 0.0
+            der = 0.0
+            for j in range(P.shape[1] - 1, -1, -1):
+                der = der * zc + acc
+                acc = acc * zc + P[r, j]
+            # below 0 (a start backwards) the curve goes on along its tangent
+            along[i] = th * k
+            perp[i] = (e[r] * z + D[r] * (acc + der * (z - zc))) * k
+        # the corrective phase also corrects across the axis: from the curve's offset at the
+        # endpoint to the final offset f, between the hand-over and the last moving sample,
+        # by a minimum-jerk blend (zero velocity and acceleration at both ends)
+        ts = t[stop]
+        ta = min(t_ballistic[r], ts - min_blend)
+        if ta < 0.0:
+            ta = 0.0
+        dl = f[r] * k - perp[a1 - 1]
+        t_a[r], t_s[r], delta[r] = ta, ts, dl
+        T = ts - ta
+        for i in range(a0, a1):
+            u = (t[i] - ta) / T if T > 0 else 1.0
+            if u > 0.0:
+                if u > 1.0:
+                    u = 1.0
+                perp[i] += u * u * u * (10.0 + u * (-15.0 + 6.0 * u)) * dl
+            x[i] = start[r, 0] + along[i] * ux[r] - perp[i] * uy[r]
+            y[i] = start[r, 1] + along[i] * uy[r] + perp[i] * ux[r]
 
 
-def paths(row, theta, theta_max, D, e, s, start, direction, k):
-    """Sample columns of 2-D paths. ``row`` maps each sample to its trial row, ``theta``
-    along-axis displacement (profile unit), ``theta_max``/``D``/``e`` per row (profile unit),
-    ``s`` shape rows, ``start`` (n, 2) and unit ``direction`` (n, 2) in output units, ``k``
-    output units per profile unit. Returns x, y, along, perp (output unit)."""
-    n = theta.size
+def paths(first, end, t, theta, omega, t_ballistic, D, e, f, s, start, direction, k,
+          min_blend):
+    """Sample columns of 2-D paths, trial by trial (rows' samples ``first[r]:end[r]``):
+    ``t`` (s), ``theta`` along-axis displacement and ``omega`` its rate from the engine,
+    per row the hand-over time, ``D``, the offsets ``e`` at the furthest point and ``f`` at
+    the end (profile unit), shape rows ``s``, ``start`` (n, 2) and unit ``direction`` (n, 2)
+    in output units, ``k`` output units per profile unit, ``min_blend`` (s) the shortest
+    perpendicular correction. Returns x, y, along, perp (output unit) and per row
+    theta_max, blend start and stop (s) and the correction (output unit)."""
+    n, m = theta.size, first.size
     x, y, along, perp = (np.empty(n) for _ in range(4))
-    P = power_coefficients(s)
-    _paths(np.ascontiguousarray(row, np.int64), np.ascontiguousarray(theta, float),
-           np.ascontiguousarray(theta_max, float), np.ascontiguousarray(D, float),
-           np.ascontiguousarray(e, float), np.ascontiguousarray(P), np.ascontiguousarray(start, float),
-           np.ascontiguousarray(direction[:, 0], float), np.ascontiguousarray(direction[:, 1], float),
-           float(k), x, y, along, perp)
-    return x, y, along, perp
+    theta_max, t_a, t_s, delta = (np.empty(m) for _ in range(4))
+    c = np.ascontiguousarray
+    _paths(c(first, np.int64), c(end, np.int64), c(t, float), c(theta, float), c(omega, float),
+           c(t_ballistic, float), c(D, float), c(e, float), c(f, float),
+           c(power_coefficients(s)), c(start, float), c(direction[:, 0], float),
+           c(direction[:, 1], float), float(k), float(min_blend), x, y, along, perp,
+           theta_max, t_a, t_s, delta)
+    return x, y, along, perp, theta_max, t_a, t_s, delta
 
 
 def rescaled(lat: dict | None, k: float) -> dict | None:
@@ -353,34 +385,9 @@ def _horner(P, row, z):
     return acc
 
 
-@numba.njit(cache=True, nogil=True)
-def _blend(row, t, t_a, t_s, delta, ux, uy, x, y, perp):
-    for i in range(t.size):
-        r = row[i]
-        T = t_s[r] - t_a[r]
-        u = (t[i] - t_a[r]) / T if T > 0 else 1.0
-        if u <= 0.0:
-            continue
-        if u > 1.0:
-            u = 1.0
-        w = u * u * u * (10.0 + u * (-15.0 + 6.0 * u)) * delta[r]
-        perp[i] += w
-        x[i] -= w * uy[r]
-        y[i] += w * ux[r]
-
-
-def blend(row, t, t_a, t_s, delta, direction, x, y, perp):
-    """Add the corrective phase's perpendicular correction in place: ``delta`` (output
-    unit, per row) times the minimum-jerk blend 10u^3 - 15u^4 + 6u^5 of
-    u = (t - t_a) / (t_s - t_a) (zero velocity and acceleration at both ends)."""
-    _blend(np.ascontiguousarray(row, np.int64), np.ascontiguousarray(t, float),
-           np.ascontiguousarray(t_a, float), np.ascontiguousarray(t_s, float),
-           np.ascontiguousarray(delta, float), np.ascontiguousarray(direction[:, 0], float),
-           np.ascontiguousarray(direction[:, 1], float), x, y, perp)
-
-
 def blend_derivatives(row, t, t_a, t_s, delta):
-    """First and second time derivatives (per sample) of the correction of :func:`blend`."""
+    """First and second time derivatives (per sample) of the perpendicular correction of
+    :func:`paths`: ``delta`` times the blend 10u^3 - 15u^4 + 6u^5, u = (t - t_a) / (t_s - t_a)."""
     T = (t_s - t_a)[row]
     ok = T > 0
     u = np.where(ok, (t - t_a[row]) / np.where(ok, T, 1.0), 1.0)

@@ -169,23 +169,14 @@ class Plan2D:
             u[m] = lateral.stream_uniforms(subject_key(self.plan.seed, int(s)), gid[m] - s * per,
                                            lateral.STREAM0, n_u)
         e, shp, f = lateral.draw(self.profile.lateral, tr["D"], tr["W"], u)
-        row = np.searchsorted(gid, sa["trial"])
         first = np.searchsorted(sa["trial"], gid)
-        last = np.r_[first[1:], sa["trial"].size] - 1
-        theta_max = np.maximum.reduceat(sa["theta"], first) if gid.size else np.zeros(0)
+        end = np.r_[first[1:], sa["trial"].size]
+        last = end - 1
         task = tr["task"]
         k = 1.0 / self.scale
-        x, y, along, perp = lateral.paths(row, sa["theta"], theta_max, tr["D"], e, shp,
-                                          self._start[task], self._dir[task], k)
-        # the corrective phase also corrects across the axis: from the curve's offset at the
-        # endpoint to the trial's final offset f, between the hand-over (t_ballistic) and the
-        # last moving sample, by a minimum-jerk blend
-        idx = np.where(sa["omega"] != 0, np.arange(sa["t"].size), first[row])
-        stop = np.maximum.reduceat(idx, first) if gid.size else np.zeros(0, np.int64)
-        t_s = sa["t"][stop]
-        t_a = np.clip(np.minimum(tr["t_ballistic"], t_s - MIN_BLEND_S), 0.0, None)
-        delta = f * k - perp[last]
-        lateral.blend(row, sa["t"], t_a, t_s, delta, self._dir[task], x, y, perp)
+        x, y, along, perp, theta_max, t_a, t_s, delta = lateral.paths(
+            first, end, sa["t"], sa["theta"], sa["omega"], tr["t_ballistic"], tr["D"], e, f,
+            shp, self._start[task], self._dir[task], k, MIN_BLEND_S)
         sa = dict(sa, x=x, y=y, along=along, perp=perp)
         st, dr = self._start[task], self._dir[task]
         ea, ep = along[last], perp[last]
