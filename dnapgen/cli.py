@@ -75,6 +75,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also load plugin .py files from DIR (or set DNAPGEN_PLUGINS_DIR)")
     sub = p.add_subparsers(dest="command", parser_class=_Parser)
 
+    from .pointing import add_point_parser
+    add_point_parser(sub, _task, _posint, _nonneg, _rate)
+
     g = sub.add_parser("generate", help="generate a population and export it")
     g.add_argument("--profile", default="default", help="shipped profile name or JSON path")
     g.add_argument("--task", action="append", type=_task, metavar="D,W",
@@ -276,6 +279,9 @@ def _run(args, argv) -> int:
             raise
         _print_fit(profile)
         return 0
+    if args.command == "point":
+        from .pointing import run_point
+        return run_point(args, manager, command)
     if args.command == "generate":
         from .export import write_chunks
         from .generate import Plan, Progress

@@ -105,3 +105,58 @@ def joint_work(plant, trial, t, joints) -> dict:
 
     return {"trial": trial[starts], "joint_work": integral(power),
             "kinetic_change": ke[ends - 1] - ke[starts], "viscous_loss": integral(loss)}
+
+
+JOINT_SAMPLE_COLUMNS = ("hand_x_m", "hand_y_m")  # + q_, qd_, qdd_, tau_<joint>
+
+
+def joint_columns(plant) -> tuple:
+    cols = []
+    for j in plant.joints:
+        cols += [f"q_{j}", f"qd_{j}", f"qdd_{j}", f"tau_{j}"]
+    return tuple(cols) + JOINT_SAMPLE_COLUMNS
+
+
+class ArmPlan:
+    """A 2-D plan whose chunks also carry the joint trajectories of a multi-DOF plant (its
+    hand on the cursor path): samples gain q_/qd_/qdd_/tau_<joint> (rad, rad/s, rad/s^2,
+    N m) and hand_x_m, hand_y_m (m, in the arm's plane, shoulder at the origin)."""
+
+    def __init__(self, plan2d, plant="arm2", plant_params=None, origin=DEFAULT_ORIGIN_M,
+                 m_per_unit=DEFAULT_M_PER_UNIT, y_down=True, centre=None, manager=None):
+        self.plan2d = plan2d
+        self.plant_name = plant
+        self.plant = make_multidof_plant(plant, plant_params, manager)
+        self.mapping = hand_mapping(plan2d, origin, m_per_unit, y_down, centre)
+        self.m_per_unit = float(m_per_unit)
+        self.y_down = bool(y_down)
+
+    @property
+    def n_trials(self):
+        return self.plan2d.n_trials
+
+    def manifest(self, command=None, bvh=None) -> dict:
+        m = self.plan2d.manifest(command)
+        centre, origin, _ = self.mapping
+        m["arm"] = {"plant": self.plant_name, "params": self.plant.params(),
+                    "joints": list(self.plant.joints), "hand_origin_m": origin.tolist(),
+                    "path_centre": centre.tolist(), "m_per_unit": self.m_per_unit,
+                    "y_down": self.y_down, "columns": list(joint_columns(self.plant)),
+                    **({"bvh": bvh} if bvh else {})}
+        return m
+
+    def chunk(self, start, stop):
+        c = self.plan2d.chunk(start, stop)
+        j = joint_trajectories(self.plant, self.plan2d, c, self.mapping)
+        extra = {}
+        for i, name in enumerate(self.plant.joints):
+            for k in ("q", "qd", "qdd", "tau"):
+                extra[f"{k}_{name}"] = j[k][:, i]
+        extra["hand_x_m"], extra["hand_y_m"] = j["hand"][:, 0], j["hand"][:, 1]
+        c.samples.update(extra)
+        return c
+
+    def iter_chunks(self, chunk_size=2000):
+        n = self.n_trials
+        for a in range(0, n, int(chunk_size)):
+            yield self.chunk(a, min(n, a + int(chunk_size)))

@@ -148,6 +148,9 @@ class BVHExporter:
     elbow_channel = ELBOW_CHANNEL
 
     def open(self, path, manifest, force=False):
+        if "arm" in manifest:  # a multi-DOF arm: shoulder, elbow, wrist channels
+            from .arm import ArmBVHWriter
+            return ArmBVHWriter(path, manifest, force)
         return BVHWriter(path, manifest, force)
 
 

@@ -57,8 +57,11 @@ class CSVWriter:
         return pacsv.CSVWriter(f, schema, write_options=opts)
 
     def write(self, chunk):
-        s = _table(chunk.samples, SAMPLE_COLUMNS, {"phase": PHASES})
-        t = _table(chunk.trials, TRIAL_COLUMNS, {"status": STATUS})
+        # 2-D and joint columns (x, y, along, perp, q_<joint>, ...) when the manifest lists them
+        s = _table(chunk.samples, SAMPLE_COLUMNS + tuple(self.manifest.get("extra_sample_columns", ())),
+                   {"phase": PHASES})
+        t = _table(chunk.trials, TRIAL_COLUMNS + tuple(self.manifest.get("extra_trial_columns", ())),
+                   {"status": STATUS})
         if self._s is None:
             self._s = self._open("samples.csv", s.schema)
             self._t = self._open("trials.csv", t.schema)
