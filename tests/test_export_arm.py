@@ -1,0 +1,88 @@
+"""Exports of 2-D pointing and of the arm: CSV columns, BVH read by a third-party reader."""
+
+import json
+
+import bvh
+import numpy as np
+import pandas as pd
+import pytest
+
+from dnapgen.cli import main
+from dnapgen.multidof import ArmPlan
+from dnapgen.pointing import Plan2D, tasks_2d
+
+ARGS = ["point", "--from", "100,100", "--to", "500,300", "--from", "500,300", "--to", "150,200",
+        "--width", "30", "--trials", "2", "--seed", "4", "--quiet"]
+
+
+def _plan():
+    tasks = tasks_2d([(100, 100), (500, 300)], [(500, 300), (150, 200)], 30)
+    return ArmPlan(Plan2D("default", tasks, 2, 4), "arm2")
+
+
+def test_csv_has_2d_columns_and_the_1d_bytes_are_unchanged(tmp_path):
+    assert main(ARGS + ["--out", str(tmp_path / "p/")]) == 0
+    s = pd.read_csv(tmp_path / "p" / "samples.csv")
+    t = pd.read_csv(tmp_path / "p" / "trials.csv")
+    assert {"x", "y", "along", "perp"} <= set(s.columns) and {"end_x", "end_perp"} <= set(t.columns)
+    c = Plan2D("default", tasks_2d([(100, 100), (500, 300)], [(500, 300), (150, 200)], 30), 2, 4).chunk(0, 4)
+    np.testing.assert_array_equal(s["x"].to_numpy(), c.samples["x"])  # shortest round-trip text
+    assert s["x"].iloc[0] == 100 and s["y"].iloc[0] == 100
+    # a 1-D run writes exactly the columns it always did
+    assert main(["generate", "--task", "0.5,0.1", "--trials", "2", "--quiet", "--out", str(tmp_path / "g/")]) == 0
+    head = (tmp_path / "g" / "samples.csv").read_text().splitlines()[0]
+    assert head == "trial,t,theta,omega,accel,torque,phase"
+
+
+def test_arm_bvh_parsed_by_the_bvh_package(tmp_path):
+    out = tmp_path / "arm.bvh"
+    assert main(ARGS + ["--arm", "arm2", "--out", str(out)]) == 0
+    doc = bvh.Bvh(out.read_text())
+    assert [j.name for j in doc.get_joints()] == ["Shoulder", "Elbow", "Wrist"]
+    assert doc.joint_channels("Shoulder") == ["Xposition", "Yposition", "Zposition",
+                                              "Zrotation", "Xrotation", "Yrotation"]
+    assert doc.joint_channels("Elbow") == ["Zrotation", "Xrotation", "Yrotation"]
+    assert doc.frame_time == pytest.approx(1 / 500)
+    side = json.loads((tmp_path / "arm.bvh.trials.json").read_text())
+    tr = side["trials"]
+    assert len(tr) == 4 and side["hold_frames"] == round(0.25 * 500)
+    assert doc.nframes == tr[-1]["start_frame"] + tr[-1]["frames"]
+    # metres by default: the upper arm offset is Winter's 0.186 H at H = 1.75 m
+    assert doc.joint_offset("Elbow") == pytest.approx((0.186 * 1.75, 0, 0))
+    # the angles are the arm's joint angles on the 500 Hz grid (horizontal plane, Y up:
+    # Yrotation), frame by frame, and the hold frames move without jumps
+    plan = _plan()
+    c = plan.chunk(0, 4)
+    s = c.samples
+    q1 = np.degrees(s["q_shoulder"])
+    q2 = np.degrees(s["q_elbow"])
+    sh = np.array(doc.frames_joint_channels("Shoulder", ["Yrotation"]), float)[:, 0]
+    el = np.array(doc.frames_joint_channels("Elbow", ["Yrotation"]), float)[:, 0]
+    for k, info in enumerate(tr):
+        m = s["trial"] == info["trial"]
+        grid = np.isclose(s["t"][m] * 500, np.round(s["t"][m] * 500), atol=1e-6, rtol=0)
+        a, n = info["start_frame"], info["frames"]
+        np.testing.assert_allclose(sh[a:a + n], q1[m][grid][:n], atol=1e-9)
+        np.testing.assert_allclose(el[a:a + n], q2[m][grid][:n], atol=1e-9)
+        assert info["status"] == "ok" or info["status"] in ("stalled", "timeout", "miss")
+    steps = np.abs(np.diff(sh))
+    assert steps.max() < 2.0  # degrees per 2 ms frame: no jump between trials
+
+
+def test_bvh_options_units_planes_and_takes(tmp_path):
+    out = tmp_path / "cm.bvh"
+    assert main(ARGS + ["--arm", "arm2", "--bvh-unit", "cm", "--bvh-up", "Z", "--bvh-plane",
+                        "vertical", "--out", str(out)]) == 0
+    doc = bvh.Bvh(out.read_text())
+    assert doc.joint_offset("Elbow")[0] == pytest.approx(18.6 * 1.75)
+    ym = np.array(doc.frames_joint_channels("Shoulder", ["Yrotation"]), float)[:, 0]
+    zr = np.array(doc.frames_joint_channels("Shoulder", ["Zrotation"]), float)[:, 0]
+    assert np.all(zr == 0) and np.all(ym < 0)  # Z up, vertical plane: about -Y
+    d = tmp_path / "takes"
+    assert main(ARGS + ["--arm", "arm2", "--bvh-takes", "trial", "--format", "bvh", "--out", str(d)]) == 0
+    side = json.loads((d / "trials.json").read_text())
+    assert len(side) == 4
+    for info in side:
+        doc = bvh.Bvh((d / info["file"]).read_text())
+        assert doc.nframes == info["frames"]
+    assert main(ARGS + ["--arm", "arm2", "--bvh-unit", "inch", "--out", str(tmp_path / "x.bvh")]) == 2
