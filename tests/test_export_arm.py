@@ -86,3 +86,51 @@ def test_bvh_options_units_planes_and_takes(tmp_path):
         doc = bvh.Bvh((d / info["file"]).read_text())
         assert doc.nframes == info["frames"]
     assert main(ARGS + ["--arm", "arm2", "--bvh-unit", "inch", "--out", str(tmp_path / "x.bvh")]) == 2
+
+
+def test_arm_mcap_decoded_with_foxglove_schemas_matches_the_bvh(tmp_path):
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    out, bv = tmp_path / "arm.mcap", tmp_path / "arm.bvh"
+    assert main(ARGS + ["--arm", "arm2", "--out", str(out)]) == 0
+    assert main(ARGS + ["--arm", "arm2", "--out", str(bv), "--bvh-hold", "0"]) == 0
+    doc = bvh.Bvh(bv.read_text())
+    sh = np.array(doc.frames_joint_channels("Shoulder", ["Yrotation"]), float)[:, 0]
+    el = np.array(doc.frames_joint_channels("Elbow", ["Yrotation"]), float)[:, 0]
+    topics = {}
+    with open(out, "rb") as f:
+        for schema, channel, message, proto in make_reader(
+                f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            topics.setdefault(channel.topic, []).append((schema.name, message.log_time, proto))
+    assert {s for s, _, _ in topics["/tf"]} == {"foxglove.FrameTransforms"}
+    assert {s for s, _, _ in topics["/scene"]} == {"foxglove.SceneUpdate"}
+    assert {s for s, _, _ in topics["/cursor"]} == {"foxglove.Point2"}
+    plan = _plan()
+    c = plan.chunk(0, 4)
+    s = c.samples
+    assert len(topics["/tf"]) == s["t"].size == len(topics["/cursor"])
+    q1 = np.array([2 * np.arctan2(p.transforms[0].rotation.z, p.transforms[0].rotation.w)
+                   for _, _, p in topics["/tf"]])
+    q2 = np.array([2 * np.arctan2(p.transforms[1].rotation.z, p.transforms[1].rotation.w)
+                   for _, _, p in topics["/tf"]])
+    np.testing.assert_allclose(q1, s["q_shoulder"], atol=1e-12)
+    np.testing.assert_allclose(q2, s["q_elbow"], atol=1e-12)
+    L1 = plan.plant.params()["L1"]
+    assert all(p.transforms[1].translation.x == pytest.approx(L1) for _, _, p in topics["/tf"][:5])
+    # the same angles as the BVH frames (grid samples, hold 0: frames back to back)
+    grid = np.isclose(s["t"] * 500, np.round(s["t"] * 500), atol=1e-6, rtol=0)
+    np.testing.assert_allclose(np.degrees(q1[grid]), sh, atol=1e-9)
+    np.testing.assert_allclose(np.degrees(q2[grid]), el, atol=1e-9)
+    # the hand from the transforms is the hand path of the scene and reaches the target disk's
+    # plane position within the recorded endpoint scatter
+    sc = topics["/scene"][0][2]
+    ents = {e.id: e for e in sc.entities}
+    assert set(ents) == {"upper_arm", "forearm", "hand_path", "target"}
+    hx = L1 * np.cos(q1) + plan.plant.params()["L2"] * np.cos(q1 + q2)
+    m0 = s["trial"] == 0
+    path_pts = np.array([(p.x, p.y) for p in ents["hand_path"].lines[0].points])
+    np.testing.assert_allclose(path_pts[:, 0], hx[m0], atol=1e-9)
+    disk = ents["target"].cylinders[0]
+    assert disk.size.x == pytest.approx(30 * 0.00025)
+    assert np.hypot(path_pts[-1, 0] - disk.pose.position.x, path_pts[-1, 1] - disk.pose.position.y) < 2 * disk.size.x

@@ -355,6 +355,10 @@ class MCAPExporter:
         self.gap = gap
 
     def open(self, path, manifest, force=False):
+        if "arm" in manifest:  # a multi-DOF arm: both links, hand path, target, cursor
+            from .arm import ArmMCAPWriter
+            return ArmMCAPWriter(path, manifest, force, _setting(
+                self.gap, ENV_GAP, DEFAULT_GAP, "gap between trials (s)", 0.0, 1e6))
         return MCAPWriter(path, manifest, force, self.link_length, self.gap)
 
 
