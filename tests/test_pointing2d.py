@@ -173,3 +173,38 @@ def test_generate_2d_tables():
     assert {"x", "y", "along", "perp"} <= set(pop.samples.columns)
     assert {"start_x", "end_perp", "width"} <= set(pop.trials.columns)
     assert len(pop.trials) == 10
+
+
+def test_fit_reads_the_channel_from_readers_perp_fields():
+    """Trials as a reader returns them (theta and perp across the from->to axis from the
+    first sample, target_perp the target's offset) give the same block as the traces in the
+    start -> target frame."""
+    from types import SimpleNamespace
+    traces = read_sd3_2d(P50)
+    recs = []
+    for r in traces:
+        u = np.subtract(r["target"], r["origin"])
+        u = u / np.hypot(*u)
+        dx, dy = r["x"] - r["x"][0], r["y"] - r["y"][0]
+        tx, ty = r["target"][0] - r["x"][0], r["target"][1] - r["y"][0]
+        recs.append(SimpleNamespace(theta=dx * u[0] + dy * u[1], perp=-dx * u[1] + dy * u[0],
+                                    target_distance=tx * u[0] + ty * u[1],
+                                    target_perp=-tx * u[1] + ty * u[0], W=r["W"]))
+    scale = 0.0025
+    a = lateral.from_recorded(recs, scale)
+    b = lateral.fit_lateral(read_sd3_2d(P50, scale))
+    for k in ("shape_mean", "components", "component_sd_model", "endpoint_sd_model",
+              "final_sd_model"):
+        np.testing.assert_allclose(a[k], b[k], rtol=1e-7, atol=1e-9)
+    assert lateral.from_recorded([SimpleNamespace(theta=np.zeros(3), perp=None)]) is None
+
+
+def test_1d_columns_are_the_engines_bit_for_bit():
+    from dnapgen.generate import Plan
+    tasks = tasks_2d([(0, 0), (300, 0)], [(400, 0), (0, 200)], 40)
+    c2 = Plan2D("default", tasks, trials=3, seed=9).chunk(0, 6)
+    c1 = Plan("default", [(t.distance * 0.0025, t.width * 0.0025) for t in tasks], 3, 9).chunk(0, 6)
+    for k in ("t", "theta", "omega", "accel", "torque", "phase"):
+        assert c2.samples[k].tobytes() == c1.samples[k].tobytes()
+    for k in ("mt", "theta_end", "status"):
+        assert c2.trials[k].tobytes() == c1.trials[k].tobytes()
