@@ -349,8 +349,24 @@ def run_point(args, manager, command) -> int:
         extra = list(SAMPLE_COLUMNS_2D)
     manifest["extra_sample_columns"] = extra
     manifest["extra_trial_columns"] = list(TRIAL_COLUMNS_2D)
+    _check_exporter(args, manager, bool(args.arm))
     name = write_chunks(plan.iter_chunks(args.chunk_size), args.out, manifest, fmt=args.format,
                         force=args.force, manager=manager)
     if not args.quiet:
         print(f"dnapgen: wrote {plan.n_trials} 2-D trials ({name}) to {args.out}", file=sys.stderr)
     return 0
+
+
+def _check_exporter(args, manager, arm: bool):
+    """The chosen exporter must carry the 2-D output: extra columns (``extra_columns``) or,
+    with an arm, the arm itself (``arm_output``); otherwise an error naming those that do."""
+    from .export import choose_exporter
+    comp = choose_exporter(args.out, args.format, manager)
+
+    def fits(c):
+        return getattr(c.obj, "extra_columns", False) or (arm and getattr(c.obj, "arm_output", False))
+    if not fits(comp):
+        good = [c.name for c in manager.components["exporter"].values() if fits(c)]
+        raise DnapgenError(f"exporter {comp.name!r} does not write 2-D paths"
+                           f"{' or an arm' if arm else ''}; choose one of {', '.join(good) or 'none'}"
+                           f"{'' if arm else ' (or add --arm for an arm exporter)'}")

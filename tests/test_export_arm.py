@@ -134,3 +134,10 @@ def test_arm_mcap_decoded_with_foxglove_schemas_matches_the_bvh(tmp_path):
     disk = ents["target"].cylinders[0]
     assert disk.size.x == pytest.approx(30 * 0.00025)
     assert np.hypot(path_pts[-1, 0] - disk.pose.position.x, path_pts[-1, 1] - disk.pose.position.y) < 2 * disk.size.x
+
+
+def test_an_exporter_without_2d_columns_is_refused(tmp_path, capsys):
+    assert main(ARGS + ["--out", str(tmp_path / "p.parquet")]) == 2
+    err = capsys.readouterr().err
+    assert "does not write 2-D paths" in err and "csv" in err and "Traceback" not in err
+    assert not (tmp_path / "p.parquet").exists()

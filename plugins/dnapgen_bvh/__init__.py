@@ -156,6 +156,7 @@ class BVHWriter:
 
 class BVHExporter:
     name = "bvh"
+    arm_output = True  # a manifest with an arm: shoulder, elbow, wrist channels
     elbow_channel = ELBOW_CHANNEL
     owns = staticmethod(owns)
 

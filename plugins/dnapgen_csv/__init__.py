@@ -110,6 +110,7 @@ class CSVWriter:
 
 class CSVExporter:
     name = "csv"
+    extra_columns = True  # writes the manifest's extra_sample_columns / extra_trial_columns
 
     @staticmethod
     def read(path):

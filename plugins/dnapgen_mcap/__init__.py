@@ -366,6 +366,7 @@ class MCAPExporter:
     / ``DNAPGEN_MCAP_GAP`` or the defaults 0.3 m and 0.5 s."""
 
     name = "mcap"
+    arm_output = True  # a manifest with an arm: links, hand path, target, cursor
     topics = (TOPIC_TF, TOPIC_STATE, TOPIC_SCENE, TOPIC_TRIALS)
     owns = staticmethod(owns)
 
