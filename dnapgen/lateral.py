@@ -333,25 +333,35 @@ def rescaled(lat: dict | None, k: float) -> dict | None:
     return out
 
 
+def recorded_frame(tr, scale: float = 1.0):
+    """A recorded trial that carries a perpendicular trace (attribute ``perp``: deviation
+    across the task axis from the trial's first sample, as ``theta`` is along it; optional
+    ``target_perp``: the target centre's offset across that axis) in the frame of the line
+    from its first sample to its target centre, displacements times ``scale``: (along,
+    perp, D, (T, c)) with (T, c) the target centre in the task axis frame. None without
+    ``perp``."""
+    perp = getattr(tr, "perp", None)
+    if perp is None:
+        return None
+    T = float(tr.target_distance) * scale
+    c = float(getattr(tr, "target_perp", None) or 0.0) * scale
+    D = math.hypot(T, c)
+    if not D > 0:
+        return None
+    cs, sn = T / D, c / D
+    a, p = np.asarray(tr.theta, float) * scale, np.asarray(perp, float) * scale
+    return a * cs + p * sn, -a * sn + p * cs, D, (T, c)
+
+
 def from_recorded(trials, scale: float = 1.0) -> dict | None:
-    """``fit_lateral`` of the recorded trials that carry a perpendicular trace (attribute
-    ``perp``: deviation across the task axis from the trial's first sample, as ``theta`` is
-    along it; optional ``target_perp``: the target centre's offset across that axis), with
-    displacements times ``scale``. None when no trial carries one (a 1-D recording)."""
+    """``fit_lateral`` of the recorded trials that carry a perpendicular trace (see
+    :func:`recorded_frame`). None when no trial carries one (a 1-D recording)."""
     curves = []
     for tr in trials:
-        perp = getattr(tr, "perp", None)
-        if perp is None:
-            continue
-        T = float(tr.target_distance) * scale
-        c = float(getattr(tr, "target_perp", None) or 0.0) * scale
-        D = math.hypot(T, c)
-        if not D > 0:
-            continue
-        cs, sn = T / D, c / D
-        a, p = np.asarray(tr.theta, float) * scale, np.asarray(perp, float) * scale
-        curves.append({"along": a * cs + p * sn, "perp": -a * sn + p * cs, "D": D,
-                       "W": float(tr.W) * scale})
+        got = recorded_frame(tr, scale)
+        if got is not None:
+            curves.append({"along": got[0], "perp": got[1], "D": got[2],
+                           "W": float(tr.W) * scale})
     if not curves:
         return None
     return fit_lateral(curves)

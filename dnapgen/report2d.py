@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .lateral import recorded_frame
 from .pointing import Task2D, generate_2d
 
 TOLERANCES = {
@@ -51,6 +52,22 @@ def per_trial(traces) -> dict:
     out["across"] = np.array([r["perp"][-1] for r in rows])
     out["profile"] = np.array([_profile(np.asarray(r["t"]), np.asarray(r["perp"]), r["D"])
                                for r in rows])
+    return out
+
+
+def recorded_traces(trials, scale: float = 1.0) -> list:
+    """Dicts for :func:`per_trial` and :func:`against_recording` from recorded trials that
+    carry a perpendicular trace (readers' ``perp``/``target_perp``), each in its own task
+    frame: start (0, 0), target (T, c) (recording unit x ``scale``); A = the task's D."""
+    out = []
+    for tr in trials:
+        got = recorded_frame(tr, scale)
+        if got is None or not np.all(np.isfinite(tr.t)):
+            continue
+        along, perp, D, target = got
+        out.append(dict(t=np.asarray(tr.t, float), along=along, perp=perp, D=D,
+                        A=float(tr.D) * scale, W=float(tr.W) * scale, start=(0.0, 0.0),
+                        target=target))
     return out
 
 
@@ -130,8 +147,8 @@ def against_recording(traces, profile="default", trials_per_trial=20, seed=0, sc
                       rate=500.0) -> dict:
     """Generate ``trials_per_trial`` movements on the geometry of every recorded trial
     (its own start point, target and width: the recorded design, whatever it is) and
-    compare. ``traces`` as :func:`dnapgen_recorded.trace2d.read_sd3_2d` returns them, in the
-    output unit (the unit ``scale`` converts to the profile's)."""
+    compare. ``traces`` as :func:`recorded_traces` returns them, in the output unit (the
+    unit ``scale`` converts to the profile's)."""
     traces = list(traces)
     tasks = [Task2D(r["start"], r["target"], r["W"]) for r in traces]
     amp = np.array([r["A"] for r in traces])

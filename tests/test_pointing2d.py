@@ -9,7 +9,27 @@ from dnapgen.errors import DnapgenError, ProfileError
 from dnapgen.examples import P50
 from dnapgen.pointing import Plan2D, generate_2d, path, paths, ring, tasks_2d
 from dnapgen.profile import Profile
-from dnapgen_recorded.trace2d import read_sd3_2d
+from dnapgen_recorded.readers import read_sd3
+
+
+def _p50(scale=1.0):
+    from dnapgen import report2d
+    return report2d.recorded_traces([t for t in read_sd3(P50) if not isinstance(t, Exception)],
+                                    scale)
+
+
+def _raw_traces(path, scale):
+    """Each trial's x, y from the .sd3 lines, in the frame of the line from its first sample
+    to its target centre (independent of the readers)."""
+    lines = [ln for ln in open(path).read().splitlines() if ln.strip()][2:]
+    out = []
+    for i in range(0, len(lines), 3):
+        rows = [ln.split(",") for ln in lines[i:i + 3]]
+        x, y = (np.array([float(v) for v in r[17:] if v.strip()]) * scale for r in rows[1:])
+        tx, ty = float(rows[0][14]) * scale, float(rows[0][15]) * scale
+        along, perp, D = lateral.frame(x, y, (x[0], y[0]), (tx, ty))
+        out.append({"along": along, "perp": perp, "D": D, "W": float(rows[0][10]) * scale})
+    return out
 
 
 def test_power_coefficients_match_legendre_basis():
@@ -160,7 +180,7 @@ def test_p50_2d_checks_hold():
     geometry) vs recorded max |perp| / D median and IQR, endpoint SD across the axis and the
     along/across ratio within x0.67-1.5, effective throughput within 15 %."""
     from dnapgen import report2d
-    res = report2d.against_recording(read_sd3_2d(P50), trials_per_trial=20, seed=0)
+    res = report2d.against_recording(_p50(), trials_per_trial=20, seed=0)
     c = res["comparison"]
     for k in ("max_dev_median", "max_dev_iqr", "endpoint_sd_across", "along_across_ratio"):
         assert 0.67 <= c[k]["ratio"] <= 1.5, (k, c[k])
@@ -176,26 +196,17 @@ def test_generate_2d_tables():
 
 
 def test_fit_reads_the_channel_from_readers_perp_fields():
-    """Trials as a reader returns them (theta and perp across the from->to axis from the
-    first sample, target_perp the target's offset) give the same block as the traces in the
-    start -> target frame."""
-    from types import SimpleNamespace
-    traces = read_sd3_2d(P50)
-    recs = []
-    for r in traces:
-        u = np.subtract(r["target"], r["origin"])
-        u = u / np.hypot(*u)
-        dx, dy = r["x"] - r["x"][0], r["y"] - r["y"][0]
-        tx, ty = r["target"][0] - r["x"][0], r["target"][1] - r["y"][0]
-        recs.append(SimpleNamespace(theta=dx * u[0] + dy * u[1], perp=-dx * u[1] + dy * u[0],
-                                    target_distance=tx * u[0] + ty * u[1],
-                                    target_perp=-tx * u[1] + ty * u[0], W=r["W"]))
+    """The readers' trials (theta and perp across the from->to axis from the first sample,
+    target_perp the target's offset) give the same block as the raw x, y traces in the
+    start -> target frame, and dnapgen fit stores it."""
     scale = 0.0025
-    a = lateral.from_recorded(recs, scale)
-    b = lateral.fit_lateral(read_sd3_2d(P50, scale))
+    a = lateral.from_recorded([t for t in read_sd3(P50) if not isinstance(t, Exception)], scale)
+    b = lateral.fit_lateral(_raw_traces(P50, scale))
     for k in ("shape_mean", "components", "component_sd_model", "endpoint_sd_model",
               "final_sd_model"):
         np.testing.assert_allclose(a[k], b[k], rtol=1e-7, atol=1e-9)
+    assert a == load_profile("default").lateral
+    from types import SimpleNamespace
     assert lateral.from_recorded([SimpleNamespace(theta=np.zeros(3), perp=None)]) is None
 
 
