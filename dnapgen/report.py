@@ -1555,10 +1555,18 @@ def make_report(out, run=None, *, recordings=(), trials=200, seed=0, tasks=None,
         figures.append(("fitts.png", "Fitts' law"))
         fig_mt_hist(plt, tmp / "mt_hist.png", sim, rec)
         figures.append(("mt_hist.png", "MT histograms"))
+        from .report2d import markdown as markdown_2d, report_section
+        sec2d = report_section(prof, files if recordings else None, scale if recordings else 1.0,
+                               int((manifest or {}).get("seed", seed)))
+        if sec2d is not None:
+            result["pointing_2d"] = sec2d
         result["figures"] = [f[0] for f in figures]
         result["format"] = REPORT_FORMAT
         (tmp / "metrics.json").write_text(json.dumps(_jsonable(result), indent=1, allow_nan=False) + "\n")
         write_markdown(tmp / "report.md", result, figures)
+        if sec2d is not None:
+            with open(tmp / "report.md", "a") as f:
+                f.write("\n" + markdown_2d(sec2d))
         atomic.commit()
     except BaseException:
         atomic.abort()

@@ -27,9 +27,9 @@ from .pointing import Task2D, generate_2d
 TOLERANCES = {
     "ratio": [0.67, 1.5],
     "throughput_rel": 0.15,
-    "why": "a synthetic subject should be indistinguishable from the recorded one within "
-           "the spread between two halves of one recording's ~80 trials: median/IQR of max "
-           "deviation and endpoint SDs within x0.67-1.5, effective throughput within 15 %",
+    "why": "the 2-D acceptance bands: a generated population beside the recorded subject: "
+           "median and IQR of max deviation / D and the endpoint SDs within x0.67-1.5, "
+           "effective throughput within 15 %",
 }
 NT = 51
 EFFECTIVE_WIDTH_FACTOR = 4.133  # sqrt(2 pi e): the 96 % width of a normal distribution
@@ -183,3 +183,14 @@ def markdown(result: dict) -> str:
     lines.append(f"Mean perpendicular profiles over normalized time differ by an RMS of "
                  f"{c['perp_profile_rms_diff_over_D']:.4f} D. Tolerances: {TOLERANCES['why']}.")
     return "\n".join(lines) + "\n"
+
+
+def report_section(profile, files, scale: float, seed: int = 0) -> dict | None:
+    """The 2-D section of ``dnapgen report``: None unless the profile has a perpendicular
+    channel and the recordings (``read_recordings`` output) carry perpendicular traces."""
+    if profile is None or profile.lateral is None or not files:
+        return None
+    traces = recorded_traces([tr for f in files for tr in f[2]], scale)
+    if len(traces) < 8:
+        return None
+    return against_recording(traces, profile, seed=seed, scale=1.0)
