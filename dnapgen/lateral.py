@@ -121,16 +121,30 @@ def shape_of(along, perp, D):
 
 
 def _logsd_fit(score, D, W):
-    """ln sd = a + b ln D + c ln W from single observations (E ln chi^2_1 corrected)."""
+    """ln sd = a + b ln D + c ln W by maximum likelihood of zero-mean normal scores
+    (heteroscedastic: sd per trial from its task), started from the least-squares fit of
+    ln score^2 (corrected by E ln chi^2_1). A coefficient whose covariate does not vary
+    (one D or one W) is 0."""
+    from scipy.optimize import minimize
     X = np.column_stack([np.ones_like(D), np.log(D), np.log(W)])
+    for j in (1, 2):
+        if np.unique(np.round(X[:, j], 9)).size < 2:
+            X[:, j] = 0.0
     y = np.log(np.maximum(score ** 2, 1e-300))
-    if np.unique(np.round(np.log(D), 9)).size < 2:
-        X[:, 1] = 0.0
-    if np.unique(np.round(np.log(W), 9)).size < 2:
-        X[:, 2] = 0.0
     coef, *_ = np.linalg.lstsq(X, y, rcond=None)
     coef[0] -= LOG_CHI2_1_MEAN
-    return [float(0.5 * c) for c in coef]
+    r2 = score ** 2
+
+    def nll(c):
+        eta = X @ c  # ln sd^2
+        return float(np.sum(eta + r2 * np.exp(-eta)))
+
+    def grad(c):
+        eta = X @ c
+        return X.T @ (1.0 - r2 * np.exp(-eta))
+    res = minimize(nll, coef, jac=grad, method="BFGS")
+    best = res.x if np.all(np.isfinite(res.x)) and res.fun <= nll(coef) else coef
+    return [float(0.5 * c) for c in best]
 
 
 def fit_lateral(curves) -> dict:
