@@ -358,13 +358,15 @@ def run_point(args, manager, command) -> int:
 
 
 def _check_exporter(args, manager, arm: bool):
-    """The chosen exporter must carry the 2-D output: extra columns (``extra_columns``) or,
-    with an arm, the arm itself (``arm_output``); otherwise an error naming those that do."""
+    """The chosen exporter must carry the 2-D output: extra columns (``extra_columns``), the
+    2-D paths (``paths_2d``) or, with an arm, the arm itself (``arm_output``); otherwise an
+    error naming those that do."""
     from .export import choose_exporter
     comp = choose_exporter(args.out, args.format, manager)
 
     def fits(c):
-        return getattr(c.obj, "extra_columns", False) or (arm and getattr(c.obj, "arm_output", False))
+        return (getattr(c.obj, "extra_columns", False) or getattr(c.obj, "paths_2d", False)
+                or (arm and getattr(c.obj, "arm_output", False)))
     if not fits(comp):
         good = [c.name for c in manager.components["exporter"].values() if fits(c)]
         raise DnapgenError(f"exporter {comp.name!r} does not write 2-D paths"

@@ -141,3 +141,24 @@ def test_an_exporter_without_2d_columns_is_refused(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "does not write 2-D paths" in err and "csv" in err and "Traceback" not in err
     assert not (tmp_path / "p.parquet").exists()
+
+
+def test_2d_mcap_without_an_arm_has_cursor_path_and_target(tmp_path):
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    out = tmp_path / "p.mcap"
+    assert main(ARGS + ["--out", str(out)]) == 0
+    topics = {}
+    with open(out, "rb") as f:
+        for schema, channel, message, proto in make_reader(
+                f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            topics.setdefault(channel.topic, []).append(proto)
+    assert set(topics) == {"/cursor", "/scene"}
+    c = Plan2D("default", tasks_2d([(100, 100), (500, 300)], [(500, 300), (150, 200)], 30), 2, 4).chunk(0, 4)
+    np.testing.assert_array_equal([p.x for p in topics["/cursor"]], c.samples["x"])
+    np.testing.assert_array_equal([p.y for p in topics["/cursor"]], c.samples["y"])
+    ents = {e.id: e for e in topics["/scene"][0].entities}
+    assert set(ents) == {"cursor_path", "target"}
+    disk = ents["target"].cylinders[0]
+    assert (disk.pose.position.x, disk.pose.position.y, disk.size.x) == pytest.approx((500, 300, 30))

@@ -367,6 +367,7 @@ class MCAPExporter:
 
     name = "mcap"
     arm_output = True  # a manifest with an arm: links, hand path, target, cursor
+    paths_2d = True  # 2-D pointing without an arm: cursor, path, target
     topics = (TOPIC_TF, TOPIC_STATE, TOPIC_SCENE, TOPIC_TRIALS)
     owns = staticmethod(owns)
 
@@ -375,7 +376,7 @@ class MCAPExporter:
         self.gap = gap
 
     def open(self, path, manifest, force=False):
-        if "arm" in manifest:  # a multi-DOF arm: both links, hand path, target, cursor
+        if "arm" in manifest or "tasks_2d" in manifest:  # 2-D: cursor, path, target (+ arm)
             from .arm import ArmMCAPWriter
             return ArmMCAPWriter(path, manifest, force, _setting(
                 self.gap, ENV_GAP, DEFAULT_GAP, "gap between trials (s)", 0.0, 1e6))

@@ -1,4 +1,9 @@
-"""MCAP of a planar arm (manifest field ``arm``, written by ``dnapgen point --arm``).
+"""MCAP of 2-D pointing (``dnapgen point``), with a planar arm when the manifest has one
+(field ``arm``, ``dnapgen point --arm``).
+
+Without an arm: ``/cursor`` and, per trial, ``/scene`` with entities ``cursor_path`` (the
+trial's cursor path as a line strip) and ``target`` (a disk of the target width) in frame
+``screen``, whose unit is the output unit (e.g. px; the y axis as given).
 
 The arm's plane is the world XY plane (shoulder at the origin, metres). Topics, official
 Foxglove schemas (protobuf):
@@ -47,7 +52,7 @@ class ArmMCAPWriter:
     def __init__(self, path, manifest, force=False, gap=0.5):
         from . import _ProtobufMcap
         self.manifest = manifest
-        self.arm = manifest["arm"]
+        self.arm = manifest.get("arm")
         self.gap_ns = int(round(gap * _NS))
         self.atomic = AtomicPath(path, is_dir=False, force=force)
         try:
@@ -71,10 +76,19 @@ class ArmMCAPWriter:
         from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
         from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
-        p = self.arm["params"]
         up = SceneUpdate()
-        for name, L, color in (("upper_arm", p["L1"], (0.2, 0.5, 0.9, 1.0)),
-                               ("forearm", p["L2"], (0.9, 0.6, 0.2, 1.0))):
+        if self.arm is None:
+            frame, path_id = "screen", "cursor_path"
+            tx, ty, d = tr["target_x"][i], tr["target_y"][i], float(tr["width"][i])
+            links = ()
+        else:
+            frame, path_id = "world", "hand_path"
+            tx, ty = self._hand(tr["target_x"][i], tr["target_y"][i])
+            d = float(tr["width"][i]) * float(self.arm["m_per_unit"])
+            p = self.arm["params"]
+            links = (("upper_arm", p["L1"], (0.2, 0.5, 0.9, 1.0)),
+                     ("forearm", p["L2"], (0.9, 0.6, 0.2, 1.0)))
+        for name, L, color in links:
             e = up.entities.add(id=name, frame_id=name, frame_locked=True)
             _stamp(e.timestamp, ns)
             cube = e.cubes.add()
@@ -82,20 +96,18 @@ class ArmMCAPWriter:
             cube.pose.orientation.w = 1.0
             cube.size.x, cube.size.y, cube.size.z = L, LINK_WIDTH, LINK_WIDTH
             cube.color.r, cube.color.g, cube.color.b, cube.color.a = color
-        e = up.entities.add(id="hand_path", frame_id="world")
+        e = up.entities.add(id=path_id, frame_id=frame)
         _stamp(e.timestamp, ns)
         line = e.lines.add(type=LinePrimitive.LINE_STRIP, thickness=0.003)
         line.pose.orientation.w = 1.0
         for a, b in zip(hx, hy):
             line.points.add(x=float(a), y=float(b), z=0.0)
         line.color.r, line.color.g, line.color.b, line.color.a = 1.0, 1.0, 1.0, 0.8
-        tx, ty = self._hand(tr["target_x"][i], tr["target_y"][i])
-        e = up.entities.add(id="target", frame_id="world")
+        e = up.entities.add(id="target", frame_id=frame)
         _stamp(e.timestamp, ns)
         disk = e.cylinders.add()
         disk.pose.position.x, disk.pose.position.y = float(tx), float(ty)
         disk.pose.orientation.w = 1.0
-        d = float(tr["width"][i]) * float(self.arm["m_per_unit"])
         disk.size.x, disk.size.y, disk.size.z = d, d, 0.002
         disk.color.r, disk.color.g, disk.color.b, disk.color.a = 0.1, 0.8, 0.3, 0.6
         return up
@@ -106,17 +118,23 @@ class ArmMCAPWriter:
         from foxglove_schemas_protobuf.Point2_pb2 import Point2
 
         s, tr = chunk.samples, chunk.trials
-        j0, j1 = self.arm["joints"]
-        L1 = float(self.arm["params"]["L1"])
+        arm = self.arm is not None
+        if arm:
+            j0, j1 = self.arm["joints"]
+            L1 = float(self.arm["params"]["L1"])
         first = np.searchsorted(s["trial"], tr["trial"])
         end = np.r_[first[1:], s["trial"].size]
         for i, (a, b) in enumerate(zip(first, end)):
             start = self.next_ns
             ns = start + np.round(s["t"][a:b] * _NS).astype(np.int64)
-            hx, hy = s["hand_x_m"][a:b], s["hand_y_m"][a:b]
+            hx, hy = ((s["hand_x_m"][a:b], s["hand_y_m"][a:b]) if arm else
+                      (s["x"][a:b], s["y"][a:b]))
             self._w.write_message("/scene", self._scene(start, tr, i, hx, hy), start, start)
             for k in range(a, b):
                 t = int(ns[k - a])
+                self._w.write_message("/cursor", Point2(x=float(s["x"][k]), y=float(s["y"][k])), t, t)
+                if not arm:
+                    continue
                 tf = FrameTransforms()
                 for parent, child, ang, dx in (("world", "upper_arm", s[f"q_{j0}"][k], 0.0),
                                                ("upper_arm", "forearm", s[f"q_{j1}"][k], L1)):
@@ -134,7 +152,6 @@ class ArmMCAPWriter:
                     jj.acceleration = float(s[f"qdd_{name}"][k])
                     jj.effort = float(s[f"tau_{name}"][k])
                 self._w.write_message("/arm/joint_states", js, t, t)
-                self._w.write_message("/cursor", Point2(x=float(s["x"][k]), y=float(s["y"][k])), t, t)
             self.next_ns = int(ns[-1]) + self.gap_ns if b > a else start + self.gap_ns
 
     def close(self):
