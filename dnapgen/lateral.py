@@ -390,8 +390,9 @@ def path_derivatives(row, theta, omega, accel, theta_max, D, e, s, direction, k)
     inside = z_raw > 0  # below 0 the curve is its tangent: g'' = 0
     z = np.clip(z_raw, 0.0, 1.0)
     P = power_coefficients(s)
-    d1 = np.array([nppoly.polyder(p) for p in P])
-    d2 = np.array([nppoly.polyder(p, 2) for p in P])
+    j = np.arange(1, P.shape[1])
+    d1 = P[:, 1:] * j  # power-series derivative, row by row
+    d2 = d1[:, 1:] * j[:-1]
     g1 = e[row] + D[row] * _horner(d1, row, z)
     g2 = D[row] * _horner(d2, row, z)
     zd, zdd = omega / te, accel / te
