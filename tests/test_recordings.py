@@ -114,36 +114,41 @@ def test_strong_braking_variant_fits_with_the_subjects_sigmas(tmp_path):
 
 
 def test_mirrored_and_retimed_variants(tmp_path, default_profile):
-    """Mirrored left-right: the same projected trials, so the same profile. Re-timed x1.4:
-    the detected ballistic phases last 1.4 x as long (within 5 %: the filter's cut-off
-    does not scale)."""
+    """Mirrored left-right: the same projected trials, so the same profile. Re-timed x1.4
+    with the low-pass cut-off divided by 1.4 (the filter scaled with the clock): detection
+    scales with time, so the ballistic phases last 1.4 x as long (within 1 %: the 500 Hz
+    resampling grid does not scale) and cover the same displacement."""
     mir = dnapgen.fit_profile([V.mirrored(tmp_path / "m.sd3")], scale=SCALE, unit="rad",
                               name="default", progress=False)
     np.testing.assert_allclose(mir.dnap.psi, default_profile.dnap.psi, atol=1e-9)
     assert mir.alpha_model == default_profile.alpha_model
     slow = dnapgen.fit_profile([V.retimed(tmp_path / "s.sd3", 1.4)], scale=SCALE, unit="rad",
-                               progress=False)
-    r = (slow.diagnostics["detection"]["robust"]["median_t_ballistic_s"]
-         / default_profile.diagnostics["detection"]["robust"]["median_t_ballistic_s"])
-    assert abs(r / 1.4 - 1) < 0.05, r
+                               cutoff=18.0 / 1.4, progress=False)
+    a = default_profile.diagnostics["detection"]["robust"]
+    b = slow.diagnostics["detection"]["robust"]
+    r = b["median_t_ballistic_s"] / a["median_t_ballistic_s"]
+    assert abs(r / 1.4 - 1) < 0.01, r
+    assert abs(b["median_alpha_over_D"] / a["median_alpha_over_D"] - 1) < 0.01
 
 
 def test_warnings_for_implausible_fits():
     diag = {"trials_skipped": 30, "alpha_model": {"r2_odd": -0.2}, "lam_model": {"r2_odd": 0.5},
             "corrector": {"mt_law_even_fit_r2_odd": 0.3},
-            "handover_velocity_ratio": {"simulated_median": 0.5, "recorded_median": 0.08},
+            "handover_velocity_ratio": {"simulated_median": 0.5, "recorded_median": 0.08,
+                                        "recorded_iqr": [0.05, 0.12]},
             "sigma_raw": {"lambda": 0.4}}
     w = fit_warnings(diag, {"mt_a": -0.14, "sub_a": 0.1}, {"scale": 1.0}, 100, [1 / 30.0],
                      {"cutoff": 18.0}, 0.4)
     text = "\n".join(w)
     assert len(w) == 6, w
     for needle in ("30 of 100 trials skipped", "alpha model: held-out r^2 -0.200",
-                   "selection-time intercept -0.140 s", "simulated median 0.50, recorded 0.08",
+                   "selection-time intercept -0.140 s", "simulated median 0.50 outside the recorded interquartile range 0.05-0.12",
                    "40% of ballistic phases", "sampled at 30 Hz"):
         assert needle in text
     assert all("\n" not in x for x in w)
     clean = fit_warnings({**diag, "trials_skipped": 0, "alpha_model": {"r2_odd": 0.5},
-                          "handover_velocity_ratio": {"simulated_median": 0.1, "recorded_median": 0.08}},
+                          "handover_velocity_ratio": {"simulated_median": 0.1, "recorded_median": 0.08,
+                                                      "recorded_iqr": [0.05, 0.12]}},
                          {"mt_a": 0.2, "sub_a": 0.1}, {"scale": 1.0}, 100, [0.008],
                          {"cutoff": 18.0}, 0.01)
     assert clean == []
@@ -169,3 +174,42 @@ def test_all_stalled_heldout_is_not_printed_as_inf():
     assert _err({"median_abs_rel_error_t_ballistic": None, "stalled_share": 1.0}) == \
         "none (100% of held-out trials stall)"
     assert _err({"median_abs_rel_error_t_ballistic": 0.25}) == "0.250"
+
+
+def test_recovery_from_a_cursor_log_of_a_known_profile(tmp_path):
+    """Generate a population from the shipped profile, export it as a cursor log (pixels,
+    a tilted screen axis, 125 Hz, a session clock), fit it, and compare with the truth.
+
+    Tolerances and why:
+    - sigma_alpha, sigma_lambda within 25 %: ~150 even trials give a robust-SD sampling
+      error of ~9 %, and detection adds its own scatter;
+    - alpha_hat within 20 % at every calibrated task: the fit's k_f (upward zero crossing of
+      the filtered acceleration) falls 3-15 % of alpha after the generator's switch, whose
+      hand-over to the corrector is not an acceleration zero crossing after filtering;
+    - lam_hat within a factor 1.7 at every task (it absorbs that later k_f as a longer
+      ballistic time), and its median over tasks within 35 %;
+    - the DNAP within 0.25 RMS of the truth (issue 3's split-half RMS of this recording is
+      0.2-0.3)."""
+    true = dnapgen.load_profile("default")
+    tasks = [tuple(t) for t in true.tasks["calibrated"]]
+    pop = dnapgen.generate(true, tasks=tasks, trials=40, seed=5, rate=125.0)
+    px, ang, sx, sy = SCALE, math.radians(-20), 1500.0, 700.0
+    s = pop.samples.merge(pop.trials[["trial", "D", "W"]], on="trial")
+    c, si = math.cos(ang), math.sin(ang)
+    pd.DataFrame({"trial": s.trial, "t": s.t + 3.0 * s.trial,
+                  "x": sx + s.theta / px * c, "y": sy + s.theta / px * si,
+                  "start_x": sx, "start_y": sy, "target_x": sx + s.D / px * c,
+                  "target_y": sy + s.D / px * si, "W": s.W / px}).to_csv(tmp_path / "log.csv",
+                                                                       index=False)
+    fit = dnapgen.fit_profile([tmp_path / "log.csv"], scale=px, unit="rad", progress=False)
+    assert fit.diagnostics["trials_used"] >= 0.8 * len(pop.trials)
+    assert abs(fit.noise.sigma_alpha / true.noise.sigma_alpha - 1) < 0.25
+    assert abs(fit.noise.sigma_lambda / true.noise.sigma_lambda - 1) < 0.25
+    D = np.array([t[0] for t in tasks])
+    ID = np.log2(2 * D / np.array([t[1] for t in tasks]))
+    ra = fit.alpha_model(D, ID) / true.alpha_model(D, ID)
+    assert np.all(np.abs(ra - 1) < 0.2), ra
+    rl = fit.lam_model(D, ID) / true.lam_model(D, ID)
+    assert np.all((rl > 1 / 1.7) & (rl < 1.7)), rl
+    assert abs(np.median(rl) - 1) < 0.35, rl
+    assert np.sqrt(np.mean((fit.dnap.psi - true.dnap.psi) ** 2)) < 0.25
