@@ -75,7 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also load plugin .py files from DIR (or set DNAPGEN_PLUGINS_DIR)")
     sub = p.add_subparsers(dest="command", parser_class=_Parser)
 
-    from .pointing import add_point_parser
+    from .pointing_cli import add_point_parser
     add_point_parser(sub, _task, _posint, _nonneg, _rate)
 
     g = sub.add_parser("generate", help="generate a population and export it")
@@ -299,7 +299,7 @@ def _run_command(args, argv) -> int:
         _print_fit(profile)
         return 0
     if args.command == "point":
-        from .pointing import run_point
+        from .pointing_cli import run_point
         return run_point(args, manager, command)
     if args.command == "generate":
         from .export import write_chunks
