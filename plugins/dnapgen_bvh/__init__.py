@@ -156,10 +156,14 @@ class BVHWriter:
 
 class BVHExporter:
     name = "bvh"
+    arm_output = True  # a manifest with an arm: shoulder, elbow, wrist channels
     elbow_channel = ELBOW_CHANNEL
     owns = staticmethod(owns)
 
     def open(self, path, manifest, force=False):
+        if "arm" in manifest:  # a multi-DOF arm: shoulder, elbow, wrist channels
+            from .arm import ArmBVHWriter
+            return ArmBVHWriter(path, manifest, force)
         return BVHWriter(path, manifest, force)
 
 
