@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shlex
 import signal
 import sys
@@ -109,6 +110,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--source", default="spline8", help="subject source with --subjects (default spline8)")
     g.add_argument("--spread", type=float, default=1.0,
                    help="with --subjects: factor on the between-subject knot SDs (default 1)")
+    g.add_argument("--accept-long-run", action="store_true",
+                   help="start a run whose time estimate exceeds 24 h (memory and disk "
+                        "limits still apply)")
     g.add_argument("--resume", action="store_true",
                    help="with --workers/--scheduler: continue an interrupted run, reusing "
                         "partitions already written with the same seed and parameters")
@@ -183,6 +187,8 @@ def _add_report_parser(sub):
     r.add_argument("--fig-trials", type=_nonneg, default=2000,
                    help="simulated trials for the variance figure (default 2000)")
     r.add_argument("--force", action="store_true", help="replace an existing report directory")
+    r.add_argument("--accept-long-run", action="store_true",
+                   help="start a report whose time estimate exceeds 24 h")
 
 
 def _on_signal(signum, frame):
@@ -301,11 +307,13 @@ def _run_command(args, argv) -> int:
         subs = None
         if args.subjects:
             from .subjects import make_subjects
+            _check_subject_count(args.subjects, None)
             subs = make_subjects(args.profile, args.subjects, args.seed, source=args.source,
                                  manager=manager, spread=args.spread)
         plan = Plan(args.profile, args.task, args.trials, args.seed, args.rate, args.plant,
                     dict(args.plant_param), args.corrector, args.allow_plant_mismatch, manager,
                     subject_profiles=subs)
+        _check_generate(args, plan, manager)
         if args.workers or args.scheduler or args.resume:
             return _generate_distributed(args, plan, command, manager)
         prog = Progress(enabled=not args.quiet)
@@ -320,6 +328,7 @@ def _run_command(args, argv) -> int:
         return 0
     if args.command == "subjects":
         from .subjects import make_subjects, write_subjects
+        _check_subject_count(args.n, args.out)
         subs = make_subjects(args.from_profile, args.n, args.seed, source=args.source,
                              manager=manager, spread=args.spread, stats=args.stats,
                              first=args.first)
@@ -346,6 +355,7 @@ def _run_command(args, argv) -> int:
         return 0
     if args.command == "report":
         from .report import make_report
+        _check_report(args, manager)
         res = make_report(args.out, args.run, recordings=args.recordings, trials=args.trials,
                           seed=args.seed, tasks=args.task, rate=args.rate, fmt=args.format,
                           reader=args.reader, scale=args.scale, fig_trials=args.fig_trials,
@@ -356,6 +366,51 @@ def _run_command(args, argv) -> int:
         print(f"dnapgen: report in {args.out}: {verdict}", file=sys.stderr)
         return 0
     return 2
+
+
+def _out_dir(out):
+    from pathlib import Path
+    return Path(os.path.abspath(str(out).rstrip("/") or str(out))).parent
+
+
+def _check_generate(args, plan, manager):
+    """Memory, disk and time of the run, before any work (one line with the estimate)."""
+    from .export import choose_exporter
+    from .validate import DEFAULT_BYTES_PER_SAMPLE_ON_DISK, check_resources
+    comp = choose_exporter(args.out, args.format, manager)
+    check_resources(plan, chunk_trials=args.chunk_size, what="this run", out_dir=_out_dir(args.out),
+                    bytes_per_sample=getattr(comp.obj, "bytes_per_sample",
+                                             DEFAULT_BYTES_PER_SAMPLE_ON_DISK),
+                    workers=args.workers or 0, accept_long=args.accept_long_run)
+
+
+def _check_subject_count(n, out):
+    from .validate import check_items
+    # a subject profile is ~60 kB of JSON and a few times that as Python objects
+    check_items(n, memory_each=400_000, disk_each=80_000, what="subjects",
+                out_dir=_out_dir(out) if out is not None else None)
+
+
+def _check_report(args, manager):
+    """The report holds its simulated population (and the variance figure's) in memory."""
+    from pathlib import Path
+    from .generate import Plan
+    from .validate import check_resources
+    run = args.run
+    is_profile = run is not None and not (Path(run).exists() and not (
+        Path(run).is_file() and Path(run).suffix.lower() == ".json"))
+    prof = run if is_profile else "default"
+    if is_profile:
+        plan = Plan(prof, args.task, args.trials, args.seed, args.rate, manager=manager)
+        check_resources(plan, chunk_trials=plan.n_trials, what="the report's population",
+                        accept_long=args.accept_long_run, memory_hint="lower --trials")
+    if args.fig_trials:
+        fig = Plan(prof, (args.task or None) and args.task[:1], args.fig_trials, args.seed,
+                   args.rate, manager=manager)
+        fig.trials_per_task = args.fig_trials
+        fig.tasks = fig.tasks[:1]
+        check_resources(fig, chunk_trials=args.fig_trials, what="--fig-trials",
+                        accept_long=args.accept_long_run, memory_hint="lower --fig-trials")
 
 
 def _count_status(chunks, counts):

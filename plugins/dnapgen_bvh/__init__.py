@@ -156,6 +156,7 @@ class BVHWriter:
 
 class BVHExporter:
     name = "bvh"
+    bytes_per_sample = 55  # on disk, for the run's disk estimate (~47 measured)
     elbow_channel = ELBOW_CHANNEL
     owns = staticmethod(owns)
 

@@ -107,6 +107,7 @@ class CSVWriter:
 
 class CSVExporter:
     name = "csv"
+    bytes_per_sample = 100  # on disk, for the run's disk estimate (~87 measured)
 
     @staticmethod
     def read(path):

@@ -366,6 +366,7 @@ class MCAPExporter:
     / ``DNAPGEN_MCAP_GAP`` or the defaults 0.3 m and 0.5 s."""
 
     name = "mcap"
+    bytes_per_sample = 100  # on disk, for the run's disk estimate (~85 measured)
     topics = (TOPIC_TF, TOPIC_STATE, TOPIC_SCENE, TOPIC_TRIALS)
     owns = staticmethod(owns)
 

@@ -223,6 +223,7 @@ class ParquetWriter:
 
 class ParquetExporter:
     name = "parquet"
+    bytes_per_sample = 32  # on disk, for the run's disk estimate (~28 measured, snappy)
     samples_schema = SAMPLES_SCHEMA
     trials_schema = TRIALS_SCHEMA
     owns = staticmethod(owns)
