@@ -12,6 +12,30 @@ distance and width, ``ID = log2(2 D / W)``.
 
 __version__ = "0.1.0"
 
+
+def _startup_signals():
+    """When this process is the ``dnapgen`` command, an interrupt while the libraries load
+    (numpy, pandas, numba, pyarrow: the first second) ends it with one line and 128 + the
+    signal number: nothing is written yet. :func:`dnapgen.cli.main` then installs the
+    handlers that clean up outputs. A program that imports dnapgen keeps its handlers."""
+    import os
+    import signal
+    import sys
+    import threading
+    main = sys.modules.get("__main__")
+    if (os.path.basename(getattr(main, "__file__", None) or "") != "dnapgen"
+            or threading.current_thread() is not threading.main_thread()):
+        return
+
+    def early(signum, frame):
+        os.write(2, b"dnapgen: interrupted while starting; nothing was written\n")
+        os._exit(128 + signum)
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, early)
+
+
+_startup_signals()
+
 from .hookspecs import hookimpl, hookspec  # noqa: E402
 from .errors import DnapgenError, PluginError, ProfileError, RecordingError  # noqa: E402
 from .profile import Profile, load_profile  # noqa: E402

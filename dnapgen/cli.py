@@ -209,6 +209,24 @@ def _interrupt_behind(exc):
 
 
 def main(argv=None) -> int:
+    for s in (signal.SIGINT, signal.SIGTERM):  # from here on an interrupt cleans up outputs
+        try:
+            signal.signal(s, _on_signal)
+        except ValueError:  # not the main thread: the caller's handlers stay
+            pass
+    try:
+        return _main(argv)
+    except KeyboardInterrupt as exc:
+        return _interrupted(exc)
+
+
+def _interrupted(exc) -> int:
+    sig = exc.args[0] if exc.args and isinstance(exc.args[0], int) else signal.SIGINT
+    print("dnapgen: interrupted; no partial output was left", file=sys.stderr)
+    return 128 + int(sig)
+
+
+def _main(argv) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -217,7 +235,6 @@ def main(argv=None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
-    signal.signal(signal.SIGTERM, _on_signal)
     warnings.simplefilter("default")
     warnings.formatwarning = lambda m, c, *a, **k: f"dnapgen: warning: {m}\n"
     try:
@@ -232,11 +249,17 @@ def main(argv=None) -> int:
         print(f"dnapgen: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as exc:
-        sig = exc.args[0] if exc.args and isinstance(exc.args[0], int) else signal.SIGINT
-        print("dnapgen: interrupted; no partial output was left", file=sys.stderr)
-        return 128 + int(sig)
+        return _interrupted(exc)
     except BrokenPipeError:
         return 1
+    except RecursionError:
+        print("dnapgen: error: an input is nested too deeply to process; simplify it",
+              file=sys.stderr)
+        return 2
+    except OverflowError as exc:
+        print(f"dnapgen: error: a number is too large ({exc}); use values of a sensible size",
+              file=sys.stderr)
+        return 2
     except OSError as exc:  # disk full, permission denied, ...: outputs were aborted
         where = f" {exc.filename}" if getattr(exc, "filename", None) else ""
         print(f"dnapgen: error: cannot write{where}: {exc.strerror or exc}; free space or "

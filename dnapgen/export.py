@@ -119,6 +119,9 @@ def _plugin_call(who, what, path, fn, *args, **kw):
         raise DnapgenError(f"cannot write output {str(path)!r}: {reason}"
                            f"{' (' + str(exc.filename) + ')' if getattr(exc, 'filename', None) else ''}; "
                            "nothing was left under that name") from None
+    except SystemExit as exc:  # a plugin may not end the process (nor fake success)
+        raise PluginError(f"{who}: {what} called sys.exit({exc.code!r}); the plugin is "
+                          "broken") from None
     except Exception as exc:
         raise PluginError(f"{who}: {what} raised {type(exc).__name__}: {exc}") from None
 

@@ -48,6 +48,9 @@ class _Guarded:
                 return attr(*args, **kwargs)
             except DnapgenError:
                 raise
+            except SystemExit as exc:  # a plugin may not end the process (nor fake success)
+                raise PluginError(f"{who}: {name}() called sys.exit({exc.code!r}); the plugin "
+                                  "is broken") from None
             except Exception as exc:
                 raise PluginError(f"{who}: {name}() raised {type(exc).__name__}: {exc}") from exc
         self._cache[name] = call

@@ -7,13 +7,18 @@ misspelled hook name is an error naming its plugin. ``DNAPGEN_LOAD_PLUGINS`` (co
 separated names) restricts loading to the named plugins.
 
 A plugin that fails to import or whose hook raises is skipped with a warning and listed as
-broken by ``dnapgen plugins``; a misspelled hook or a component name registered twice is a
-load-time :class:`~dnapgen.errors.PluginError`.
+broken by ``dnapgen plugins``; so is one that calls ``sys.exit`` or prints to stdout while it
+is imported or its hook runs (stdout is dnapgen's: ``dnapgen plugins`` writes JSON there), and
+a plugin file whose name is already taken (``csv.py`` next to the built-in ``csv``). A
+misspelled hook or a component name registered twice is a load-time
+:class:`~dnapgen.errors.PluginError`.
 """
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
+import io
 import os
 import sys
 import warnings
@@ -86,6 +91,27 @@ class Register:
         self._add("exporter", name, factory, suffixes)
 
 
+class _PluginMisbehaved(Exception):
+    """Plugin code called sys.exit or wrote to stdout."""
+
+
+@contextlib.contextmanager
+def _plugin_code(what: str):
+    """Run plugin code: ``SystemExit`` and anything printed on stdout become
+    :class:`_PluginMisbehaved` (the text is discarded, it never reaches dnapgen's stdout)."""
+    buf = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(buf):
+            yield
+    except SystemExit as exc:
+        raise _PluginMisbehaved(f"{what} called sys.exit({exc.code!r})") from None
+    text = buf.getvalue()
+    if text:
+        first = text.strip().splitlines()[0][:80] if text.strip() else repr(text[:20])
+        raise _PluginMisbehaved(f"{what} printed to stdout ({first!r}), which is dnapgen's "
+                                "output; plugins must log to stderr or use warnings")
+
+
 @dataclass
 class PluginInfo:
     name: str
@@ -127,7 +153,11 @@ class Manager:
                 continue
             version = ep.dist.version if ep.dist is not None else ""
             try:
-                module = ep.load()
+                with _plugin_code("its import"):
+                    module = ep.load()
+            except _PluginMisbehaved as exc:
+                self._broken(ep.name, f"entry point {ep.value}", version, str(exc))
+                continue
             except Exception as exc:  # a broken third-party plugin must not break dnapgen
                 self._broken(ep.name, f"entry point {ep.value}", version,
                              f"import failed: {type(exc).__name__}: {exc}")
@@ -143,14 +173,20 @@ class Manager:
             if not self._allowed(name) or name.startswith("_"):
                 continue
             if name in self.infos:
-                raise PluginError(f"plugin file {str(path)!r} has the name {name!r} of an "
-                                  "already loaded plugin; rename the file")
+                self._broken(path.name, f"file {path}", "", f"its name {name!r} is already "
+                             "the name of a loaded plugin; rename the file")
+                continue
             modname = f"dnapgen_plugins_dir.{name}"
             try:
                 spec = importlib.util.spec_from_file_location(modname, path)
                 module = importlib.util.module_from_spec(spec)
                 sys.modules[modname] = module
-                spec.loader.exec_module(module)
+                with _plugin_code("its import"):
+                    spec.loader.exec_module(module)
+            except _PluginMisbehaved as exc:
+                sys.modules.pop(modname, None)
+                self._broken(name, f"file {path}", "", str(exc))
+                continue
             except Exception as exc:
                 sys.modules.pop(modname, None)
                 self._broken(name, f"file {path}", "", f"import failed: {type(exc).__name__}: {exc}")
@@ -202,9 +238,15 @@ class Manager:
                 if info.error:
                     continue
                 try:
-                    impl.function(register=Register(self, impl.plugin_name))
+                    with _plugin_code(f"hook {hook_name}"):
+                        impl.function(register=Register(self, impl.plugin_name))
                 except PluginError as exc:
                     self._fail(impl.plugin_name, str(exc))
+                except _PluginMisbehaved as exc:
+                    info.error = str(exc)
+                    self._drop(impl.plugin_name)
+                    warnings.warn(f"plugin {impl.plugin_name!r} is broken and was "
+                                  f"skipped ({info.error})", stacklevel=2)
                 except Exception as exc:
                     info.error = f"hook {hook_name} raised {type(exc).__name__}: {exc}"
                     self._drop(impl.plugin_name)
