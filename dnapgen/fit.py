@@ -95,10 +95,12 @@ def read_recordings(paths, manager, reader=None, *, strict=False):
 MAX_TRIAL_SECONDS = 120.0  # a longer "trial" is a unit mistake (ms read as s) or a corrupt time
 
 
-def preprocess(tr, plant, *, scale=1.0, fs, order, cutoff, onset_frac, decel_frac, rules, **_):
-    """One trial -> dict of per-trial quantities, or raises RecordingError naming the problem."""
+def check_trial(tr, *, fs, order, **_):
+    """The checks of one trial that need no filtering (shapes, finite values, time order,
+    duration, task, length for the filter): ``(t, unique t, inverse index)`` or a
+    RecordingError. Cheap: run on every trial before any is preprocessed, so that a file
+    without enough usable trials fails at once."""
     t = np.asarray(tr.t, float)
-    th = np.asarray(tr.theta, float) * scale
     if t.size < 4:
         raise RecordingError(f"{tr.label}: only {t.size} samples")
     for what, arr in (("displacement", tr.theta), ("velocity", tr.omega), ("acceleration", tr.accel)):
@@ -119,15 +121,22 @@ def preprocess(tr, plant, *, scale=1.0, fs, order, cutoff, onset_frac, decel_fra
     tu, inv = np.unique(t, return_inverse=True)
     if tu.size < 4:
         raise RecordingError(f"{tr.label}: fewer than 4 distinct timestamps")
+    pad = 3 * (2 * ((order + 1) // 2) + 1)  # scipy's sosfiltfilt padding for butter(order)
+    if int(np.ceil((tu[-1] + 0.5 / fs - tu[0]) * fs)) <= pad:  # samples of the 1/fs grid
+        raise RecordingError(f"{tr.label}: too short ({tu[-1] - tu[0]:.3f} s) for the "
+                             f"{order}th-order filter; need more than {pad / fs:.3f} s")
+    return t, tu, inv
+
+
+def preprocess(tr, plant, *, scale=1.0, fs, order, cutoff, onset_frac, decel_frac, rules, **_):
+    """One trial -> dict of per-trial quantities, or raises RecordingError naming the problem."""
+    t, tu, inv = check_trial(tr, fs=fs, order=order)
+    th = np.asarray(tr.theta, float) * scale
     cnt = np.bincount(inv)
     thu = np.bincount(inv, weights=th) / cnt  # duplicated timestamps: mean
     grid = np.arange(tu[0], tu[-1] + 0.5 / fs, 1.0 / fs)
     n = grid.size
     sos = signal.butter(order, cutoff, fs=fs, output="sos")
-    pad = 3 * (2 * sos.shape[0] + 1)
-    if n <= pad:
-        raise RecordingError(f"{tr.label}: too short ({tu[-1] - tu[0]:.3f} s) for the "
-                             f"{order}th-order filter; need more than {pad / fs:.3f} s")
     thg = signal.sosfiltfilt(sos, np.interp(grid, tu, thu))
     vd = np.gradient(thg, 1.0 / fs)
     if tr.accel is not None:
@@ -437,6 +446,19 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
     per, skipped = [], [m for f in files for m in f[3]]
     literal = []
     durations = []  # (D, W, MT) of every trial read, also those skipped for the DNAP
+    cheap_ok, first_bad = 0, None
+    for path, rname, trials, _ in files:  # cheap checks of every trial first: fail fast
+        for tr in trials:
+            try:
+                check_trial(tr, **opts)
+                cheap_ok += 1
+            except RecordingError as exc:
+                first_bad = first_bad or str(exc)
+    if cheap_ok < 4 and not strict:  # --strict stops at the first bad trial, in file order
+        n_read = sum(len(f[2]) for f in files)
+        raise RecordingError(f"only {cheap_ok} of {n_read} trials in "
+                             f"{', '.join(str(f[0]) for f in files)} can be used (first problem: "
+                             f"{first_bad or skipped[:1]}); need at least 4")
     for path, rname, trials, _ in files:
         for tr in trials:
             if (tr.t.size >= 2 and np.all(np.isfinite(tr.t))

@@ -141,6 +141,11 @@ def resolve_plant(manager, profile: Profile, plant=None, plant_params=None,
     return obj
 
 
+MAX_ID_BITS = 16
+"""Largest index of difficulty accepted (bits): pointing studies reach about 10; beyond 16
+the target is narrower than 1/30,000 of the distance, which no movement resolves."""
+
+
 def parse_tasks(tasks, profile: Profile) -> list[tuple[float, float]]:
     if tasks is None or len(tasks) == 0:
         tasks = profile.calibrated_tasks
@@ -158,6 +163,9 @@ def parse_tasks(tasks, profile: Profile) -> list[tuple[float, float]]:
             raise DnapgenError(f"task D={D} W={W}: W must be > 0 ({profile.unit})")
         if W >= 2 * D:
             raise DnapgenError(f"task D={D} W={W}: W must be < 2 D (ID = log2(2D/W) > 0)")
+        if np.log2(2 * D / W) > MAX_ID_BITS:
+            raise DnapgenError(f"task D={D:g} W={W:g}: ID {np.log2(2 * D / W):.1f} bits is beyond "
+                               f"any aimed movement (at most {MAX_ID_BITS}); W is too small for D")
         out.append((D, W))
     rng = profile.tasks
     for D, W in out:
