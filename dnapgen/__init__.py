@@ -23,8 +23,10 @@ def _startup_signals():
     import sys
     import threading
     main = sys.modules.get("__main__")
-    if (os.path.basename(getattr(main, "__file__", None) or "") != "dnapgen"
-            or threading.current_thread() is not threading.main_thread()):
+    argv = list(getattr(sys, "orig_argv", []))
+    command = (os.path.basename(getattr(main, "__file__", None) or "") == "dnapgen"
+               or any(a == "-m" and b == "dnapgen.cli" for a, b in zip(argv, argv[1:])))
+    if not command or threading.current_thread() is not threading.main_thread():
         return
 
     def early(signum, frame):

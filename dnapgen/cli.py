@@ -392,8 +392,11 @@ def _run_command(args, argv) -> int:
 
 
 def _out_dir(out):
+    """The directory an output goes into, if it is one this process may write (else None:
+    the output seam reports what is wrong with it)."""
     from pathlib import Path
-    return Path(os.path.abspath(str(out).rstrip("/") or str(out))).parent
+    d = Path(os.path.abspath(str(out).rstrip("/") or str(out))).parent
+    return d if d.is_dir() and os.access(d, os.W_OK | os.X_OK) else None
 
 
 def _check_generate(args, plan, manager):
@@ -409,8 +412,9 @@ def _check_generate(args, plan, manager):
 
 def _check_subject_count(n, out):
     from .validate import check_items
-    # a subject profile is ~60 kB of JSON and a few times that as Python objects
-    check_items(n, memory_each=400_000, disk_each=80_000, what="subjects",
+    # measured: a drawn subject profile is ~6.6 kB of JSON, ~210 kB of peak memory while
+    # the subjects are drawn and held
+    check_items(n, memory_each=250_000, disk_each=8_000, what="subjects",
                 out_dir=_out_dir(out) if out is not None else None)
 
 

@@ -506,11 +506,12 @@ class Output:
             if not self.existed or not self.force:
                 raise DnapgenError(
                     f"{str(f)!r} appeared while this run was writing; it was left untouched "
-                    "and this run's output was discarded; move it away and rerun")
+                    "and this run's output was not committed; move it away and rerun "
+                    "(a distributed run: with --resume)")
             why = self._refusal()
             if why:
                 raise DnapgenError(why + " (it changed while this run was writing; this "
-                                   "run's output was discarded)")
+                                   "run's output was not committed)")
             if exchange(src, f):
                 # ``src`` now holds what was under the final name: make sure it was ours
                 try:
@@ -521,7 +522,7 @@ class Output:
                     exchange(src, f)
                     raise DnapgenError(f"{str(f)!r} changed while this run was writing and is no "
                                        "longer a dnapgen output; it was left untouched and this "
-                                       "run's output was discarded")
+                                       "run's output was not committed")
                 old = src.with_name(f".{f.name}.old-{os.getpid()}.{_host()}")
                 os.rename(src, old)
                 remove_tree(old)
@@ -541,7 +542,8 @@ class Output:
         except FileExistsError:
             raise DnapgenError(
                 f"{str(f)!r} appeared while this run was writing; it was left untouched "
-                "and this run's output was discarded; move it away and rerun") from None
+                "and this run's output was not committed; move it away and rerun "
+                "(a distributed run: with --resume)") from None
 
     def abort(self):
         """Remove the temporary and release the lock (safe to call more than once)."""
@@ -550,10 +552,11 @@ class Output:
         self._unlock()
 
     def __del__(self):
-        fd = getattr(self, "_lock_fd", None)
-        if fd is not None:
+        # a writer that failed between opening the output and its first write: the lock
+        # (still held, so still ours) goes with it
+        if getattr(self, "_lock_fd", None) is not None:
             try:
-                os.close(fd)
+                self._unlock()
             except OSError:
                 pass
 

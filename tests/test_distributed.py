@@ -302,3 +302,32 @@ def test_worker_killed_mid_run(client, plan, exporter, reference, tmp_path):
     # the nanny restarts the killed worker; the cluster is whole again
     client.wait_for_workers(2, timeout=30)
     assert killed["pid"] not in client.run(os.getpid).values()
+
+
+def test_force_replaces_own_dataset_and_a_path_appearing_survives(tmp_path, client, plan,
+                                                                  reference, exporter):
+    """--force on the Dask path exchanges dnapgen's old dataset for the new one; a directory
+    that appears under the final name during a run (no old output) survives it."""
+    out = tmp_path / "o.parquet"
+    small = Plan("default", [(0.5, 0.1)], 3, SEED)
+    write_chunks(small.iter_chunks(3), out, small.manifest(), fmt="parquet")
+    dd.generate_distributed(plan, out, client=client, chunk_size=90, force=True, quiet=True)
+    assert_same_data(exporter.read(out), reference[1])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["o.parquet"]
+
+    late = tmp_path / "late.parquet"
+    finalize = exporter.finalize
+
+    def finalize_then_user(directory, manifest, partitions):
+        res = finalize(directory, manifest, partitions)
+        late.mkdir()
+        (late / "precious.txt").write_text("precious\n")
+        return res
+    exporter.finalize = staticmethod(finalize_then_user)
+    try:
+        with pytest.raises(DnapgenError, match="appeared while this run was writing"):
+            dd.generate_distributed(small, late, client=client, chunk_size=2, quiet=True)
+    finally:
+        exporter.finalize = staticmethod(finalize)
+    assert sorted(p.name for p in late.iterdir()) == ["precious.txt"]
+    assert dd.partial_dir(late).is_dir()  # the computed partitions stay for --resume

@@ -134,8 +134,14 @@ def test_force_replaces_atomically(tmp_path, capsys):
 
 # ------------------------------------------------------------------------- disk full
 
+@pytest.mark.parametrize("estimate", [True, False])
 @pytest.mark.parametrize("out_name", ["run/", "run.parquet", "run.mcap", "run.bvh"])
-def test_disk_full_tmpfs(tmp_path, capsys, out_name):
+def test_disk_full_tmpfs(tmp_path, capsys, monkeypatch, out_name, estimate):
+    """Refused before work by the disk estimate; without it (a filesystem that misreports
+    its free space), the full disk mid-write: one line either way, nothing left."""
+    import dnapgen.validate
+    if not estimate:
+        monkeypatch.setattr(dnapgen.validate, "_disk_free", lambda path: None)
     mnt = tmp_path / "small"
     with tmpfs(mnt, size="160k") as mounted:
         if not mounted:
@@ -143,7 +149,8 @@ def test_disk_full_tmpfs(tmp_path, capsys, out_name):
         code = main(GEN + ["--trials", "60", "--out", str(mnt / out_name)])
         assert code == 2
         line = _err_line(capsys)
-        assert "No space left on device" in line, line
+        want = "of disk for the output" if estimate else "No space left on device"
+        assert want in line, line
         assert list(mnt.iterdir()) == []  # neither the final name nor a temporary
 
 
@@ -158,7 +165,11 @@ def _fill(mnt: Path, leave: int):
 
 @pytest.mark.parametrize("cmd", ["subjects", "pool-knots", "fit"])
 def test_disk_full_profile_writers(tmp_path, capsys, monkeypatch, cmd):
-    """Profile-writing commands on a full disk: one line, nothing under the final name."""
+    """Profile-writing commands on a full disk: one line, nothing under the final name
+    (the disk estimate that refuses `subjects` beforehand is bypassed: the write path is
+    what this checks)."""
+    import dnapgen.validate
+    monkeypatch.setattr(dnapgen.validate, "_disk_free", lambda path: None)
     mnt = tmp_path / "small"
     with tmpfs(mnt, size="64k") as mounted:
         if not mounted:

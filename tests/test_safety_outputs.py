@@ -338,3 +338,64 @@ def test_sigkill_at_random_points(tmp_path):
         assert r["ok"], r
         assert r["user bytes lost"] == 0
         assert r["stale after next run"] == 0
+
+
+@pytest.mark.parametrize("fmt", ["csv", "parquet"])
+def test_reader_sees_one_complete_output_while_force_replaces_it(tmp_path, fmt):
+    """A writer thread replaces the output with --force again and again (alternating 2 and
+    3 trials per task); every read meanwhile holds one output: its trials, samples and
+    manifest agree."""
+    import threading
+
+    import dnapgen_csv
+    import dnapgen_parquet
+    from dnapgen.export import write_chunks
+    from dnapgen.generate import Plan
+    read = dnapgen_csv.read if fmt == "csv" else dnapgen_parquet.read
+    out = tmp_path / EXPORTERS[fmt]
+    plans = [Plan("default", [(0.5, 0.1), (0.25, 0.05)], k, k) for k in (2, 3)]
+    pops = [(p.manifest(), list(p.iter_chunks(1))) for p in plans]
+    write_chunks(iter(pops[0][1]), out, pops[0][0], fmt=fmt)
+    done, errors = threading.Event(), []
+
+    def writer():
+        try:
+            for i in range(40):
+                m, chunks = pops[(i + 1) % 2]
+                write_chunks(iter(chunks), out, m, fmt=fmt, force=True)
+        except BaseException as exc:  # reported by the main thread
+            errors.append(exc)
+        finally:
+            done.set()
+    t = threading.Thread(target=writer)
+    t.start()
+    reads, seen = 0, set()
+    while not done.is_set() or reads < 5:
+        trials, samples, manifest = read(out)
+        n = manifest["trials_per_task"] * len(manifest["tasks"])
+        assert len(trials) == n, (len(trials), n)
+        assert set(samples["trial"]) == set(trials["trial"]) == set(range(n))
+        assert (trials["task"].to_numpy() == [i // manifest["trials_per_task"]
+                                               for i in range(n)]).all()
+        seen.add(n)
+        reads += 1
+    t.join()
+    assert not errors, errors
+    assert reads >= 5
+    assert sorted(p.name for p in tmp_path.iterdir()) == [out.name]
+
+
+def test_distributed_force_refuses_user_paths_before_starting(tmp_path, capsys, monkeypatch):
+    """The Dask path goes through the same checks and lock, before any cluster starts."""
+    import dnapgen.distributed as dd
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(dd, "_import_distributed",
+                        lambda: (_ for _ in ()).throw(AssertionError("Dask was started")))
+    user_files(tmp_path / "victim.parquet")
+    (tmp_path / "link.parquet").symlink_to(tmp_path / "victim.parquet")
+    before = snapshot(tmp_path)
+    for out in ("victim.parquet", "link.parquet", "link.parquet/", "."):
+        assert main([*GEN, "--trials", "2", "--workers", "1", "--format", "parquet",
+                     "--out", out, "--force"]) == 2, out
+        one_error_line(capsys)
+        assert snapshot(tmp_path) == before, out
