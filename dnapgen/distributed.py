@@ -534,6 +534,8 @@ def generate_distributed(plan, out, *, workers=None, scheduler=None, client=None
             f"use a partitioned format ({', '.join(parts) or 'install dnapgen_parquet'}), "
             "e.g. --out run.parquet")
     # checks, ownership of an existing output and the lock on the name, for the whole run
+    from .export import declare_exporter_outputs
+    declare_exporter_outputs(manager)
     output = Output(out, is_dir=True, force=force, owned=getattr(cls, "owns", None),
                     make_tmp=False)
     try:

@@ -76,10 +76,18 @@ def choose_exporter(path, fmt: str | None, manager: Manager):
     raise DnapgenError(f"cannot tell the output format of {s!r}; pass --format (known: {known})")
 
 
+def declare_exporter_outputs(manager) -> None:
+    """Tell the output seam how every registered exporter recognises its outputs (their
+    optional ``owns(path)``), so that --force may replace one format's output with another's."""
+    from .outputs import exporter_recognisers
+    exporter_recognisers(getattr(c.obj, "owns", None) for c in manager.components["exporter"].values())
+
+
 def write_chunks(chunks, path, manifest, *, fmt=None, force=False, manager=None):
     """Stream ``chunks`` to ``path`` through the chosen exporter; returns the exporter name."""
     manager = manager or get_manager()
     comp = choose_exporter(path, fmt, manager)
+    declare_exporter_outputs(manager)
     who = f"exporter {comp.name!r} of plugin {comp.plugin!r}"
     exporter = _plugin_call(who, "factory", path, comp.obj)
     if not callable(getattr(exporter, "open", None)):

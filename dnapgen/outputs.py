@@ -55,6 +55,15 @@ _AT_FDCWD = -100
 MAX_MARKER_BYTES = 64 << 20  # largest JSON file read to recognise an output (bytes)
 
 _inputs: list[Path] = []
+_exporter_outputs: list = []  # recognisers (path -> bool) of the registered exporters
+
+
+def exporter_recognisers(fns) -> None:
+    """Declare the exporters' recognisers: an exporter's ``--force`` may replace the output
+    of any of them (all are dnapgen's own outputs)."""
+    for fn in fns:
+        if callable(fn) and fn not in _exporter_outputs:
+            _exporter_outputs.append(fn)
 _inputs_lock = threading.Lock()
 
 
@@ -394,17 +403,25 @@ class Output:
             elif self.owned is None:
                 why = "this command never replaces an existing path"
             else:
-                try:
-                    mine = bool(self.owned(f))
-                except Exception:
-                    mine = False
-                if not mine:
+                if not self._ours(f):
                     why = ("it was not written by dnapgen or holds other files"
                            if self.is_dir else "it was not written by dnapgen in this format")
         if why is None:
             return None
         return (f"--force replaces only dnapgen's own outputs, and {str(f)!r} is refused: "
                 f"{why}; {hint}")
+
+    def _ours(self, path) -> bool:
+        """Whether ``path`` is an output of this writer or, for an exporter's output, of any
+        exporter (``--format parquet --force`` may replace a CSV output of the same name)."""
+        checks = [self.owned] + (list(_exporter_outputs) if self.owned in _exporter_outputs else [])
+        for fn in checks:
+            try:
+                if fn is not None and fn(path):
+                    return True
+            except Exception:  # a recogniser that fails on a strange path: not ours
+                continue
+        return False
 
     def _check_existing(self):
         if not os.path.lexists(self.final):
@@ -514,10 +531,7 @@ class Output:
                                    "run's output was not committed)")
             if exchange(src, f):
                 # ``src`` now holds what was under the final name: make sure it was ours
-                try:
-                    mine = bool(self.owned(src))
-                except Exception:
-                    mine = False
+                mine = self._ours(src)
                 if not mine or (self.is_dir != (src.is_dir() and not src.is_symlink())):
                     exchange(src, f)
                     raise DnapgenError(f"{str(f)!r} changed while this run was writing and is no "

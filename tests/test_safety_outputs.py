@@ -399,3 +399,19 @@ def test_distributed_force_refuses_user_paths_before_starting(tmp_path, capsys, 
                      "--out", out, "--force"]) == 2, out
         one_error_line(capsys)
         assert snapshot(tmp_path) == before, out
+
+
+def test_force_replaces_another_exporters_output(tmp_path, monkeypatch):
+    """A dnapgen CSV directory may be replaced by a Parquet dataset of the same name, and the
+    reverse; a file output only by a file output."""
+    monkeypatch.chdir(tmp_path)
+    assert main([*GEN, "--trials", "2", "--out", "run", "--format", "csv"]) == 0
+    assert main([*GEN, "--trials", "3", "--out", "run", "--format", "parquet", "--force"]) == 0
+    assert read_back("parquet", tmp_path / "run") == 3
+    assert main([*GEN, "--trials", "2", "--out", "run", "--format", "csv", "--force"]) == 0
+    assert read_back("csv", tmp_path / "run") == 2
+    assert main([*GEN, "--trials", "2", "--out", "a.x", "--format", "mcap"]) == 0
+    assert main([*GEN, "--trials", "2", "--out", "a.x", "--format", "bvh", "--force"]) == 0
+    assert read_back("bvh", tmp_path / "a.x") > 0
+    assert main([*GEN, "--trials", "2", "--out", "a.x", "--format", "csv", "--force"]) == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.x", "run"]
