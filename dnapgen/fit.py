@@ -29,7 +29,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from scipy import optimize, signal
 
 from . import __version__
 from .dnap import DNAP, problems
@@ -130,6 +129,7 @@ def check_trial(tr, *, fs, order, **_):
 
 def preprocess(tr, plant, *, scale=1.0, fs, order, cutoff, onset_frac, decel_frac, rules, **_):
     """One trial -> dict of per-trial quantities, or raises RecordingError naming the problem."""
+    from scipy import signal  # here, not at import: every command's start-up would pay ~0.4 s
     t, tu, inv = check_trial(tr, fs=fs, order=order)
     th = np.asarray(tr.theta, float) * scale
     cnt = np.bincount(inv)
@@ -382,6 +382,7 @@ def _fit_model(kind, D, ID, y):
         m = f(p)
         return np.where(m > 0, np.log(np.maximum(m, 1e-300) / y), 10.0 + np.abs(m))
 
+    from scipy import optimize  # here: importing it costs every command's start-up
     res = optimize.least_squares(resid, x0, bounds=bounds, loss="soft_l1", f_scale=0.3)
     return res.x, f
 
