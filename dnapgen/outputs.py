@@ -356,7 +356,10 @@ class Output:
         self._lock_fd = None
         self._done = False
         parent = self.final.parent
-        if text.strip() == "" or self.final.name in ("", ".", ".."):
+        if self.final.name == ".." or str(self.final) in (".", ".."):
+            raise DnapgenError(f"output path {text!r} is a directory dnapgen never replaces (the "
+                               "current directory or a parent); give a new name, e.g. --out run/")
+        if text.strip() == "" or self.final.name == "":
             raise DnapgenError(f"output path {text!r} has no name; give e.g. --out run/")
         why = input_conflict(self.final) or (input_conflict(self.final, inputs) if inputs else None)
         if why:
