@@ -208,12 +208,31 @@ def _interrupt_behind(exc):
     return None
 
 
+def _redeliver_swallowed_interrupt(hook, previous):
+    """An interrupt raised inside a C callback (numba loading its cache calls back through
+    ctypes) is printed as "Exception ignored" and lost; send the signal again so that it
+    is raised once the callback has returned."""
+    exc = hook.exc_value
+    if (isinstance(exc, KeyboardInterrupt) and exc.args and isinstance(exc.args[0], int)
+            and not isinstance(exc.args[0], bool)):
+        os.kill(os.getpid(), exc.args[0])
+        return
+    previous(hook)
+
+
 def main(argv=None) -> int:
     for s in (signal.SIGINT, signal.SIGTERM):  # from here on an interrupt cleans up outputs
         try:
             signal.signal(s, _on_signal)
         except ValueError:  # not the main thread: the caller's handlers stay
             pass
+    if not getattr(sys.unraisablehook, "_dnapgen", False):
+        previous = sys.unraisablehook
+
+        def hook(h, previous=previous):
+            _redeliver_swallowed_interrupt(h, previous)
+        hook._dnapgen = True
+        sys.unraisablehook = hook
     try:
         return _main(argv)
     except KeyboardInterrupt as exc:
