@@ -157,6 +157,7 @@ class BVHWriter:
 class BVHExporter:
     name = "bvh"
     arm_output = True  # a manifest with an arm: shoulder, elbow, wrist channels
+    bytes_per_sample = 55  # on disk, for the run's disk estimate (~47 measured)
     elbow_channel = ELBOW_CHANNEL
     owns = staticmethod(owns)
 

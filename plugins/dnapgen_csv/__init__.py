@@ -111,6 +111,7 @@ class CSVWriter:
 class CSVExporter:
     name = "csv"
     extra_columns = True  # writes the manifest's extra_sample_columns / extra_trial_columns
+    bytes_per_sample = 100  # on disk, for the run's disk estimate (~87 measured)
 
     @staticmethod
     def read(path):

@@ -368,6 +368,7 @@ class MCAPExporter:
     name = "mcap"
     arm_output = True  # a manifest with an arm: links, hand path, target, cursor
     paths_2d = True  # 2-D pointing without an arm: cursor, path, target
+    bytes_per_sample = 100  # on disk, for the run's disk estimate (~85 measured)
     topics = (TOPIC_TF, TOPIC_STATE, TOPIC_SCENE, TOPIC_TRIALS)
     owns = staticmethod(owns)
 
