@@ -133,6 +133,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "smoothed mean (default) or the smoothed mean itself")
     f.add_argument("--smooth", type=int, default=6,
                    help="binomial smoothing passes of the mean DNAP in zeta (default 6)")
+    f.add_argument("--corrector", default=None,
+                   help="corrector to calibrate (its plugin's calibrate); default submove")
     f.add_argument("--strict", action="store_true", help="a bad trial is an error, not a skip")
     f.add_argument("--force", action="store_true", help="replace an existing profile")
 
@@ -267,7 +269,8 @@ def _run(args, argv) -> int:
                               reader=args.reader, strict=args.strict, manager=manager,
                               command=command, rules=args.rules, cutoff=args.cutoff,
                               order=args.order, onset_frac=args.onset_frac,
-                              dnap=args.dnap, smooth=args.smooth)
+                              dnap=args.dnap, smooth=args.smooth,
+                              **({"corrector": args.corrector} if args.corrector else {}))
         try:
             atomic.tmp.write_text(profile.to_json())
             atomic.commit()
@@ -393,9 +396,10 @@ def _print_fit(p):
           f" (max tau / alpha: {d['lam_model_alternative']['heldout']['median_abs_rel_error_t_ballistic']:.3f})")
     print(f"  sigma_alpha {p.noise.sigma_alpha:.3f}  sigma_lambda {p.noise.sigma_lambda:.3f}")
     s = p.corrector["settings"]
-    if "mt_a" in s:
-        print(f"  selection time = {s['mt_a']:.3f} s + {s['mt_b']:.3f} s/bit ID"
-              f"   held-out (even fit on odd) r2 {c.get('mt_law_even_fit_r2_odd', float('nan')):.3f}")
+    if s:
+        items = ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
+                          for k, v in s.items())
+        print(f"  corrector {p.corrector['name']}: {items}")
     h = d["handover_velocity_ratio"]
     print(f"  hand-over velocity ratio: recorded median {h['recorded_median']:.2f} "
           f"IQR {h['recorded_iqr'][0]:.2f}-{h['recorded_iqr'][1]:.2f}, simulated {h['simulated_median']:.2f}")

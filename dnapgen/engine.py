@@ -1076,12 +1076,28 @@ def simulate(*, plant, psi, corrector, D, W, alpha, lam, uniforms, rate=500.0, t
     hit = np.abs(theta_end - D) <= W / 2
     status = np.where(timeout | (t_end >= t_max), 3,
                       np.where(stalled, 2, np.where(hit, 0, 1))).astype(np.int8)
-    trials = dict(t_ballistic=ts, theta_ballistic=ths, omega_ballistic=oms, mt=t_end,
+    latency = _latency(corrector, plan, n)
+    trials = dict(t_ballistic=ts, theta_ballistic=ths, omega_ballistic=oms,
+                  latency=latency, mt=latency + t_end if latency.any() else t_end,
                   theta_end=theta_end, hit=hit, status=status, n_samples=counts)
     samples = dict(trial_local=trial_local, t=t, theta=theta, omega=omega, accel=accel,
                    torque=tau, phase=phase)
     _check_finite(samples)
     return trials, samples
+
+
+def _latency(corrector, plan, n):
+    """Rest before movement onset per trial (s): the corrector's optional ``latency(plan)``
+    (0 without it). The samples start at onset (t = 0); the trial's MT counts the latency
+    too (a GoFitts MT runs from the previous selection)."""
+    fn = getattr(corrector, "latency", None)
+    if fn is None:
+        return np.zeros(n)
+    lat = np.asarray(fn(plan), float)
+    if lat.shape != (n,) or not np.all(np.isfinite(lat) & (lat >= 0)):
+        raise DnapgenError(f"corrector {getattr(corrector, 'name', '?')!r}: latency(plan) must "
+                           "return one finite value >= 0 (s) per trial")
+    return lat
 
 
 def _check_finite(samples):

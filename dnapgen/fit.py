@@ -35,10 +35,11 @@ from . import __version__
 from .dnap import DNAP, problems
 from .engine import ballistic
 from .errors import DnapgenError, PluginError, RecordingError
-from .generate import check_stiffness, make_plant
+from .generate import check_stiffness, make_corrector, make_plant
 from .plugins import get_manager
 from .export import sha256_file
 from .validate import positive
+from .interfaces import CalibrationData
 from .profile import AlphaModel, LamModel, Noise, Profile
 from .recording import RecordedTrial
 from . import knots as knotlib
@@ -183,7 +184,7 @@ def preprocess(tr, plant, *, scale=1.0, fs, order, cutoff, onset_frac, decel_fra
                 t_on=grid[on] - grid[0], t_b=(kf - on) / fs, alpha=alpha,
                 v_b=vv[kf - on], zeta=theta[:nb] / alpha, tau_bar=tau[:nb] / taumax,
                 taumax=taumax, duration=tr.duration, end=theta[-1],
-                t_settle=_settle(vv, kf - on, fs))
+                t_settle=_settle(vv, kf - on, fs), grid_theta=thg - thg[0], i_on=on, i_kf=kf)
 
 
 def _settle(v, kf, fs, frac=0.05):
@@ -416,7 +417,7 @@ def _check_options(opts):
 
 
 def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, unit=None,
-                name="subject", reader=None, strict=False, corrector="minjerk", manager=None,
+                name="subject", reader=None, strict=False, corrector="submove", manager=None,
                 command=None, progress=True, **options):
     """Fit a subject profile from recording files (see module docstring).
 
@@ -507,8 +508,11 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
 
     # corrector calibration
     mt = np.array([p["duration"] for p in per])
-    corr_settings, corr_diag = (calibrate_minjerk(per, amodel, even, odd, np.array(durations))
-                                if corrector == "minjerk" else ({}, {}))
+    corr_settings, corr_diag = calibrate_corrector(
+        manager, corrector, CalibrationData(
+            trials=per, alpha_model=amodel, even=np.flatnonzero(even), odd=np.flatnonzero(odd),
+            durations=np.array(durations), plant=plant_obj, fs=float(opts["fs"]), unit=unit or "",
+            psi=psi, lam=lam))
 
     tasks = sorted({(float(d), float(w)) for d, w in zip(D, W)})
     ratio_rec = np.array([p["v_b"] / (p["alpha"] / p["t_b"]) for p in per])
@@ -600,40 +604,26 @@ def _handover(plant, psi, alpha, lam):
     return r[np.isfinite(T)]
 
 
-def calibrate_minjerk(per, amodel, even, odd, durations):
-    """Selection-time law, corrective-submovement law and aim spread from the recordings.
-
-    ``durations`` (rows D, W, MT) covers every trial read, also those whose ballistic phase
-    could not be detected: their movement time is still a valid observation."""
-    D = np.array([p["D"] for p in per])
-    W = np.array([p["W"] for p in per])
-    ID = np.log2(2 * D / W)
-    mt = np.array([p["duration"] for p in per])
-    X = np.c_[np.ones_like(ID), ID]
-    # selection-time law: least squares on per-task means of all trials (tasks weigh
-    # equally); the even-half fit is reported as the held-out check
-    dD, dW, dM = durations.T
-    keys = sorted({(d, w) for d, w in zip(dD, dW)})
-    tm = np.array([[1.0, math.log2(2 * d / w), dM[(dD == d) & (dW == w)].mean()] for d, w in keys])
-    coef, *_ = np.linalg.lstsq(tm[:, :2], tm[:, 2], rcond=None)
-    coef_even, *_ = np.linalg.lstsq(X[even], mt[even], rcond=None)
-    pred = X @ coef
-    pred_even = X @ coef_even
-    rel = mt / pred - 1
-    rem = np.abs(np.array([p["target"] - p["alpha"] for p in per]))
-    xs = np.log2(1 + rem / W)
-    ts = np.array([p["t_settle"] for p in per])
-    Xs = np.c_[np.ones_like(xs), xs]
-    cs, *_ = np.linalg.lstsq(Xs[even], ts[even], rcond=None)
-    sub_min = float(max(0.05, np.percentile(ts, 5)))
-    aim = np.array([(p["end"] - p["target"]) / p["W"] for p in per])
-    settings = {"mt_a": float(coef[0]), "mt_b": float(coef[1]),
-                "mt_sigma": float(min(_robust_sd(rel), 0.4)), "mt_bounds": [-2.0, 2.0],
-                "sub_a": float(cs[0]), "sub_b": float(cs[1]), "sub_min": sub_min,
-                "aim_sd": float(_robust_sd(aim))}
-    diag = {"mt_law_r2_task_means": _r2(tm[:, 2], tm[:, :2] @ coef),
-            "mt_law_even_fit": [float(coef_even[0]), float(coef_even[1])],
-            "mt_law_even_fit_r2_odd": _r2(mt[odd], pred_even[odd]),
-            "mt_law_even_fit_median_abs_rel_error_odd": float(np.median(np.abs(mt[odd] / pred_even[odd] - 1))),
-            "submovement_law_r2_even": _r2(ts[even], (Xs @ cs)[even])}
+def calibrate_corrector(manager, name, data):
+    """``(settings, diagnostics)`` of corrector ``name`` from its factory's optional
+    ``calibrate(data)`` (a dict of settings; a ``"diagnostics"`` entry, if any, goes to the
+    profile's diagnostics). Without ``calibrate``: the corrector's defaults (empty
+    settings). The settings are checked by building the corrector from them."""
+    comp = manager.get("corrector", name)
+    cal = getattr(comp.obj, "calibrate", None)
+    if cal is None:
+        return {}, {}
+    who = f"corrector {name!r} of plugin {comp.plugin!r}"
+    try:
+        settings = cal(data)
+    except DnapgenError:
+        raise
+    except Exception as exc:
+        raise PluginError(f"{who}: calibrate() failed: {type(exc).__name__}: {exc}") from None
+    if not isinstance(settings, dict):
+        raise PluginError(f"{who}: calibrate() must return a dict of settings, got "
+                          f"{type(settings).__name__}")
+    settings = dict(settings)
+    diag = settings.pop("diagnostics", {})
+    make_corrector(manager, name, settings)
     return settings, diag

@@ -115,7 +115,7 @@ def make_corrector(manager: Manager, name: str, settings: dict):
         raise PluginError(f"corrector {name!r} of plugin {comp.plugin!r}: its factory returned "
                           f"{type(corr).__name__!r}, which lacks {', '.join(miss)}")
     return _Guarded(corr, f"corrector {name!r} of plugin {comp.plugin!r}",
-                    ("plan", "end_time", "reference", "rest", "torque", "settings"))
+                    ("plan", "end_time", "reference", "rest", "latency", "torque", "settings"))
 
 
 def resolve_plant(manager, profile: Profile, plant=None, plant_params=None,
@@ -321,7 +321,8 @@ class Plan:
                           t_max=prof.max_duration)
         trials = dict(trial=gid, subject=np.full(gid.size, subject, np.int64), task=task,
                       D=D, W=W, ID=ID, alpha=alpha, lam=lam, eps_alpha=eps_a, eps_lambda=eps_l,
-                      t_ballistic=tr["t_ballistic"], mt=tr["mt"], theta_end=tr["theta_end"],
+                      t_ballistic=tr["t_ballistic"], latency=tr["latency"], mt=tr["mt"],
+                      theta_end=tr["theta_end"],
                       hit=tr["hit"], status=tr["status"])
         samples = dict(trial=gid[sa["trial_local"]], t=sa["t"], theta=sa["theta"],
                        omega=sa["omega"], accel=sa["accel"], torque=sa["torque"],

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from typing import Any, Protocol, runtime_checkable
 
+import attrs
 import numpy as np
 
 
@@ -91,3 +92,28 @@ class Source(Protocol):
     """
 
     def subjects(self, profile, n: int, seed: int, **options) -> list: ...
+
+
+@attrs.frozen(kw_only=True)
+class CalibrationData:
+    """What ``dnapgen fit`` hands to a corrector factory's ``calibrate(data) -> dict``.
+
+    ``trials``: one dict per usable recorded trial, as the fit's preprocessing builds it
+    (task ``D``, ``W``, ``target``; ``alpha``, ``t_b`` (s), ``t_on`` (s), ``v_b``, ``end``,
+    ``duration`` (s, the trial's MT); ``grid_theta``: the filtered displacement on the
+    ``fs`` grid from the trial's first sample, with ``i_on``/``i_kf`` the grid indices of the
+    ballistic onset and switch; the unit is the profile's). ``durations``: rows (D, W, MT) of
+    every trial read, also those not usable for the DNAP. ``even``/``odd``: index arrays
+    into ``trials`` (fit / validation halves). ``lam``: the per-trial fitted lam; ``psi`` the
+    DNAP table; ``plant`` the plant object."""
+
+    trials: list
+    alpha_model: Any
+    even: np.ndarray
+    odd: np.ndarray
+    durations: np.ndarray
+    plant: Any
+    fs: float
+    unit: str
+    psi: np.ndarray | None = None
+    lam: np.ndarray | None = None

@@ -10,7 +10,7 @@ from .engine import STATUS
 
 PHASES = ("ballistic", "corrective")
 TRIAL_COLUMNS = ("trial", "subject", "task", "D", "W", "ID", "alpha", "lam", "eps_alpha",
-                 "eps_lambda", "t_ballistic", "mt", "theta_end", "hit", "status")
+                 "eps_lambda", "t_ballistic", "latency", "mt", "theta_end", "hit", "status")
 SAMPLE_COLUMNS = ("trial", "t", "theta", "omega", "accel", "torque", "phase")
 
 
@@ -47,7 +47,8 @@ class Population:
 
     trials: pd.DataFrame
     """One row per trial: trial, subject, task, D, W, ID, alpha, lam, eps_alpha, eps_lambda,
-    t_ballistic (s), mt (s), theta_end, hit, status."""
+    t_ballistic (s), latency (s: rest before movement onset, which is the samples' t = 0),
+    mt (s: latency + movement + selection dwell), theta_end, hit, status."""
     samples: pd.DataFrame
     """One row per sample: trial, t (s), theta, omega, accel, torque, phase."""
     manifest: dict

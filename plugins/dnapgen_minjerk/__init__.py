@@ -17,10 +17,13 @@ The reference is tracked by PD feedback around the feedforward ``plant.inverse(r
 on the exact planning model the tracking error is identically zero, so the closed loop equals
 the reference, which the engine evaluates in closed form (``closed_form = True``). Actuation
 is continuous at the switch because the plan starts from the measured acceleration.
-All settings are calibrated by ``dnapgen fit`` from the recordings.
+All settings are calibrated from the recordings by ``calibrate`` (``dnapgen fit`` calls it
+through the registry).
 """
 
 from __future__ import annotations
+
+import math
 
 import attrs
 import numpy as np
@@ -86,6 +89,16 @@ class MinJerk:
     name = "minjerk"
     closed_form = True
     n_uniforms = 2
+
+    @staticmethod
+    def calibrate(data):
+        """Settings (and ``diagnostics``) from a :class:`dnapgen.interfaces.CalibrationData`."""
+        even = np.zeros(len(data.trials), bool)
+        even[data.even] = True
+        odd = np.zeros(len(data.trials), bool)
+        odd[data.odd] = True
+        settings, diag = calibrate(data.trials, even, odd, np.asarray(data.durations, float))
+        return {**settings, "diagnostics": diag}
 
     def settings(self):
         d = attrs.asdict(self)
@@ -186,6 +199,57 @@ def _compiled():
 
         _COMPILED.append(numba.njit(cache=True, error_model="numpy", nogil=True)(_reference_loop))
     return _COMPILED[0]
+
+
+def _robust_sd(x):
+    x = np.asarray(x, float)
+    return float(1.4826 * np.median(np.abs(x - np.median(x))))
+
+
+def _r2(y, pred):
+    ss = np.sum((y - y.mean()) ** 2)
+    return float(1 - np.sum((y - pred) ** 2) / ss) if ss > 0 else float("nan")
+
+
+def calibrate(per, even, odd, durations):
+    """Selection-time law, corrective-submovement law and aim spread from the recordings.
+
+    ``per``: the fit's per-trial records; ``even``/``odd``: boolean masks of the fit and
+    validation halves; ``durations`` (rows D, W, MT) covers every trial read, also those
+    whose ballistic phase could not be detected: their movement time is still a valid
+    observation."""
+    D = np.array([p["D"] for p in per])
+    W = np.array([p["W"] for p in per])
+    ID = np.log2(2 * D / W)
+    mt = np.array([p["duration"] for p in per])
+    X = np.c_[np.ones_like(ID), ID]
+    # selection-time law: least squares on per-task means of all trials (tasks weigh
+    # equally); the even-half fit is reported as the held-out check
+    dD, dW, dM = durations.T
+    keys = sorted({(d, w) for d, w in zip(dD, dW)})
+    tm = np.array([[1.0, math.log2(2 * d / w), dM[(dD == d) & (dW == w)].mean()] for d, w in keys])
+    coef, *_ = np.linalg.lstsq(tm[:, :2], tm[:, 2], rcond=None)
+    coef_even, *_ = np.linalg.lstsq(X[even], mt[even], rcond=None)
+    pred = X @ coef
+    pred_even = X @ coef_even
+    rel = mt / pred - 1
+    rem = np.abs(np.array([p["target"] - p["alpha"] for p in per]))
+    xs = np.log2(1 + rem / W)
+    ts = np.array([p["t_settle"] for p in per])
+    Xs = np.c_[np.ones_like(xs), xs]
+    cs, *_ = np.linalg.lstsq(Xs[even], ts[even], rcond=None)
+    sub_min = float(max(0.05, np.percentile(ts, 5)))
+    aim = np.array([(p["end"] - p["target"]) / p["W"] for p in per])
+    settings = {"mt_a": float(coef[0]), "mt_b": float(coef[1]),
+                "mt_sigma": float(min(_robust_sd(rel), 0.4)), "mt_bounds": [-2.0, 2.0],
+                "sub_a": float(cs[0]), "sub_b": float(cs[1]), "sub_min": sub_min,
+                "aim_sd": float(_robust_sd(aim))}
+    diag = {"mt_law_r2_task_means": _r2(tm[:, 2], tm[:, :2] @ coef),
+            "mt_law_even_fit": [float(coef_even[0]), float(coef_even[1])],
+            "mt_law_even_fit_r2_odd": _r2(mt[odd], pred_even[odd]),
+            "mt_law_even_fit_median_abs_rel_error_odd": float(np.median(np.abs(mt[odd] / pred_even[odd] - 1))),
+            "submovement_law_r2_even": _r2(ts[even], (Xs @ cs)[even])}
+    return settings, diag
 
 
 @dnapgen.hookimpl

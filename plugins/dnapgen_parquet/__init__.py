@@ -99,7 +99,7 @@ SAMPLES_SCHEMA = pa.schema(
 TRIALS_SCHEMA = pa.schema(
     [_f("trial", pa.int64()), _f("subject", pa.int64()), _f("task", pa.int64())]
     + [_f(k, pa.float64()) for k in ("D", "W", "ID", "alpha", "lam", "eps_alpha", "eps_lambda",
-                                     "t_ballistic", "mt", "theta_end")]
+                                     "t_ballistic", "latency", "mt", "theta_end")]
     + [_f("hit", pa.bool_()), _f("status", _DICT_TYPE)])
 assert tuple(SAMPLES_SCHEMA.names) == SAMPLE_COLUMNS and tuple(TRIALS_SCHEMA.names) == TRIAL_COLUMNS
 

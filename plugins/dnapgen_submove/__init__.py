@@ -1,0 +1,269 @@
+"""Built-in corrector ``submove``: intermittent corrective submovements, then a dwell.
+
+After the ballistic (DNAP) phase, the corrective phase is a superposition of up to
+``k_max`` submovements (docs/correctors.md):
+
+* the first starts at the switch: a quintic from the full switch state ``(theta_s, omega_s,
+  accel_s)`` to rest at its endpoint ``e_1`` over ``T_1`` (acceleration continuous at the
+  switch);
+* submovement ``k + 1`` is planned when the endpoint of the movement planned so far
+  (``E_k``) is predictable, at the peak speed of submovement ``k`` (``T_k / 2`` after its
+  onset), and starts a visual-feedback and planning delay ``delta`` later (lognormal,
+  ``delay_median`` s, log-SD ``delay_sd``): ``s_{k+1} = s_k + T_k / 2 + delta``. It is
+  made only when ``E_k`` is seen outside the acceptance zone ``|E_k - D| > accept * W / 2``;
+* every submovement aims at a point drawn in the target (``D + aim_sd * W * z``) and
+  travels ``A = (aim - E_k) * (gain + amp_sd * z')``: motor noise whose SD grows in
+  proportion to the intended amplitude (Meyer et al. 1988), so a submovement can miss and
+  be followed by another; submovements after the first are minimum-jerk displacements
+  (Flash & Hogan 1985) superposed on what is already planned (Flash & Henis 1991), so
+  position, velocity and acceleration stay continuous;
+* durations follow a Fitts-like law of the amplitude ``T = (dur_a + dur_b log2(1 + |A| /
+  W)) exp(dur_sd z)`` (at least ``dur_min``);
+* after the last submovement the link rests at the final endpoint for a selection dwell
+  (lognormal, ``dwell_median``, ``dwell_sd``); before movement onset it rests for a reaction
+  latency (lognormal, ``latency_median``, ``latency_sd``; 0 when the recording's MT does
+  not include it), reported as the trial's ``latency`` (the samples start at onset).
+
+MT = latency + ballistic + corrective submovements + dwell: nothing is padded to a Fitts
+line, so MT, its slope over ID and its spread come from the simulated movement.
+
+The reference is closed form (``closed_form = True``): the engine replays it through
+``plant.inverse``, so the plant equation holds exactly. One compiled loop evaluates it
+(numba), the same arithmetic as :func:`_reference_numpy`. ``calibrate(data)`` fits every
+setting from the recording's corrective phases (:mod:`dnapgen_submove.calibrate`).
+"""
+
+from __future__ import annotations
+
+import attrs
+import numpy as np
+from scipy import special
+
+import dnapgen
+
+from .calibrate import calibrate
+
+__version__ = dnapgen.__version__
+
+K_MAX = 6  # submovements that can be planned (the first + 5 corrections)
+Z_CLIP = 4.0  # normal draws are clipped to +-4 SD
+
+
+def quintic(x0, v0, a0, xf, T):
+    """Coefficients c0..c5 (x(s) = sum c_i s^i, s in [0, T]) from (x0, v0, a0) to (xf, 0, 0)."""
+    d = xf - x0
+    c3 = (20 * d - 12 * v0 * T - 3 * a0 * T**2) / (2 * T**3)
+    c4 = (-30 * d + 16 * v0 * T + 3 * a0 * T**2) / (2 * T**4)
+    c5 = (12 * d - 6 * v0 * T - a0 * T**2) / (2 * T**5)
+    return np.stack([x0, v0, 0.5 * a0, c3, c4, c5])
+
+
+def _finite(inst, attribute, value):
+    if not np.isfinite(value):
+        raise ValueError(f"setting {attribute.name} must be finite, got {value}")
+
+
+def _pos(inst, attribute, value):
+    if not (np.isfinite(value) and value > 0):
+        raise ValueError(f"setting {attribute.name} must be a finite number > 0, got {value}")
+
+
+def _nonneg(inst, attribute, value):
+    if not (np.isfinite(value) and 0 <= value <= 10):
+        raise ValueError(f"setting {attribute.name} must be between 0 and 10, got {value}")
+
+
+def _kmax(inst, attribute, value):
+    if not 1 <= value <= K_MAX:
+        raise ValueError(f"setting k_max must be a whole number from 1 to {K_MAX}, got {value}")
+
+
+def _lognormal(u, median, sd):
+    return median * np.exp(sd * np.clip(special.ndtri(u), -Z_CLIP, Z_CLIP))
+
+
+@attrs.frozen(kw_only=True)
+class SubMove:
+    latency_median: float = attrs.field(default=0.0, converter=float, validator=_nonneg)
+    """Median reaction latency at rest before onset, s (0: no latency)."""
+    latency_sd: float = attrs.field(default=0.0, converter=float, validator=_nonneg)
+    """Log-SD of the latency."""
+    dwell_median: float = attrs.field(default=0.2, converter=float, validator=_nonneg)
+    """Median selection dwell at rest after the last submovement, s."""
+    dwell_sd: float = attrs.field(default=0.5, converter=float, validator=_nonneg)
+    """Log-SD of the dwell."""
+    dur_a: float = attrs.field(default=0.15, converter=float, validator=_finite)
+    """Submovement duration law intercept, s."""
+    dur_b: float = attrs.field(default=0.08, converter=float, validator=_finite)
+    """Submovement duration law slope, s/bit of log2(1 + |A| / W)."""
+    dur_sd: float = attrs.field(default=0.3, converter=float, validator=_nonneg)
+    """Log-SD of submovement durations."""
+    dur_min: float = attrs.field(default=0.05, converter=float, validator=_pos)
+    """Shortest submovement, s."""
+    gain: float = attrs.field(default=1.0, converter=float, validator=_nonneg)
+    """Mean travelled / intended amplitude of a submovement."""
+    amp_sd: float = attrs.field(default=0.2, converter=float, validator=_nonneg)
+    """SD of travelled / intended amplitude (motor noise proportional to amplitude)."""
+    aim_sd: float = attrs.field(default=0.2, converter=float, validator=_nonneg)
+    """SD of each submovement's aim point, in target widths."""
+    accept: float = attrs.field(default=1.0, converter=float, validator=_nonneg)
+    """A further submovement is made while the planned endpoint is more than accept * W / 2
+    from the target centre."""
+    delay_median: float = attrs.field(default=0.15, converter=float, validator=_nonneg)
+    """Median delay from the previous submovement's peak speed to the next onset, s."""
+    delay_sd: float = attrs.field(default=0.3, converter=float, validator=_nonneg)
+    """Log-SD of that delay."""
+    k_max: int = attrs.field(default=K_MAX, converter=int, validator=_kmax)
+    """Most submovements in the corrective phase."""
+
+    name = "submove"
+    closed_form = True
+    n_uniforms = 2 + 4 * K_MAX
+
+    calibrate = staticmethod(calibrate)
+
+    def settings(self):
+        return attrs.asdict(self)
+
+    def plan(self, *, t_switch, theta, omega, accel, D, W, uniforms, plant=None, t_max=np.inf):
+        n = t_switch.size
+        K = K_MAX
+        z = special.ndtri(uniforms[:, 2:].reshape(n, K, 4)).clip(-Z_CLIP, Z_CLIP)
+        latency = (_lognormal(uniforms[:, 0], self.latency_median, self.latency_sd)
+                   if self.latency_median > 0 else np.zeros(n))
+        dwell = _lognormal(uniforms[:, 1], self.dwell_median, self.dwell_sd)
+        S = np.zeros((K, n))  # onsets, s
+        T = np.ones((K, n))  # durations, s
+        A = np.zeros((K, n))  # amplitudes (first: the quintic's endpoint e_1 - theta_s)
+        active = np.zeros((K, n), bool)
+        E = theta.copy()  # endpoint of the movement planned so far
+        on = np.ones(n, bool)
+        s = t_switch.copy()
+        half = np.zeros(n)
+        for k in range(K):  # over submovements (K fixed), vectorised over trials
+            if k > 0:
+                on &= np.abs(E - D) > self.accept * W / 2
+                if k >= self.k_max:
+                    on[:] = False
+                delta = self.delay_median * np.exp(self.delay_sd * z[:, k, 2])
+                s = s + half + delta
+            aim = D + self.aim_sd * W * z[:, k, 0]
+            amp = (aim - E) * (self.gain + self.amp_sd * z[:, k, 1])
+            dur = (self.dur_a + self.dur_b * np.log2(1 + np.abs(amp) / W)) * np.exp(self.dur_sd * z[:, k, 3])
+            dur = np.maximum(dur, self.dur_min)
+            A[k] = np.where(on, amp, 0.0)
+            T[k] = np.where(on, dur, 1.0)
+            S[k] = np.where(on, s, t_switch)
+            active[k] = on
+            E = E + A[k]
+            half = 0.5 * dur
+        # the first submovement carries the switch state: its quintic ends at e_1 at rest
+        e1 = theta + A[0]
+        coef = quintic(theta, omega, accel, e1, T[0])
+        ends = np.where(active, S + T, -np.inf).max(axis=0)
+        final = e1
+        for k in range(1, K):  # the same additions, in the same order, as the reference
+            final = final + A[k]
+        return {"t0": t_switch, "S": S, "T": T, "A": A, "coef": coef, "e1": e1,
+                "final": final, "t_rest": ends, "end": ends + dwell, "latency": latency,
+                "n_sub": active.sum(axis=0)}
+
+    def end_time(self, plan):
+        return plan["end"]
+
+    def latency(self, plan):
+        return plan["latency"]
+
+    def rest(self, plan):
+        """(t_rest, theta_rest): from the float after the end of the last submovement on,
+        every term of the reference is exactly at its end value, so the reference is exactly
+        ``final`` (the same sum in the same order)."""
+        return np.nextafter(plan["t_rest"], np.inf), plan["final"]
+
+    def reference(self, plan, trial, t):
+        """theta, omega, accel of the plan at times ``t`` (s) for plan rows ``trial``."""
+        trial, t = np.broadcast_arrays(np.asarray(trial), np.asarray(t, float))
+        shape = t.shape
+        trial = np.ascontiguousarray(trial, np.int64).reshape(-1)
+        t = np.ascontiguousarray(t).reshape(-1)
+        n = plan["t0"].size
+        if trial.size:
+            lo, hi = trial.min(), trial.max()
+            if lo < -n or hi >= n:
+                raise IndexError(f"plan rows out of range: {lo}..{hi} of {n}")
+            if lo < 0:
+                trial = np.where(trial < 0, trial + n, trial)
+        th, om, ac = np.empty(t.size), np.empty(t.size), np.empty(t.size)
+        args = [np.ascontiguousarray(plan[k], float) for k in ("t0", "S", "T", "A", "coef", "e1")]
+        _compiled()(*args, trial, t, th, om, ac)
+        return th.reshape(shape), om.reshape(shape), ac.reshape(shape)
+
+
+def _reference_numpy(plan, trial, t):
+    """The reference in numpy (what the compiled loop computes, operation for operation)."""
+    s = t - plan["t0"][trial]
+    T0 = plan["T"][0, trial]
+    moving = s < T0
+    th = plan["e1"][trial].copy()
+    om = np.zeros(t.shape)
+    ac = np.zeros(t.shape)
+    sm = np.maximum(s[moving], 0.0)
+    c = plan["coef"][:, trial[moving]]
+    th[moving] = c[0] + sm * (c[1] + sm * (c[2] + sm * (c[3] + sm * (c[4] + sm * c[5]))))
+    om[moving] = c[1] + sm * (2 * c[2] + sm * (3 * c[3] + sm * (4 * c[4] + sm * 5 * c[5])))
+    ac[moving] = 2 * c[2] + sm * (6 * c[3] + sm * (12 * c[4] + sm * 20 * c[5]))
+    for k in range(1, plan["A"].shape[0]):
+        A, T = plan["A"][k, trial], plan["T"][k, trial]
+        x = np.clip((t - plan["S"][k, trial]) / T, 0.0, 1.0)
+        x2 = x * x
+        th = th + A * (x2 * x * (10.0 + x * (-15.0 + x * 6.0)))
+        om = om + A / T * (x2 * (30.0 + x * (-60.0 + x * 30.0)))
+        ac = ac + A / (T * T) * (x * (60.0 + x * (-180.0 + x * 120.0)))
+    return th, om, ac
+
+
+def _reference_loop(t0, S, T, A, coef, e1, trial, t, th, om, ac):
+    K = A.shape[0]
+    for i in range(t.size):
+        r = trial[i]
+        s = t[i] - t0[r]
+        if s < T[0, r]:
+            sm = s if s >= 0.0 else 0.0
+            c0, c1, c2, c3, c4, c5 = (coef[0, r], coef[1, r], coef[2, r], coef[3, r],
+                                      coef[4, r], coef[5, r])
+            x_ = c0 + sm * (c1 + sm * (c2 + sm * (c3 + sm * (c4 + sm * c5))))
+            v_ = c1 + sm * (2 * c2 + sm * (3 * c3 + sm * (4 * c4 + sm * 5 * c5)))
+            a_ = 2 * c2 + sm * (6 * c3 + sm * (12 * c4 + sm * 20 * c5))
+        else:
+            x_ = e1[r]
+            v_ = 0.0
+            a_ = 0.0
+        for k in range(1, K):
+            Tk = T[k, r]
+            Ak = A[k, r]
+            x = (t[i] - S[k, r]) / Tk
+            x = min(max(x, 0.0), 1.0)
+            x2 = x * x
+            x_ = x_ + Ak * (x2 * x * (10.0 + x * (-15.0 + x * 6.0)))
+            v_ = v_ + Ak / Tk * (x2 * (30.0 + x * (-60.0 + x * 30.0)))
+            a_ = a_ + Ak / (Tk * Tk) * (x * (60.0 + x * (-180.0 + x * 120.0)))
+        th[i] = x_
+        om[i] = v_
+        ac[i] = a_
+
+
+_COMPILED = []
+
+
+def _compiled():
+    """:func:`_reference_loop` compiled by numba on first use (cached on disk)."""
+    if not _COMPILED:
+        import numba
+
+        _COMPILED.append(numba.njit(cache=True, error_model="numpy", nogil=True)(_reference_loop))
+    return _COMPILED[0]
+
+
+@dnapgen.hookimpl
+def dnapgen_register_correctors(register):
+    register.corrector("submove", SubMove)

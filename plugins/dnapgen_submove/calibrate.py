@@ -1,0 +1,176 @@
+"""Calibration of ``submove`` from the recording's corrective phases.
+
+Per recorded trial (the fit's filtered displacement on its uniform grid), with the motion
+metrics' conventions (:mod:`dnapgen.motion`): speed after a 10 Hz low-pass; end of motion =
+last sample above 5 % of peak speed; the corrective phase runs from the switch ``k_f`` to
+the end of motion. Its speed peaks (maxima above 10 % of peak, split by dips below 70 % of
+the smaller one) are its submovements, bounded by the switch, the dips and the end of
+motion. Each submovement gives its onset (its start bound), duration (bound to bound),
+intended amplitude (target - position at onset) and travelled amplitude.
+
+* ``gain``, ``amp_sd``: median and robust SD of travelled / intended amplitude (over
+  submovements with an intended amplitude of at least W / 4, where the ratio is defined
+  well);
+* ``dur_a``, ``dur_b``, ``dur_sd``: least squares of duration on log2(1 + |A| / W), log-SD
+  of the residual ratio; ``dur_min``: the 2nd percentile of durations;
+* ``delay_median``, ``delay_sd``: from successive submovements, the time from the peak
+  speed of one to the onset of the next;
+* ``aim_sd``: robust SD of the final endpoint error in target widths (the spread left when
+  the corrections stop);
+* ``accept``: the acceptance zone (in half widths) for which the model, run from the
+  recorded switch positions with the settings above, makes as many submovements after the
+  first as the recording (bisection; common random numbers, so the count is monotone);
+* ``dwell_*``: lognormal of the rest after the end of motion until the trial's end;
+* ``latency_*``: lognormal of the rest before onset (first sample above 5 % of peak speed)
+  less the time the simulated ballistic phase of the same trial takes to pass 5 % of its
+  peak speed (the engine starts at the DNAP's onset); 0 when the recording shows no rest
+  before onset.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from dnapgen import motion
+
+ONSET = motion.ONSET_FRAC
+
+
+def _robust_sd(x):
+    x = np.asarray(x, float)
+    return float(1.4826 * np.median(np.abs(x - np.median(x)))) if x.size else 0.0
+
+
+def _lognormal_fit(x, floor):
+    x = np.maximum(np.asarray(x, float), floor)
+    lx = np.log(x)
+    return float(np.exp(np.median(lx))), float(_robust_sd(lx))
+
+
+def segments(x, fs, i_kf, peak_frac=motion.PEAK_FRAC, dip_frac=motion.DIP_FRAC):
+    """Submovements of one trial's corrective phase: list of (start, peak, end) grid
+    indices, and the end-of-motion index. ``x``: displacement on the grid."""
+    X = x[None, :]
+    S = motion.speed(motion.lowpass(X, motion.PEAK_CUTOFF, fs), fs)[0][: x.size]
+    pk = S.max()
+    fast = np.flatnonzero(S > ONSET * pk)
+    end = int(fast[-1]) if fast.size else x.size - 1
+    end = max(end, i_kf + 1)
+    thr = peak_frac * pk
+    j = np.arange(max(i_kf, 1), min(end, x.size - 1))
+    mx = j[(S[j] > thr) & (S[j] > S[j - 1]) & (S[j] >= S[j + 1])]
+    peaks = []
+    for m in mx:  # merge maxima whose dip stays above dip_frac of the smaller
+        if peaks and S[peaks[-1]:m + 1].min() >= dip_frac * min(S[peaks[-1]], S[m]):
+            if S[m] > S[peaks[-1]]:
+                peaks[-1] = int(m)
+            continue
+        peaks.append(int(m))
+    bounds = [i_kf]
+    for a, b in zip(peaks[:-1], peaks[1:]):
+        bounds.append(a + int(np.argmin(S[a:b + 1])))
+    bounds.append(end)
+    if not peaks:
+        peaks = [i_kf + int(np.argmax(S[i_kf:end + 1]))]
+    return [(bounds[k], peaks[k], bounds[k + 1]) for k in range(len(peaks))], end
+
+
+def _time_to_onset(data):
+    """Per trial, the time (s) the simulated ballistic phase (recorded alpha, fitted lam)
+    takes to pass 5 % of its peak speed; None without the DNAP and lam."""
+    if data.psi is None or data.lam is None:
+        return None
+    from dnapgen.engine import ballistic
+
+    alpha = np.array([p["alpha"] for p in data.trials])
+    b = ballistic(data.plant, data.psi, alpha, np.asarray(data.lam, float), rate=data.fs,
+                  t_max=10.0)
+    om = b["omega_grid"]
+    ok = ~(b["stalled"] | b["timeout"])
+    first = np.argmax(om > ONSET * om.max(axis=0), axis=0) / data.fs
+    return np.where(ok, first, np.nan)
+
+
+def _simulate_count(x0, D, W, s, accept, z, k_max):
+    """Mean number of submovements after the first, from switch positions ``x0``."""
+    E = x0.copy()
+    on = np.ones(x0.size, bool)
+    count = np.zeros(x0.size)
+    for k in range(k_max):
+        if k > 0:
+            on &= np.abs(E - D) > accept * W / 2
+            count += on
+        aim = D + s["aim_sd"] * W * z[:, k, 0]
+        E = np.where(on, E + (aim - E) * (s["gain"] + s["amp_sd"] * z[:, k, 1]), E)
+    return float(count.mean())
+
+
+def calibrate(data) -> dict:
+    """Settings of ``submove`` from a :class:`dnapgen.interfaces.CalibrationData`."""
+    fs = float(data.fs)
+    ratio, amp_w, dur, delays, n_after, x_switch = [], [], [], [], [], []
+    rest_after, rest_before, D_, W_, T_, err = [], [], [], [], [], []
+    for p in data.trials:
+        x = np.asarray(p["grid_theta"], float)
+        i_kf = int(p["i_kf"])
+        segs, end = segments(x, fs, i_kf)
+        target, W = float(p["target"]), float(p["W"])
+        n_after.append(len(segs) - 1)
+        x_switch.append(x[i_kf])
+        for k, (a, m, b) in enumerate(segs):
+            intended = target - x[a]
+            travelled = x[b] - x[a]
+            if abs(intended) >= W / 4:
+                ratio.append(travelled / intended)
+            amp_w.append(math.log2(1 + abs(travelled) / W))
+            dur.append((b - a) / fs)
+            if k + 1 < len(segs):
+                delays.append((segs[k + 1][0] - m) / fs)
+        S = motion.speed(motion.lowpass(x[None, :], motion.CUTOFF, fs), fs)[0]
+        fast = np.flatnonzero(S > ONSET * S.max())
+        rest_after.append((x.size - 1 - fast[-1]) / fs)
+        rest_before.append(fast[0] / fs)
+        D_.append(p["D"])
+        W_.append(W)
+        T_.append(target)
+        err.append((x[-1] - target) / W)
+    ratio, dur, amp_w = np.array(ratio), np.array(dur), np.array(amp_w)
+    X = np.c_[np.ones_like(amp_w), amp_w]
+    (da, db), *_ = np.linalg.lstsq(X, dur, rcond=None)
+    pred = np.maximum(X @ [da, db], 1e-3)
+    s = {"gain": float(np.median(ratio)) if ratio.size else 1.0,
+         "amp_sd": float(min(_robust_sd(ratio), 1.0)) if ratio.size else 0.2,
+         "dur_a": float(da), "dur_b": float(db),
+         "dur_sd": float(_robust_sd(np.log(dur / pred))),
+         "dur_min": float(max(np.percentile(dur, 2), 2.0 / fs)),
+         "aim_sd": float(_robust_sd(err))}
+    if len(delays) >= 3:
+        s["delay_median"], s["delay_sd"] = _lognormal_fit(delays, 1.0 / fs)
+    else:
+        s["delay_median"], s["delay_sd"] = float(np.median(dur)) / 2, 0.3
+    s["dwell_median"], s["dwell_sd"] = _lognormal_fit(rest_after, 1.0 / fs)
+    t5 = _time_to_onset(data)
+    lat = np.array(rest_before) - (np.nan_to_num(t5, nan=0.0) if t5 is not None else 0.0)
+    if np.median(lat) > 1.0 / fs:
+        s["latency_median"], s["latency_sd"] = _lognormal_fit(lat, 1.0 / fs)
+    else:
+        s["latency_median"], s["latency_sd"] = 0.0, 0.0
+    # acceptance zone: as many corrections after the first as recorded
+    x0 = np.array(x_switch)
+    Tg, Wg = np.array(T_), np.array(W_)
+    reps = 50
+    # common random numbers (a fixed stream: the calibration is deterministic)
+    z = np.random.default_rng(20140401).standard_normal((reps * x0.size, 6, 2)).clip(-4, 4)
+    x0r, Dr, Wr = (np.tile(v, reps) for v in (x0, Tg, Wg))
+    want = float(np.mean(n_after))
+    lo, hi = 0.0, 10.0
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        if _simulate_count(x0r, Dr, Wr, s, mid, z, 6) > want:
+            lo = mid
+        else:
+            hi = mid
+    s["accept"] = float(0.5 * (lo + hi))
+    s["k_max"] = 6
+    return s
