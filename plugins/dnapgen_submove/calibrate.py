@@ -19,9 +19,11 @@ intended amplitude (target - position at onset) and travelled amplitude.
   the corrections stop);
 * ``accept``: the acceptance zone (in half widths) for which the model, run from the
   recorded switch positions with the settings above, makes as many submovements after the
-  first as the recording (bisection; common random numbers, so the count is monotone);
-* ``dwell_*``: lognormal of the rest after the end of motion until the trial's end;
-* ``latency_*``: lognormal of the rest before onset (first sample above 5 % of peak speed)
+  first as the recording (bisection; common random numbers, so the count is monotone),
+  at most 1 (an endpoint seen outside the target is corrected);
+* ``dwell_*``, ``delay_*``: lognormals with the mean and SD of the recorded values;
+  ``dwell``: the rest after the end of motion until the trial's end;
+* ``latency_*``: lognormal (mean and SD) of the rest before onset (first sample above 5 % of peak speed)
   less the time the simulated ballistic phase of the same trial takes to pass 5 % of its
   peak speed (the engine starts at the DNAP's onset); 0 when the recording shows no rest
   before onset.
@@ -43,9 +45,12 @@ def _robust_sd(x):
 
 
 def _lognormal_fit(x, floor):
+    """(median, log-SD) of the lognormal with the mean and SD of ``x`` (moments: the log of
+    near-zero rests would inflate a log-domain SD)."""
     x = np.maximum(np.asarray(x, float), floor)
-    lx = np.log(x)
-    return float(np.exp(np.median(lx))), float(_robust_sd(lx))
+    m, sd = float(np.mean(x)), float(np.std(x, ddof=1)) if x.size > 1 else 0.0
+    q = 1.0 + (sd / m) ** 2
+    return m / math.sqrt(q), math.sqrt(math.log(q))
 
 
 def segments(x, fs, i_kf, peak_frac=motion.PEAK_FRAC, dip_frac=motion.DIP_FRAC):
@@ -74,6 +79,15 @@ def segments(x, fs, i_kf, peak_frac=motion.PEAK_FRAC, dip_frac=motion.DIP_FRAC):
     if not peaks:
         peaks = [i_kf + int(np.argmax(S[i_kf:end + 1]))]
     return [(bounds[k], peaks[k], bounds[k + 1]) for k in range(len(peaks))], end
+
+
+def _tail(A, T, v):
+    """Time before the end of a minimum-jerk submovement of amplitude ``A`` and duration
+    ``T`` during which its speed 30 A / T s^2 (1 - s)^2 stays below ``v``."""
+    if A <= 0 or T <= 0:
+        return 0.0
+    c = min(v * T / A, 1.875) / 30.0  # s (1 - s) = sqrt(c), smaller root
+    return float(T * 0.5 * (1.0 - math.sqrt(max(1.0 - 4.0 * math.sqrt(c), 0.0))))
 
 
 def _time_to_onset(data):
@@ -115,7 +129,8 @@ def calibrate(data) -> dict:
         x = np.asarray(p["grid_theta"], float)
         i_kf = int(p["i_kf"])
         segs, end = segments(x, fs, i_kf)
-        target, W = float(p["target"]), float(p["W"])
+        # the fit's target is relative to the ballistic onset; the grid starts at the first sample
+        target, W = float(p["target"]) + x[int(p["i_on"])], float(p["W"])
         n_after.append(len(segs) - 1)
         x_switch.append(x[i_kf])
         for k, (a, m, b) in enumerate(segs):
@@ -129,7 +144,12 @@ def calibrate(data) -> dict:
                 delays.append((segs[k + 1][0] - m) / fs)
         S = motion.speed(motion.lowpass(x[None, :], motion.CUTOFF, fs), fs)[0]
         fast = np.flatnonzero(S > ONSET * S.max())
-        rest_after.append((x.size - 1 - fast[-1]) / fs)
+        # the dwell starts where the last (minimum-jerk) submovement ends exactly; the
+        # recorded rest starts where speed falls below 5 % of peak, the tail of that
+        # submovement earlier
+        a, _, b = segs[-1]
+        rest_after.append((x.size - 1 - fast[-1]) / fs
+                          - _tail(abs(x[b] - x[a]), (b - a) / fs, ONSET * S.max()))
         rest_before.append(fast[0] / fs)
         D_.append(p["D"])
         W_.append(W)
@@ -171,6 +191,7 @@ def calibrate(data) -> dict:
             lo = mid
         else:
             hi = mid
-    s["accept"] = float(0.5 * (lo + hi))
+    # at most the target itself: a subject who sees the endpoint outside corrects it
+    s["accept"] = float(min(0.5 * (lo + hi), 1.0))
     s["k_max"] = 6
     return s
