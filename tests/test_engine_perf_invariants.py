@@ -16,7 +16,7 @@ from plants import Gravity as _Gravity, Rotary
 
 BALLISTIC_KEYS = {"t_switch", "theta_s", "omega_s", "stalled", "timeout", "substeps", "h",
                   "theta_grid", "omega_grid"}
-TRIAL_KEYS = {"t_ballistic", "theta_ballistic", "omega_ballistic", "mt", "theta_end", "hit",
+TRIAL_KEYS = {"t_ballistic", "theta_ballistic", "omega_ballistic", "latency", "mt", "theta_end", "hit",
               "status", "n_samples"}
 SAMPLE_KEYS = {"trial_local", "t", "theta", "omega", "accel", "torque", "phase"}
 
@@ -55,7 +55,12 @@ class Spring(Rotary):
 
 @pytest.fixture(scope="module")
 def plan():
-    return Plan("default", trials=12, seed=7)
+    # the minjerk corrector's invariants (with its default settings; the default profile's
+    # own corrector, submove, has the same checks in test_submove.py)
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return Plan("default", trials=12, seed=7, corrector="minjerk")
 
 
 @pytest.fixture(scope="module")

@@ -18,7 +18,7 @@ After the ballistic (DNAP) phase, the corrective phase is a superposition of up 
   (Flash & Hogan 1985) superposed on what is already planned (Flash & Henis 1991), so
   position, velocity and acceleration stay continuous;
 * durations follow a Fitts-like law of the amplitude ``T = (dur_a + dur_b log2(1 + |A| /
-  W)) exp(dur_sd z)`` (at least ``dur_min``);
+  W)) exp(dur_sd z - dur_sd^2 / 2)`` (a lognormal factor of mean 1; at least ``dur_min``);
 * after the last submovement the link rests at the final endpoint for a selection dwell
   (lognormal, ``dwell_median``, ``dwell_sd``); before movement onset it rests for a reaction
   latency (lognormal, ``latency_median``, ``latency_sd``; 0 when the recording's MT does
@@ -42,6 +42,7 @@ from scipy import special
 import dnapgen
 
 from .calibrate import calibrate
+from .model import chain
 
 __version__ = dnapgen.__version__
 
@@ -132,31 +133,7 @@ class SubMove:
         latency = (_lognormal(uniforms[:, 0], self.latency_median, self.latency_sd)
                    if self.latency_median > 0 else np.zeros(n))
         dwell = _lognormal(uniforms[:, 1], self.dwell_median, self.dwell_sd)
-        S = np.zeros((K, n))  # onsets, s
-        T = np.ones((K, n))  # durations, s
-        A = np.zeros((K, n))  # amplitudes (first: the quintic's endpoint e_1 - theta_s)
-        active = np.zeros((K, n), bool)
-        E = theta.copy()  # endpoint of the movement planned so far
-        on = np.ones(n, bool)
-        s = t_switch.copy()
-        half = np.zeros(n)
-        for k in range(K):  # over submovements (K fixed), vectorised over trials
-            if k > 0:
-                on &= np.abs(E - D) > self.accept * W / 2
-                if k >= self.k_max:
-                    on[:] = False
-                delta = self.delay_median * np.exp(self.delay_sd * z[:, k, 2])
-                s = s + half + delta
-            aim = D + self.aim_sd * W * z[:, k, 0]
-            amp = (aim - E) * (self.gain + self.amp_sd * z[:, k, 1])
-            dur = (self.dur_a + self.dur_b * np.log2(1 + np.abs(amp) / W)) * np.exp(self.dur_sd * z[:, k, 3])
-            dur = np.maximum(dur, self.dur_min)
-            A[k] = np.where(on, amp, 0.0)
-            T[k] = np.where(on, dur, 1.0)
-            S[k] = np.where(on, s, t_switch)
-            active[k] = on
-            E = E + A[k]
-            half = 0.5 * dur
+        S, T, A, active = chain(theta, t_switch, D, W, attrs.asdict(self), z, self.k_max)
         # the first submovement carries the switch state: its quintic ends at e_1 at rest
         e1 = theta + A[0]
         coef = quintic(theta, omega, accel, e1, T[0])

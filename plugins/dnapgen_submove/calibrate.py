@@ -12,7 +12,9 @@ intended amplitude (target - position at onset) and travelled amplitude.
   submovements with an intended amplitude of at least W / 4, where the ratio is defined
   well);
 * ``dur_a``, ``dur_b``, ``dur_sd``: least squares of duration on log2(1 + |A| / W), log-SD
-  of the residual ratio; ``dur_min``: the 2nd percentile of durations;
+  of the residual ratio; ``dur_min``: the 2nd percentile of durations; segments shorter
+  than half a period of the 10 Hz low-pass (a switch right beside a dip) are not
+  resolved and left out;
 * ``delay_median``, ``delay_sd``: from successive submovements, the time from the peak
   speed of one to the onset of the next;
 * ``aim_sd``: robust SD of the final endpoint error in target widths (the spread left when
@@ -36,7 +38,10 @@ import math
 import numpy as np
 from dnapgen import motion
 
+from .model import chain
+
 ONSET = motion.ONSET_FRAC
+MIN_SEGMENT = 0.5 / motion.PEAK_CUTOFF  # s: half a period of the 10 Hz low-pass
 
 
 def _robust_sd(x):
@@ -108,23 +113,26 @@ def _time_to_onset(data):
 
 def _simulate_count(x0, D, W, s, accept, z, k_max):
     """Mean number of submovements after the first, from switch positions ``x0``."""
-    E = x0.copy()
-    on = np.ones(x0.size, bool)
-    count = np.zeros(x0.size)
-    for k in range(k_max):
-        if k > 0:
-            on &= np.abs(E - D) > accept * W / 2
-            count += on
-        aim = D + s["aim_sd"] * W * z[:, k, 0]
-        E = np.where(on, E + (aim - E) * (s["gain"] + s["amp_sd"] * z[:, k, 1]), E)
-    return float(count.mean())
+    _, _, _, active = chain(x0, np.zeros(x0.size), D, W, {**s, "accept": accept}, z, k_max)
+    return float(active[1:].sum(axis=0).mean())
+
+
+def _within_sd(x, groups):
+    """SD within groups (pooled variance over groups of 2 or more)."""
+    num, den = 0.0, 0
+    for g in np.unique(groups):
+        v = x[groups == g]
+        if v.size > 1:
+            num += float(np.sum((v - v.mean()) ** 2))
+            den += v.size - 1
+    return math.sqrt(num / den) if den else 0.0
 
 
 def calibrate(data) -> dict:
     """Settings of ``submove`` from a :class:`dnapgen.interfaces.CalibrationData`."""
     fs = float(data.fs)
     ratio, amp_w, dur, delays, n_after, x_switch = [], [], [], [], [], []
-    rest_after, rest_before, D_, W_, T_, err = [], [], [], [], [], []
+    rest_after, rest_before, D_, W_, T_, err, tail_T = [], [], [], [], [], [], []
     for p in data.trials:
         x = np.asarray(p["grid_theta"], float)
         i_kf = int(p["i_kf"])
@@ -136,6 +144,8 @@ def calibrate(data) -> dict:
         for k, (a, m, b) in enumerate(segs):
             intended = target - x[a]
             travelled = x[b] - x[a]
+            if (b - a) / fs < MIN_SEGMENT:  # not resolved by the 10 Hz speed
+                continue
             if abs(intended) >= W / 4:
                 ratio.append(travelled / intended)
             amp_w.append(math.log2(1 + abs(travelled) / W))
@@ -151,6 +161,7 @@ def calibrate(data) -> dict:
         rest_after.append((x.size - 1 - fast[-1]) / fs
                           - _tail(abs(x[b] - x[a]), (b - a) / fs, ONSET * S.max()))
         rest_before.append(fast[0] / fs)
+        tail_T.append((x.size - 1 - i_kf) / fs)
         D_.append(p["D"])
         W_.append(W)
         T_.append(target)
@@ -163,7 +174,7 @@ def calibrate(data) -> dict:
          "amp_sd": float(min(_robust_sd(ratio), 1.0)) if ratio.size else 0.2,
          "dur_a": float(da), "dur_b": float(db),
          "dur_sd": float(_robust_sd(np.log(dur / pred))),
-         "dur_min": float(max(np.percentile(dur, 2), 2.0 / fs)),
+         "dur_min": float(max(np.percentile(dur, 2), MIN_SEGMENT)),
          "aim_sd": float(_robust_sd(err))}
     if len(delays) >= 3:
         s["delay_median"], s["delay_sd"] = _lognormal_fit(delays, 1.0 / fs)
@@ -181,7 +192,7 @@ def calibrate(data) -> dict:
     Tg, Wg = np.array(T_), np.array(W_)
     reps = 50
     # common random numbers (a fixed stream: the calibration is deterministic)
-    z = np.random.default_rng(20140401).standard_normal((reps * x0.size, 6, 2)).clip(-4, 4)
+    z = np.random.default_rng(20140401).standard_normal((reps * x0.size, 6, 4)).clip(-4, 4)
     x0r, Dr, Wr = (np.tile(v, reps) for v in (x0, Tg, Wg))
     want = float(np.mean(n_after))
     lo, hi = 0.0, 10.0
@@ -194,4 +205,8 @@ def calibrate(data) -> dict:
     # at most the target itself: a subject who sees the endpoint outside corrects it
     s["accept"] = float(min(0.5 * (lo + hi), 1.0))
     s["k_max"] = 6
+    task = np.unique(np.c_[D_, W_], axis=0, return_inverse=True)[1].ravel()
+    s["diagnostics"] = {"recorded_corrections_after_first": want, "segments": int(dur.size),
+                        "recorded_within_task_sd_switch_to_end_s":
+                            _within_sd(np.array(tail_T), task)}
     return s
