@@ -134,7 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--smooth", type=int, default=6,
                    help="binomial smoothing passes of the mean DNAP in zeta (default 6)")
     f.add_argument("--corrector", default=None,
-                   help="corrector to calibrate (its plugin's calibrate); default submove")
+                   help="corrector to calibrate (its plugin's calibrate); default minjerk")
     f.add_argument("--strict", action="store_true", help="a bad trial is an error, not a skip")
     f.add_argument("--force", action="store_true", help="replace an existing profile")
 

@@ -417,7 +417,7 @@ def _check_options(opts):
 
 
 def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, unit=None,
-                name="subject", reader=None, strict=False, corrector="submove", manager=None,
+                name="subject", reader=None, strict=False, corrector="minjerk", manager=None,
                 command=None, progress=True, **options):
     """Fit a subject profile from recording files (see module docstring).
 

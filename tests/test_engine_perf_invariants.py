@@ -55,12 +55,7 @@ class Spring(Rotary):
 
 @pytest.fixture(scope="module")
 def plan():
-    # the minjerk corrector's invariants (with its default settings; the default profile's
-    # own corrector, submove, has the same checks in test_submove.py)
-    import warnings
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return Plan("default", trials=12, seed=7, corrector="minjerk")
+    return Plan("default", trials=12, seed=7)
 
 
 @pytest.fixture(scope="module")
