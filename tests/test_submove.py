@@ -1,0 +1,197 @@
+"""The submove corrector: superposed submovements, exact rest, continuity, the stop rule,
+Meyer's amplitude-proportional noise, latency in MT, determinism, and the calibration seam."""
+
+import textwrap
+
+import numpy as np
+import pytest
+
+import dnapgen
+from dnapgen import engine
+from dnapgen.generate import Plan
+from dnapgen.plugins import Manager
+from dnapgen_submove import K_MAX, SubMove, _reference_numpy
+from dnapgen_submove.model import chain
+
+PROFILE = "p50-submove"
+
+
+def _plan_of(corr, n=400, seed=3, D=0.5, W=0.05):
+    rng = np.random.default_rng(seed)
+    u = rng.uniform(size=(n, corr.n_uniforms))
+    ts = np.full(n, 0.4)
+    th = rng.uniform(0.2, 0.45, n)
+    om = rng.uniform(0.0, 0.8, n)
+    ac = rng.uniform(-3.0, 1.0, n)
+    return corr.plan(t_switch=ts, theta=th, omega=om, accel=ac, D=np.full(n, D),
+                     W=np.full(n, W), uniforms=u), (th, om, ac)
+
+
+@pytest.fixture(scope="module")
+def corr():
+    return SubMove(**dnapgen.load_profile(PROFILE).corrector["settings"])
+
+
+def test_compiled_reference_equals_numpy_and_rests_exactly(corr):
+    plan, _ = _plan_of(corr)
+    n = plan["t0"].size
+    rows = np.repeat(np.arange(n), 300)
+    t = np.tile(np.linspace(0.35, 4.0, 300), n)
+    a = corr.reference(plan, rows, t)
+    b = _reference_numpy(plan, rows, t)
+    for x, y in zip(a, b):
+        assert np.array_equal(x, y)
+    t_rest, th_rest = corr.rest(plan)
+    tr = np.repeat(t_rest, 5) + np.tile([0.0, 1e-9, 0.01, 0.3, 5.0], n)
+    th, om, ac = corr.reference(plan, np.repeat(np.arange(n), 5), tr)
+    assert np.array_equal(th, np.repeat(th_rest, 5))
+    assert not om.any() and not ac.any()
+
+
+def test_reference_starts_at_the_switch_state_and_is_c2(corr):
+    plan, (th0, om0, ac0) = _plan_of(corr)
+    n = th0.size
+    x, v, a = corr.reference(plan, np.arange(n), plan["t0"])
+    np.testing.assert_allclose(x, th0, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(v, om0, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a, ac0, rtol=0, atol=1e-9)
+    # velocity and acceleration are the derivatives of position (central differences), and
+    # nothing jumps at the submovement boundaries (onsets and ends)
+    h = 1e-5
+    S, T, active = plan["S"], plan["T"], plan["n_sub"]
+    checked = 0
+    for k in range(1, K_MAX):
+        on = np.flatnonzero(k < active)
+        for tk in (S[k, on], S[k, on] + T[k, on], plan["t0"][on] + T[0, on]):
+            def jump(e):
+                return np.abs(corr.reference(plan, on, tk + e)[2] - corr.reference(plan, on, tk - e)[2])
+            # continuous: the change across the boundary shrinks with the gap (a jump would not)
+            assert np.all(jump(h / 10) <= jump(h) / 10 * 1.5 + 1e-9)
+            xm, vm, am = corr.reference(plan, on, tk - h)
+            xp, vp, ap = corr.reference(plan, on, tk + h)
+            x0, v0, a0 = corr.reference(plan, on, tk)
+            np.testing.assert_allclose((xp - xm) / (2 * h), v0, atol=1e-6 * (1 + np.abs(v0).max()))
+            # a central difference of velocity is off by at most h x the largest jerk
+            A_, T_, c = plan["A"][1:, on], T[1:, on], plan["coef"][:, on]
+            T0 = T[0, on]
+            jerk = (60 * np.abs(A_) / T_**3).sum(axis=0) + (
+                6 * np.abs(c[3]) + 24 * np.abs(c[4]) * T0 + 60 * np.abs(c[5]) * T0**2)
+            assert np.all(np.abs((vp - vm) / (2 * h) - a0) <= h * jerk + 1e-9)
+            checked += on.size
+    assert checked > 100
+
+
+def test_corrections_stop_inside_the_acceptance_zone_or_at_k_max(corr):
+    plan, _ = _plan_of(corr, n=3000)
+    n_sub = plan["n_sub"]
+    err = np.abs(plan["final"] - 0.5)
+    assert np.all(err[n_sub < corr.k_max] <= corr.accept * 0.05 / 2 + 1e-15)
+    assert n_sub.min() >= 1 and (n_sub > 1).any()
+    # onsets: each after the previous one's peak speed (T/2) plus a positive delay
+    S, T = plan["S"], plan["T"]
+    for k in range(1, K_MAX):
+        on = k < n_sub
+        assert np.all(S[k, on] > S[k - 1, on] + T[k - 1, on] / 2)
+
+
+def test_endpoint_noise_grows_with_amplitude():
+    s = dict(gain=1.0, amp_sd=0.2, aim_sd=0.0, accept=1.0, dur_a=0.2, dur_b=0.1, dur_sd=0.0,
+             dur_min=0.05, delay_median=0.1, delay_sd=0.0)
+    n = 20000
+    z = np.random.default_rng(1).standard_normal((n, K_MAX, 4))
+    D, W = np.full(n, 1.0), np.full(n, 0.05)
+    sds = []
+    for start in (0.9, 0.6):  # intended amplitudes 0.1 and 0.4
+        _, _, A, _ = chain(np.full(n, start), np.zeros(n), D, W, s, z, 1)
+        sds.append(np.std(start + A[0] - 1.0))
+    # SD = amp_sd * amplitude: 0.02 and 0.08 (standard error of an SD: sd / sqrt(2 n))
+    for sd, amp in zip(sds, (0.1, 0.4)):
+        assert sd == pytest.approx(0.2 * amp, rel=4 / np.sqrt(2 * n))
+
+
+def test_mt_is_latency_plus_movement_plus_dwell_and_chunks_do_not_matter():
+    prof = dnapgen.load_profile(PROFILE)
+    st = dict(prof.corrector["settings"], latency_median=0.2, latency_sd=0.3)
+    import attrs
+    prof = attrs.evolve(prof, corrector={"name": "submove", "settings": st})
+    tasks = [(0.5, 0.1), (1.0, 0.05)]
+    a = dnapgen.generate(prof, tasks=tasks, trials=30, seed=5, chunk_size=7)
+    b = dnapgen.generate(prof, tasks=tasks, trials=30, seed=5, chunk_size=1000)
+    assert a.trials.equals(b.trials) and a.samples.equals(b.samples)
+    tr, sa = a.trials, a.samples
+    last_t = sa.groupby("trial")["t"].max().to_numpy()
+    assert np.all(tr.latency > 0)
+    # samples on the 500 Hz grid up to the end of the movement (dwell included)
+    gap = (tr.mt - tr.latency).to_numpy() - last_t
+    assert np.all(gap >= -1e-12) and np.all(gap < 1 / 500)
+    # the latency is lognormal with median 0.2 s: the sample median within a few SEs
+    med = np.median(tr.latency)
+    assert abs(np.log(med / 0.2)) < 4 * 0.3 * 1.25 / np.sqrt(tr.shape[0])
+    # the plant equation holds on every sample (rotary: J accel + beta omega = torque)
+    J, beta = prof.plant["params"]["J"], prof.plant["params"]["beta"]
+    resid = J * sa.accel + beta * sa.omega - sa.torque
+    assert np.max(np.abs(resid)) <= 1e-9 * np.max(np.abs(sa.torque))
+
+
+def test_default_settings_build_and_bad_settings_are_named():
+    SubMove()
+    with pytest.raises(ValueError, match="k_max"):
+        SubMove(k_max=99)
+    with pytest.raises(ValueError, match="dur_min"):
+        SubMove(dur_min=0)
+
+
+def test_fit_calibrates_any_corrector_through_its_calibrate(tmp_path, sd3):
+    d = tmp_path / "pd"
+    d.mkdir()
+    (d / "probe.py").write_text(textwrap.dedent("""
+        import attrs, numpy as np
+        import dnapgen
+        from dnapgen_minjerk import MinJerk
+
+        SEEN = []
+
+        @attrs.frozen(kw_only=True)
+        class Probe(MinJerk):
+            name = "probe"
+
+            @staticmethod
+            def calibrate(data):
+                SEEN.append(data)
+                mt = np.asarray(data.durations)[:, 2]
+                return {"mt_a": float(mt.mean()), "mt_b": 0.0, "diagnostics": {"n": len(data.trials)}}
+
+        @dnapgen.hookimpl
+        def dnapgen_register_correctors(register):
+            register.corrector("probe", Probe)
+    """))
+    m = Manager(d)
+    prof = dnapgen.fit_profile([sd3], scale=0.0025, unit="rad", corrector="probe", manager=m)
+    mod = m.components["corrector"]["probe"].obj
+    import sys
+    data = sys.modules[mod.__module__].SEEN[0]
+    assert prof.corrector["name"] == "probe"
+    assert prof.corrector["settings"]["mt_a"] == pytest.approx(np.mean(data.durations[:, 2]))
+    assert prof.diagnostics["corrector"] == {"n": len(data.trials)}
+    assert data.fs == 500.0 and data.unit == "rad" and data.lam.size == len(data.trials)
+    assert set(data.even) | set(data.odd) == set(range(len(data.trials)))
+
+
+def test_calibrate_that_returns_bad_settings_is_a_one_line_error(tmp_path, sd3):
+    d = tmp_path / "pd"
+    d.mkdir()
+    (d / "badcal.py").write_text(textwrap.dedent("""
+        import dnapgen
+        from dnapgen_minjerk import MinJerk
+
+        class Bad(MinJerk):
+            @staticmethod
+            def calibrate(data):
+                return {"no_such_setting": 1.0}
+
+        @dnapgen.hookimpl
+        def dnapgen_register_correctors(register):
+            register.corrector("badcal", Bad)
+    """))
+    with pytest.raises(dnapgen.DnapgenError, match="badcal.*no_such_setting"):
+        dnapgen.fit_profile([sd3], scale=0.0025, unit="rad", corrector="badcal", manager=Manager(d))
