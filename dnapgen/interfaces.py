@@ -38,9 +38,23 @@ class Corrector(Protocol):
     ``reference(plan, trial, t)`` returns (theta, omega, accel) of plan rows ``trial`` at
     absolute times ``t`` (s), flat arrays of equal length. The tracking loop is taken to be
     exact on the planning model, so the engine evaluates the reference in closed form and
-    applies ``plant.inverse`` of it as the torque (``closed_form = True``; the engine has no
-    integrated corrective path). ``end_time(plan)`` is the time (s) at which each trial's
-    movement ends; ``n_uniforms`` how many uniforms per trial ``plan`` consumes.
+    applies ``plant.inverse`` of it as the torque (``closed_form = True``, the fast path).
+    ``end_time(plan)`` is the time (s) at which each trial's movement ends; ``n_uniforms``
+    how many uniforms per trial ``plan`` consumes.
+
+    A feedback law instead (``closed_form = False``): ``torque(plan, trial, t, theta_obs,
+    omega_obs)`` returns the actuation of plan rows ``trial`` at times ``t`` from the state
+    observed ``delay`` s earlier (attribute, s; 0 = the current state, otherwise at least one
+    output sample plus one integration step); the engine integrates it with the plant (RK4,
+    vectorised over trials, any plant) from the switch state until ``end_time`` (before the
+    switch the observed state is held at the switch state). Observation noise is the law's
+    own, drawn in ``plan`` from its uniforms. ``reference`` is not called.
+
+    Optional: ``latency(plan)`` (s per trial, >= 0): rest before movement onset; the
+    samples start at onset (t = 0) and the trial's MT adds the latency. A factory (the
+    registered class) may have ``calibrate(data) -> dict``: the settings fitted from a
+    :class:`CalibrationData` (``dnapgen fit`` calls it; a ``"diagnostics"`` entry goes to
+    the profile's diagnostics).
 
     Optional: ``rest(plan)`` returns ``(t_rest, theta_rest)``, one value per plan row, when
     the reference ends at rest: for every ``t >= t_rest[i]``, ``reference(plan, i, t)`` is
