@@ -279,3 +279,78 @@ def table(rec, sim, rec_label="recorded", sim_label="generated"):
         r = b / a if a and np.isfinite(a) and np.isfinite(b) else float("nan")
         lines.append(f"| {label} | {a:.3g} | {b:.3g} | {r:.2f} |")
     return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------ checks vs a subject
+
+# (metric, kind, bounds): "ratio" generated / recorded inside [lo, hi]; "points" generated -
+# recorded inside +-lo (shares); "half" generated >= lo x recorded
+CHECKS = (("motion_time", "ratio", (0.85, 1.15)),
+          ("peaks", "ratio", (0.8, 1.25)),
+          ("rest_after", "ratio", (0.67, 1.5)),
+          ("mt_cv", "ratio", (0.67, 1.5)),
+          ("overshoot", "ratio", (0.5, 2.0)),
+          ("peak_speed", "ratio", (0.8, 1.2)),
+          ("hit", "points", (0.05,)),
+          ("corr_mt_motion", "half", (0.5,)),
+          ("mt", "ratio", (0.85, 1.15)))
+
+
+def _judge(kind, bounds, rec, sim):
+    if not (np.isfinite(rec) and np.isfinite(sim)):
+        return None
+    if kind == "ratio":
+        if rec == 0:
+            return None
+        return bool(bounds[0] <= sim / rec <= bounds[1])
+    if kind == "points":
+        return bool(abs(sim - rec) <= bounds[0])
+    return bool(sim >= bounds[0] * rec)
+
+
+def compare(rec, sim):
+    """Generated vs recorded summaries (:func:`summary`) per task present in both and
+    overall, with the checks of :data:`CHECKS` (thresholds relative to the recorded subject;
+    a recorded value of 0, e.g. no overshoot in a task, is not judged as a ratio)."""
+    out = {"tasks": {}, "checks": [list(c[:2]) + [list(c[2])] for c in CHECKS]}
+    both = [k for k in sim["tasks"] if k in rec["tasks"]]
+    for key, r, s in ([(k, rec["tasks"][k], sim["tasks"][k]) for k in both]
+                      + [("overall", rec["overall"], sim["overall"])]):
+        row = {}
+        for name, kind, bounds in CHECKS:
+            row[name] = {"recorded": r.get(name), "generated": s.get(name),
+                         "pass": _judge(kind, bounds, r.get(name, np.nan), s.get(name, np.nan))}
+        for name in ("latency", "peaks18", "single_peaked"):
+            row[name] = {"recorded": r.get(name), "generated": s.get(name)}
+        if key == "overall":
+            out["overall"] = row
+        else:
+            out["tasks"][f"{key[0]:g},{key[1]:g}"] = row
+    judged = [v["pass"] for row in [out["overall"], *out["tasks"].values()]
+              for v in row.values() if v.get("pass") is not None]
+    out["pass"] = bool(all(judged)) if judged else None
+    out["failed"] = sorted({f"{name} ({label})" for label, row in
+                            [("overall", out["overall"]), *out["tasks"].items()]
+                            for name, v in row.items() if v.get("pass") is False})
+    return out
+
+
+def markdown(cmp):
+    """A Markdown section of :func:`compare`'s result (overall, then per task)."""
+    names = [n for n, _, _ in CHECKS] + ["latency", "peaks18", "single_peaked"]
+    lines = ["## Motion (independent method, dnapgen.motion)", "",
+             "Recorded / generated; thresholds relative to the recorded subject "
+             "(" + "; ".join(f"{n} {k} {list(b)}" for n, k, b in CHECKS) + ").", "",
+             "| task | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+
+    def cell(v):
+        r, g = v.get("recorded"), v.get("generated")
+        txt = f"{r:.3g} / {g:.3g}" if r is not None and g is not None else "-"
+        return txt + (" FAIL" if v.get("pass") is False else "")
+
+    for label, row in [("overall", cmp["overall"]), *cmp["tasks"].items()]:
+        lines.append(f"| {label} | " + " | ".join(cell(row[n]) for n in names) + " |")
+    lines.append("")
+    lines.append("Motion checks: " + ("all pass" if cmp["pass"] else
+                                      "fail: " + ", ".join(cmp["failed"])))
+    return "\n".join(lines) + "\n"

@@ -1490,6 +1490,8 @@ def make_report(out, run=None, *, recordings=(), trials=200, seed=0, tasks=None,
         if sim is not None:
             failed = [k for k, v in result["population"].items() if v.get("pass") is False]
             result["summary"] = {"population_pass": not failed, "failed": failed}
+        mo = _motion(tr_df, sa_df, files if recordings else None, scale)
+        result["motion"] = mo["result"]
 
         # figures
         tmp = atomic.tmp
@@ -1537,14 +1539,89 @@ def make_report(out, run=None, *, recordings=(), trials=200, seed=0, tasks=None,
         figures.append(("fitts.png", "Fitts' law"))
         fig_mt_hist(plt, tmp / "mt_hist.png", sim, rec)
         figures.append(("mt_hist.png", "MT histograms"))
+        fig_speed_traces(plt, tmp / "speed_traces.png", mo)
+        figures.append(("speed_traces.png", "Speed traces, recorded vs generated"))
         result["figures"] = [f[0] for f in figures]
         (tmp / "metrics.json").write_text(json.dumps(_jsonable(result), indent=1, allow_nan=False) + "\n")
         write_markdown(tmp / "report.md", result, figures)
+        with open(tmp / "report.md", "a") as fh:  # the motion section, after the rest
+            fh.write("\n" + _motion_markdown(result["motion"]))
         atomic.commit()
     except BaseException:
         atomic.abort()
         raise
     return result
+
+
+def _motion(tr_df, sa_df, files, scale):
+    """Motion metrics (:mod:`dnapgen.motion`) of the population and of the recordings,
+    side by side per task and overall (thresholds relative to the recorded subject), and
+    the speed traces for the figure."""
+    from . import motion
+
+    out = {"result": None, "sim": None, "rec": None}
+    res = {}
+    if tr_df is not None:
+        X, nv, D, W, tg = motion.from_population(tr_df, sa_df)
+        per = motion.measure(X, nv, D=D, W=W, target=tg)
+        res["generated"] = motion.summary(per, D, W)
+        out["sim"] = (per, D, W)
+    if files:
+        trials = [t for f in files for t in f[2]]
+        X, nv, D, W, tg = motion.from_recorded(trials, float(scale or 1.0))
+        per = motion.measure(X, nv, D=D, W=W, target=tg)
+        res["recorded"] = motion.summary(per, D, W)
+        out["rec"] = (per, D, W)
+    if "generated" in res and "recorded" in res:
+        res["comparison"] = motion.compare(res["recorded"], res["generated"])
+    for k in ("generated", "recorded"):  # JSON: task keys as "D,W"
+        if k in res:
+            res[k] = {"overall": res[k]["overall"],
+                      "tasks": {f"{d:g},{w:g}": v for (d, w), v in res[k]["tasks"].items()}}
+    out["result"] = res or None
+    return out
+
+
+def _motion_markdown(res):
+    from . import motion
+
+    if not res:
+        return ""
+    if "comparison" in res:
+        return motion.markdown(res["comparison"])
+    which = "generated" if "generated" in res else "recorded"
+    o = res[which]["overall"]
+    keys = ("motion_time", "latency", "rest_after", "peaks", "single_peaked", "overshoot",
+            "corr_mt_motion", "mt_cv")
+    return ("## Motion (independent method, dnapgen.motion), " + which + "\n\n| "
+            + " | ".join(keys) + " |\n|" + "---|" * len(keys) + "\n| "
+            + " | ".join(f"{o[k]:.3g}" for k in keys) + " |\n")
+
+
+def fig_speed_traces(plt, path, mo, n=3):
+    """A few speed traces (18 Hz, from each trial's start) per task: recorded (black) and
+    generated (red), the same tasks side by side."""
+    sets = [(mo[k], c, lab) for k, c, lab in (("rec", "k", "recorded"), ("sim", "tab:red", "generated"))
+            if mo.get(k) is not None]
+    tasks = sorted({(float(d), float(w)) for per, c, lab in sets for d, w in zip(per[1], per[2])})
+    if sets and len(sets) == 2:
+        rec_tasks = {(float(d), float(w)) for d, w in zip(sets[0][0][1], sets[0][0][2])}
+        tasks = [t for t in tasks if t in rec_tasks] or tasks
+    fig, axes = _grid(plt, max(1, len(tasks)))
+    axes = list(axes)
+    for ax, (d, w) in zip(axes, tasks):
+        for (per, D, W), color, label in sets:
+            idx = np.flatnonzero((D == d) & (W == w))[:n]
+            for j, i in enumerate(idx):
+                sp = per["speed"][i, :per["n_valid"][i]]
+                ax.plot(np.arange(sp.size) / 500.0, sp, color=color, lw=0.8, alpha=0.8,
+                        label=label if j == 0 else None)
+        ax.set_title(f"D {d:g}, W {w:g}", fontsize=8)
+        ax.set_xlabel("t from trial start, s", fontsize=7)
+        ax.tick_params(labelsize=6)
+    if tasks:
+        axes[0].legend(fontsize=6)
+    _save(fig, path)
 
 
 def _population_traces(ts, sel, n=10):
