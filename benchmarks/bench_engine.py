@@ -25,6 +25,7 @@ Usage::
 
     python benchmarks/bench_engine.py            # ~2-4 min
     python benchmarks/bench_engine.py --quick    # ~30 s
+    python benchmarks/bench_engine.py --profile p50-submove   # another profile's corrector
 """
 
 from __future__ import annotations
@@ -53,11 +54,12 @@ from dnapgen.generate import Plan  # noqa: E402
 
 RATE = 500.0
 CHUNK = 2000  # generate's default chunk size
+PROFILE = ["default"]  # --profile
 
 
 def inputs(trials_per_task: int, seed: int = 1) -> dict:
     """The engine inputs of the default profile on its calibrated tasks (one subject)."""
-    plan = Plan("default", trials=trials_per_task, seed=seed, rate=RATE)
+    plan = Plan(PROFILE[0], trials=trials_per_task, seed=seed, rate=RATE)
     calls = capture_inputs(plan, 0, plan.n_trials)
     assert len(calls) == 1
     return calls[0]
@@ -190,7 +192,7 @@ w0, c0 = time.perf_counter(), time.process_time()
 import dnapgen
 from dnapgen.generate import Plan
 w1, c1 = time.perf_counter(), time.process_time()
-plan = Plan("default", trials=10, seed=1)
+plan = Plan(os.environ.get("DNAPGEN_BENCH_PROFILE", "default"), trials=10, seed=1)
 plan.chunk(0, plan.n_trials)  # compiles the kernels, or loads them from the cache
 w2, c2 = time.perf_counter(), time.process_time()
 plan.chunk(0, plan.n_trials)
@@ -217,7 +219,7 @@ def first_call() -> dict:
 
 def generate_throughput(per_task: int, repeat: int) -> dict:
     """``Plan.iter_chunks`` in memory (RNG + noise + engine + chunk assembly), no export."""
-    plan = Plan("default", trials=per_task, seed=1, rate=RATE)
+    plan = Plan(PROFILE[0], trials=per_task, seed=1, rate=RATE)
 
     def gen():
         return sum(c.n_samples for c in plan.iter_chunks(CHUNK))
@@ -248,7 +250,7 @@ def status(key):  # this process's own figures (ru_maxrss would include the pare
 import numpy as np
 from dnapgen.generate import Plan
 mode, per_task, chunk = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
-plan = Plan("default", trials=per_task, seed=1)
+plan = Plan(os.environ.get("DNAPGEN_BENCH_PROFILE", "default"), trials=per_task, seed=1)
 base = status("VmRSS")
 t0 = time.process_time()
 samples = 0
@@ -281,7 +283,7 @@ def run(quick: bool = False, repeat: int | None = None, trials_per_task: int | N
     rss_batch = rss_batch or ([100, 1000] if quick else [100, 1000, 5000])
     out = dict(machine=dict(cpus=os.cpu_count(), python=sys.version.split()[0],
                             numpy=np.__version__, load_avg=os.getloadavg()))
-    log(f"inputs: default profile, 9 tasks x {per_task} trials, {RATE:g} Hz")
+    log(f"inputs: {PROFILE[0]} profile, 9 tasks x {per_task} trials, {RATE:g} Hz")
     inp = inputs(per_task)
     rows = pick_rows(inp, n_spread, n_extreme)
     log(f"accuracy: {rows.size} trials through the per-trial reference ...")
@@ -315,10 +317,13 @@ def run(quick: bool = False, repeat: int | None = None, trials_per_task: int | N
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--profile", default="default", help="profile (default: default)")
     ap.add_argument("--repeat", type=int)
     ap.add_argument("--trials-per-task", type=int)
     ap.add_argument("--json", action="store_true", help="print the result as JSON only")
     args = ap.parse_args(argv)
+    PROFILE[0] = args.profile
+    os.environ["DNAPGEN_BENCH_PROFILE"] = args.profile  # the child processes'
     res = run(args.quick, args.repeat, args.trials_per_task,
               log=(lambda *a: None) if args.json else (lambda *a: print(*a, file=sys.stderr)))
     print(json.dumps(res, indent=1, default=float))

@@ -239,3 +239,29 @@ def test_energy_balance_detects_a_wrong_integrator():
     sa["omega"] = sa["omega"] * 1.01  # 1 % velocity error: kinetic energy off by 2 %
     bad = R.metric_energy((pop.trials, sa, man))
     assert bad["pass"] is False and 0.005 < bad["max_rel_residual"] < 0.05
+
+
+def test_report_has_motion_metrics_beside_the_recording(sd3, tmp_path):
+    from dnapgen import motion
+    out = tmp_path / "motion"
+    res = R.make_report(out, "p50-submove", recordings=[sd3], trials=20, seed=2, fig_trials=0)
+    mo = res["motion"]
+    rec = mo["recorded"]["overall"]
+    # the recording's own figures (same method as the table)
+    assert rec["motion_time"] == pytest.approx(1.26, abs=0.015)
+    assert rec["corr_mt_motion"] == pytest.approx(0.89, abs=0.01)
+    cmp = mo["comparison"]
+    assert set(cmp["tasks"]) == {f"{d:g},{w:g}" for d, w in dnapgen.load_profile("default").calibrated_tasks}
+    bounds = {n: (k, b) for n, k, b in motion.CHECKS}
+    for row in [cmp["overall"], *cmp["tasks"].values()]:
+        for name, (kind, b) in bounds.items():
+            r, g, ok = row[name]["recorded"], row[name]["generated"], row[name]["pass"]
+            if kind == "ratio" and r:
+                assert ok == (b[0] <= g / r <= b[1])
+            elif kind == "points":
+                assert ok == (abs(g - r) <= b[0])
+            elif kind == "half":
+                assert ok == (g >= b[0] * r)
+    assert cmp["pass"] == (not cmp["failed"])
+    assert (out / "speed_traces.png").read_bytes()[:8] == PNG
+    assert "## Motion" in (out / "report.md").read_text()
