@@ -216,10 +216,16 @@ def _reference_loop(t0, S, T, A, coef, e1, trial, t, th, om, ac):
             v_ = 0.0
             a_ = 0.0
         for k in range(1, K):
-            Tk = T[k, r]
             Ak = A[k, r]
+            if Ak == 0.0:  # not made: adds (signed) zeros only
+                continue
+            Tk = T[k, r]
             x = (t[i] - S[k, r]) / Tk
-            x = min(max(x, 0.0), 1.0)
+            if x <= 0.0:  # not started: its terms are (signed) zeros
+                continue
+            if x >= 1.0:  # ended: exactly Ak, velocity and acceleration zero
+                x_ = x_ + Ak
+                continue
             x2 = x * x
             x_ = x_ + Ak * (x2 * x * (10.0 + x * (-15.0 + x * 6.0)))
             v_ = v_ + Ak / Tk * (x2 * (30.0 + x * (-60.0 + x * 30.0)))
