@@ -27,6 +27,7 @@ Summaries are per task (mean over the task's trials) and the mean over tasks, as
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 from scipy import signal
@@ -185,7 +186,14 @@ def _corr(x, y):
 
 def summary(per_trial, D, W):
     """Per task (keys ``(D, W)``) and overall (mean over tasks): mean of every metric, MT
-    coefficient of variation ``mt_cv`` and the within-task ``corr_mt_motion``."""
+    coefficient of variation ``mt_cv`` and the within-task ``corr_mt_motion`` (NaN where a
+    metric is undefined for every trial, e.g. trials that never move)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return _summary(per_trial, D, W)
+
+
+def _summary(per_trial, D, W):
     D = np.asarray(D, float)
     W = np.asarray(W, float)
     tasks = sorted({(float(d), float(w)) for d, w in zip(D, W)})
