@@ -41,11 +41,11 @@ from .export import sha256_file
 from .validate import positive
 from .interfaces import CalibrationData
 from .profile import AlphaModel, LamModel, Noise, Profile
-from .recording import RecordedTrial
+from .recording import RecordedTrial, Trials
 from . import knots as knotlib
 
 DEFAULTS = dict(fs=500.0, order=9, cutoff=18.0, onset_frac=0.05, decel_frac=0.2, L=100,
-                zeta_max=1.5, rules="robust", smooth=6, dnap="knots")
+                zeta_max=1.5, rules="robust", smooth=6, dnap="knots", balance=True)
 DNAP_RECIPES = ("knots", "mean")
 
 
@@ -85,7 +85,8 @@ def read_recordings(paths, manager, reader=None, *, strict=False):
                               "return a list of dnapgen.recording.RecordedTrial (or "
                               "RecordingError in the place of a corrupt trial)")
         bad = [str(t) for t in trials if isinstance(t, RecordingError)]
-        good = [t for t in trials if isinstance(t, RecordedTrial)]
+        good = Trials((t for t in trials if isinstance(t, RecordedTrial)),
+                      notes=[str(n) for n in getattr(trials, "notes", ())])
         if bad and (strict or not good):
             raise RecordingError(bad[0] if strict else
                                  f"{p}: no readable trial ({len(bad)} corrupt; first: {bad[0]})")
@@ -93,6 +94,7 @@ def read_recordings(paths, manager, reader=None, *, strict=False):
     return out
 
 
+ONSET_SPEED_LIMIT = 0.2  # onset speed / peak speed above which the start is not recorded
 MAX_TRIAL_SECONDS = 120.0  # a longer "trial" is a unit mistake (ms read as s) or a corrupt time
 
 
@@ -154,9 +156,28 @@ def preprocess(tr, plant, *, scale=1.0, fs, order, cutoff, onset_frac, decel_fra
         on = int(np.argmax(a > onset_frac * pa))
         s = np.arange(on, n - 1)
     else:
-        on = ipa
-        while on > 0 and a[on] > onset_frac * pa:
-            on -= 1
+        # the primary movement starts from rest: the acceleration pulse that carries the
+        # velocity through onset_frac of its peak for the last time before peak velocity (a
+        # pause between submovements ends the search), walked back to its start (the last
+        # sample with acceleration at most onset_frac of the peak that follows). Walking back
+        # from the largest acceleration instead stops in any dip of acceleration during the
+        # movement and leaves its kinetic energy uncounted at onset.
+        rest = np.flatnonzero(v[: ipv + 1] <= onset_frac * v[ipv])
+        r0 = int(rest[-1]) if rest.size else 0
+        pa = float(a[r0: ipv + 1].max())
+        if pa <= 0:
+            raise RecordingError(f"{tr.label}: no positive acceleration before peak velocity")
+        thr = onset_frac * pa
+        on = r0
+        if a[on] > thr:
+            while on > 0 and a[on] > thr:
+                on -= 1
+        else:
+            on = max(r0, r0 + int(np.argmax(a[r0: ipv + 1] > thr)) - 1)
+        if v[on] > ONSET_SPEED_LIMIT * v[ipv]:
+            raise RecordingError(f"{tr.label}: already moving at {v[on] / v[ipv]:.0%} of peak "
+                                 "speed where the recording starts; the movement's start is "
+                                 "not recorded")
         below = np.flatnonzero(v[ipv:] < decel_frac * v[ipv])
         stop = ipv + (below[0] if below.size else n - 1 - ipv)
         imin = ipv + int(np.argmin(a[ipv:stop + 1]))
@@ -219,6 +240,20 @@ def knot_dnap(psi):
     return knotlib.grid_dnap(X, psi.size - 1)
 
 
+def _one_braking_lobe(psi, floor=1e-3):
+    """The braking lobe is the negative run that holds the minimum: brief dips below zero
+    before it (a pause between submovements of slow trials, where damping carries most of
+    the actuation) are lifted to ``floor`` x the peak, so that psi crosses zero once."""
+    psi = psi.copy()
+    imin = int(np.argmin(psi))
+    start = imin
+    while start > 0 and psi[start - 1] < 0:
+        start -= 1
+    early = psi[:start] < floor
+    psi[:start] = np.where(early, floor, psi[:start])
+    return psi / psi.max()
+
+
 def build_dnap(per_trial, L, smooth=6, dnap="knots"):
     """The subject's DNAP on zeta = k / L from its per-trial normalized actuations.
 
@@ -240,6 +275,8 @@ def build_dnap(per_trial, L, smooth=6, dnap="knots"):
     while problems(psi) and smoothed < smooth + 20:
         psi = smooth_pass(psi)
         smoothed += 1
+    if problems(psi):
+        psi = _one_braking_lobe(psi)
     bad = problems(psi)
     if bad:
         raise DnapgenError("the recordings do not give a valid DNAP: " + "; ".join(bad))
@@ -251,6 +288,90 @@ def build_dnap(per_trial, L, smooth=6, dnap="knots"):
             raise DnapgenError("the eight-knot spline of the recordings' mean DNAP is not a "
                                "valid DNAP (" + "; ".join(bad) + "); try fit --dnap mean")
     return psi, P, smoothed, mean
+
+
+def scale_braking(psi, c, dnap="knots"):
+    """``psi`` with its braking (negative) lobe multiplied by ``c``. For the knot recipe the
+    knots of the lobe (brake, minimum, end when negative) are scaled and the spline redrawn,
+    so the DNAP stays the eight-knot spline; for the mean, the negative samples."""
+    if dnap == "knots":
+        X, _ = knotlib.extract(psi)
+        X = X.copy()
+        y = X[8:]
+        y[5:] = np.where(y[5:] < 0, c * y[5:], y[5:])
+        return knotlib.grid_dnap(X, psi.size - 1)
+    return np.where(psi < 0, c * psi, psi)
+
+
+def handover_ratio(plant, psi, alpha, lam):
+    """Per trial: velocity at the end of the simulated ballistic phase over alpha / t_b; a
+    stalled phase (velocity 0 before alpha) counts as 0, a timeout as NaN."""
+    b = ballistic(plant, psi, alpha, lam, rate=1000.0, t_max=10.0, record=False)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r = b["omega_s"] / (alpha / b["t_switch"])
+    r = np.where(b["stalled"], 0.0, r)
+    return np.where(b["timeout"], np.nan, r)
+
+
+BALANCE_STEPS = 12
+
+
+def balance_braking(plant, psi, dnap, alpha, t_b, iqr, progress=None):
+    """Scale the braking lobe of ``psi`` as little as needed for the median simulated
+    hand-over ratio (velocity at the end of the ballistic phase over alpha / t_b, each trial
+    with its duration-matched lam) to fall inside the recorded interquartile range ``iqr``:
+    unchanged when it already does, else moved inside it (``iqr`` = the recorded 25th, 75th,
+    30th and 70th percentiles).
+
+    Why: the mean over trials in zeta is flatter than any trial (the trials' peaks sit at
+    different zeta; the mean's peak is 0.3-0.6 of theirs before it is rescaled to 1), so one
+    lam per trial cannot match both the trial's duration and its end speed: matched on
+    duration, the kinetic energy left at k_f (the difference of the two lobes) comes out
+    wrong, most for subjects who brake to a near stop (dwell selection). The scale ``c``
+    restores the recorded energy balance; the shape of each lobe is unchanged. Returns
+    ``(psi_c, c, info)``."""
+    def ratio(c):
+        q = scale_braking(psi, c, dnap)
+        if problems(q):
+            return None, q
+        lam = match_lambda(plant, q, alpha, t_b, iters=22)
+        return float(np.nanmedian(handover_ratio(plant, q, alpha, lam))), q
+
+    lam1 = match_lambda(plant, psi, alpha, t_b, iters=22)
+    r1 = float(np.nanmedian(handover_ratio(plant, psi, alpha, lam1)))
+    q25, q75 = (float(x) for x in iqr[:2])
+    info = {"recorded_iqr": [q25, q75], "before": r1, "scale": 1.0, "after": r1}
+    if q25 <= r1 <= q75:
+        return psi, 1.0, info
+    # to the nearer of the 30th / 70th percentiles: inside the IQR by a margin, so that the
+    # sampling noise of a generated population does not put its median back on the edge
+    target = float(iqr[3] if r1 > q75 else iqr[2])
+    info["target"] = target
+    # the ratio falls as the braking lobe grows: bisection on c between lo (ratio above the
+    # target) and hi (below it, or not a valid DNAP)
+    if r1 > target:
+        lo, hi = 1.0, 1.5
+        while hi < 8.0:
+            r, _ = ratio(hi)
+            if r is None or r <= target:
+                break
+            lo, hi = hi, hi * 1.5
+    else:
+        lo, hi = 0.0, 1.0
+    for k in range(BALANCE_STEPS):
+        mid = 0.5 * (lo + hi)
+        r, _ = ratio(mid)
+        if r is None or r < target:
+            hi = mid
+        else:
+            lo = mid
+        if progress:
+            progress(k + 1, BALANCE_STEPS)
+    r, q = ratio(lo)
+    if r is None:
+        return psi, 1.0, info
+    info.update(scale=float(lo), after=r)
+    return q, float(lo), info
 
 
 def heldout_rms(P, even, smooth):
@@ -318,13 +439,13 @@ def stall_lambda(plant, psi, alpha, iters=40):
     return np.exp(hi)
 
 
-STALL_SHARE = 0.02
+ALPHA_FLOOR = 0.2  # smallest alpha / alpha_hat a draw may give
 
 
 def sigma_for_stall_share(ratio, lo, hi, share):
     """Largest sigma such that a truncated normal eps on [lo sigma, hi sigma] falls below
     ``1 / ratio - 1`` (the stall threshold for lam_hat = ratio * lam_stall) with probability
-    at most ``share``."""
+    at most ``share`` (used by synthetic-subject sources that bound their stall share)."""
     from scipy import special
     if ratio <= 1.0:
         return 0.0
@@ -332,8 +453,6 @@ def sigma_for_stall_share(ratio, lo, hi, share):
     def p(sig):
         a, b = special.ndtr(lo), special.ndtr(hi)
         return (special.ndtr(max(e_s / sig, lo)) - a) / (b - a)
-    if e_s < lo * 1.0:  # threshold below the bound even for sigma = 1
-        pass
     s_lo, s_hi = 1e-6, 1.0
     if p(s_hi) <= share:
         return s_hi
@@ -341,6 +460,21 @@ def sigma_for_stall_share(ratio, lo, hi, share):
         mid = 0.5 * (s_lo + s_hi)
         s_lo, s_hi = (mid, s_hi) if p(mid) <= share else (s_lo, mid)
     return s_lo
+
+
+def stall_share_for_sigma(ratio, lo, hi, sigma):
+    """Share of ballistic phases that stall when lam_hat = ``ratio`` x lam_stall and
+    eps_lambda is a normal of SD ``sigma`` truncated to [lo, hi] sigma: the probability that
+    eps falls below ``1 / ratio - 1``."""
+    from scipy import special
+    if ratio <= 0:
+        return 1.0
+    e_s = 1.0 / ratio - 1.0
+    if not sigma > 0:
+        return float(e_s >= 0)
+    a, b = special.ndtr(lo), special.ndtr(hi)
+    z = min(max(e_s / sigma, lo), hi)
+    return float((special.ndtr(z) - a) / (b - a))
 
 
 def match_lambda(plant, psi, alpha, t_b, iters=40):
@@ -435,11 +569,23 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
     plant_obj = make_plant(manager, plant, plant_params or {})
     check_stiffness(plant_obj, 1000.0)  # the rate of the fit's own simulations
     files = read_recordings(recordings, manager, reader, strict=strict)
+    tick = _Stages(progress)
+    notes = [n for f in files for n in getattr(f[2], "notes", ())]
+    for n in notes:
+        tick.say(f"dnapgen fit: note: {n}")
     per, skipped = [], [m for f in files for m in f[3]]
     literal = []
     durations = []  # (D, W, MT) of every trial read, also those skipped for the DNAP
+    intervals = []  # median sampling interval (s) of each trial
+    n_read = sum(len(f[2]) for f in files)
     for path, rname, trials, _ in files:
         for tr in trials:
+            tick("reading trials", len(per) + len(skipped), n_read)
+            if tr.t.size >= 2:
+                dt = np.diff(np.asarray(tr.t, float))
+                dt = dt[dt > 0]
+                if dt.size:
+                    intervals.append(float(np.median(dt)))
             if (tr.t.size >= 2 and np.all(np.isfinite(tr.t))
                     and 0 < tr.duration <= MAX_TRIAL_SECONDS and 0 < tr.W < 2 * tr.D):
                 durations.append((tr.D * scale, tr.W * scale, tr.duration))
@@ -457,8 +603,9 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
         raise RecordingError(f"only {len(per)} usable trials in {', '.join(str(f[0]) for f in files)} "
                              f"(skipped {len(skipped)}: {skipped[:1]}); need at least 4")
     if skipped:
-        print(f"dnapgen fit: skipped {len(skipped)} trial(s); first: {skipped[0]}", file=sys.stderr)
+        tick.say(f"dnapgen fit: skipped {len(skipped)} trial(s); first: {skipped[0]}")
     psi, P, smoothed, psi_mean = build_dnap(per, opts["L"], opts["smooth"], opts["dnap"])
+    tick("DNAP")
     D = np.array([p["D"] for p in per])
     W = np.array([p["W"] for p in per])
     ID = np.log2(2 * D / W)
@@ -469,7 +616,15 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
     if even.sum() < 3 or odd.sum() < 1:
         even = np.arange(len(per)) % 2 == 0
         odd = ~even
+    ratio_rec = np.array([p["v_b"] / (p["alpha"] / p["t_b"]) for p in per])
+    balance = None
+    if opts["balance"]:
+        psi, _, balance = balance_braking(
+            plant_obj, psi, opts["dnap"], alpha, t_b,
+            np.percentile(ratio_rec, [25, 75, 30, 70]),
+            progress=lambda k, n: tick("balancing the braking lobe", k, n))
     lam = match_lambda(plant_obj, psi, alpha, t_b)
+    tick("lambda per trial")
     lam_alt = np.array([p["taumax"] for p in per]) / alpha
 
     pa, fa = _fit_model("alpha", D[even], ID[even], alpha[even])
@@ -483,24 +638,31 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
     res_a = alpha / a_pred - 1
     res_l = lam / l_pred - 1
     noise0 = Noise()
-    sig_a_raw, sig_l_raw = _robust_sd(res_a[even]), _robust_sd(res_l[even])
-    # alpha stays > 0.2 alpha_hat at the lower bound
-    sig_a = min(sig_a_raw, 0.8 / abs(noise0.alpha_bounds[0]))
-    # stalls: at most STALL_SHARE of the trials of the slowest corner of the calibrated task
-    # box may stall (eps_lambda below lam_stall / lam_hat - 1); sigma_lambda is capped so
-    tD = np.array([D.min(), D.min(), D.max(), D.max()])
-    tID = np.array([ID.min(), ID.max(), ID.min(), ID.max()])
+    sig_a, sig_l = _robust_sd(res_a[even]), _robust_sd(res_l[even])
+    # alpha draws stay above ALPHA_FLOOR alpha_hat: the lower truncation bound (in units of
+    # sigma_alpha) moves in for a noisy subject instead of the subject's sigma shrinking
+    a_lo = noise0.alpha_bounds[0]
+    if sig_a > 0 and 1 + a_lo * sig_a < ALPHA_FLOOR:
+        a_lo = -(1 - ALPHA_FLOOR) / sig_a
+        notes.append(f"sigma_alpha {sig_a:.3f} (the subject's): alpha draws truncated at "
+                     f"{a_lo:.2f} sigma so that alpha stays above {ALPHA_FLOOR:g} alpha_hat")
+    # stalls are a hand-over like any other (the corrector starts where the ballistic phase
+    # stopped); the expected share at the calibrated task most prone to them is a diagnostic
+    tk = np.array(sorted({(float(d), float(w)) for d, w in zip(D, W)}))
+    tD, tID = tk[:, 0], np.log2(2 * tk[:, 0] / tk[:, 1])
     lam_stall = stall_lambda(plant_obj, psi, amodel(tD, tID))
     ratio = float(np.min(lmodel(tD, tID) / lam_stall))
-    sig_l_cap = sigma_for_stall_share(ratio, *noise0.lambda_bounds, STALL_SHARE)
-    sig_l = min(sig_l_raw, sig_l_cap)
+    stall_share = stall_share_for_sigma(ratio, *noise0.lambda_bounds, sig_l)
+    tick("noise model")
 
     # held-out reproduction of the ballistic duration by each lam definition
     def heldout(lm):
         T, _ = ballistic_time(plant_obj, psi, alpha[odd], lm(D[odd], ID[odd]), 10.0)
-        rel = T / t_b[odd] - 1
-        return {"median_abs_rel_error_t_ballistic": float(np.median(np.abs(rel))),
-                "stalled_share": float(np.mean(~np.isfinite(T)))}
+        fin = np.isfinite(T)
+        rel = T[fin] / t_b[odd][fin] - 1
+        # over the trials that reach alpha; None when every held-out trial stalls
+        return {"median_abs_rel_error_t_ballistic": float(np.median(np.abs(rel))) if rel.size else None,
+                "stalled_share": float(np.mean(~fin))}
 
     T_own, _ = ballistic_time(plant_obj, psi, alpha, lam_alt, 10.0)
     handover_sim = _handover(plant_obj, psi, alpha, lam)
@@ -515,7 +677,6 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
             psi=psi, lam=lam))
 
     tasks = sorted({(float(d), float(w)) for d, w in zip(D, W)})
-    ratio_rec = np.array([p["v_b"] / (p["alpha"] / p["t_b"]) for p in per])
     lit = {}
     if literal:
         lit = {"median_t_ballistic_s": float(np.median([q["t_b"] for q in literal])),
@@ -537,6 +698,7 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
             },
             "literal": lit,
         },
+        "braking_balance": balance,
         "handover_velocity_ratio": {
             "recorded_median": float(np.median(ratio_rec)),
             "recorded_iqr": [float(np.percentile(ratio_rec, 25)), float(np.percentile(ratio_rec, 75))],
@@ -555,10 +717,12 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
         "lam_model_alternative": {"definition": "max tau_j / alpha_j",
                                   "d": lmodel_alt.d, "e": lmodel_alt.e, "f": lmodel_alt.f,
                                   "own_trials_median_abs_rel_error_t_ballistic":
-                                      float(np.median(np.abs(T_own / t_b - 1))),
+                                      (float(np.median(np.abs(T_own / t_b - 1)[np.isfinite(T_own)]))
+                                       if np.isfinite(T_own).any() else None),
                                   "heldout": heldout(lmodel_alt)},
-        "sigma_raw": {"alpha": sig_a_raw, "lambda": sig_l_raw,
-                      "lambda_cap_no_stall": sig_l_cap, "lam_stall": [float(x) for x in lam_stall]},
+        "sigma_raw": {"alpha": sig_a, "lambda": sig_l, "capped": False,
+                      "lam_stall": [float(x) for x in lam_stall],
+                      "stall_share_worst_task": stall_share},
         "corrector": corr_diag,
         "recorded_mt_per_task": {f"{d:g},{w:g}": float(np.mean([m for dd, ww, m in durations
                                                                 if dd == d and ww == w]))
@@ -569,7 +733,15 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
                                         "samples after the filter, relative to the trial's peak"},
         "recorded_hit_rate": float(np.mean([abs(p["end"] - p["target"]) <= p["W"] / 2 for p in per])),
     }
+    tick("knot statistics")
     knots = fit_knots(psi, P, smoothed, len(per))
+    warnings = fit_warnings(diagnostics, corr_settings, balance, len(per) + len(skipped),
+                            intervals, opts, stall_share)
+    tick.done()
+    for w in warnings:
+        tick.say(f"dnapgen fit: warning: {w}")
+    diagnostics["warnings"] = warnings
+    diagnostics["notes"] = notes
     provenance = {
         "command": command or "dnapgen.fit_profile(...)",
         "dnapgen_version": __version__,
@@ -587,13 +759,98 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
         description=f"fitted by dnapgen {__version__} from {len(per)} trials",
         plant={"name": plant, "params": plant_obj.params(), "linear": lin},
         dnap=DNAP(psi=psi), alpha_model=amodel, lam_model=lmodel,
-        noise=Noise(sigma_alpha=sig_a, sigma_lambda=sig_l),
+        noise=Noise(sigma_alpha=sig_a, sigma_lambda=sig_l,
+                    alpha_bounds=(float(a_lo), noise0.alpha_bounds[1])),
         corrector={"name": corrector, "settings": corr_settings},
         tasks={"calibrated": [list(t) for t in tasks],
                "D_range": [min(t[0] for t in tasks), max(t[0] for t in tasks)],
                "ID_range": [min(IDs), max(IDs)]},
         max_duration=float(max(10.0, 3 * mt.max())),
         provenance=provenance, diagnostics=diagnostics, knots=knots)
+
+
+class _Stages:
+    """Progress of a fit on stderr, shown once it has taken more than ``after`` s: the stage
+    and, where known, how far it is."""
+
+    def __init__(self, enabled=True, after=2.0, stream=None):
+        import time
+        self.clock = time.monotonic
+        self.t0 = self.clock()
+        self.enabled, self.after = bool(enabled), after
+        self.stream = stream if stream is not None else sys.stderr
+        self.shown = False
+
+    def __call__(self, stage, done=None, total=None):
+        if not self.enabled:
+            return
+        el = self.clock() - self.t0
+        if el < self.after:
+            return
+        self.shown = True
+        part = f" {done}/{total}" if total else ""
+        self.stream.write(f"\rdnapgen fit: {stage}{part}  {el:5.1f}s\033[K")
+        self.stream.flush()
+
+    def say(self, line):
+        """Print one message line on stderr, clearing a progress line first."""
+        if self.shown:
+            self.stream.write("\r\033[K")
+        print(line, file=self.stream)
+        self.stream.flush()
+
+    def done(self):
+        if self.enabled and self.shown:
+            self.stream.write(f"\rdnapgen fit: done in {self.clock() - self.t0:.1f}s\033[K\n")
+            self.stream.flush()
+
+
+SKIPPED_WARN = 0.2  # share of skipped trials worth a warning
+HANDOVER_SLACK = 0.02  # simulated median hand-over ratio this far outside the recorded IQR: warning
+STALL_WARN = 0.25  # expected stall share (slowest calibrated corner) worth a warning
+
+
+def fit_warnings(diag, corr_settings, balance, n_trials, intervals, opts, stall_share):
+    """One line per implausible or unreliable figure of a fit (also kept in the profile's
+    ``diagnostics.warnings``): what is wrong, the value, and what it means for the user."""
+    out = []
+    n_skip = diag["trials_skipped"]
+    if n_trials and n_skip / n_trials > SKIPPED_WARN:
+        out.append(f"{n_skip} of {n_trials} trials skipped ({n_skip / n_trials:.0%}); the "
+                   "profile rests on the rest (diagnostics.skipped lists why)")
+    for what, key in (("alpha model", "alpha_model"), ("lambda model", "lam_model")):
+        r2 = diag[key].get("r2_odd")
+        if r2 is not None and math.isfinite(r2) and r2 < 0:
+            out.append(f"{what}: held-out r^2 {r2:.3f} < 0 (it predicts the odd trials worse "
+                       "than their mean)")
+    r2 = diag.get("corrector", {}).get("mt_law_even_fit_r2_odd")
+    if r2 is not None and math.isfinite(r2) and r2 < 0:
+        out.append(f"selection-time law: held-out r^2 {r2:.3f} < 0")
+    for key, what in (("mt_a", "selection-time intercept"), ("sub_a", "submovement-time intercept")):
+        v = corr_settings.get(key)
+        if v is not None and v < 0:
+            out.append(f"{what} {v:.3f} s is negative (implausible: a movement time below zero "
+                       "at low ID); more tasks with low ID would pin it")
+    h = diag["handover_velocity_ratio"]
+    lo, hi = h.get("recorded_iqr", (h["recorded_median"],) * 2)
+    if not lo - HANDOVER_SLACK <= h["simulated_median"] <= hi + HANDOVER_SLACK:
+        out.append(f"hand-over velocity ratio: simulated median {h['simulated_median']:.2f} "
+                   f"outside the recorded interquartile range {lo:.2f}-{hi:.2f} "
+                   f"(median {h['recorded_median']:.2f})")
+    if balance is not None and balance.get("scale") is not None and not 0.25 <= balance["scale"] <= 4:
+        out.append(f"braking lobe scaled by {balance['scale']:.2f} to match the recorded "
+                   "hand-over; the mean DNAP is far from the trials' energy balance")
+    if stall_share > STALL_WARN:
+        out.append(f"{stall_share:.0%} of ballistic phases are expected to stall at the slowest "
+                   "calibrated task (sigma_lambda {:.3f}); they hand over to the corrector "
+                   "early".format(diag["sigma_raw"]["lambda"]))
+    if intervals:
+        dt = float(np.median(intervals))
+        if 1.0 / dt < 2 * opts["cutoff"]:
+            out.append(f"recording sampled at {1 / dt:.3g} Hz, below twice the {opts['cutoff']:g} Hz "
+                       "low-pass cut-off: accelerations, onset and k_f are poorly resolved "
+                       "(lower --cutoff or record faster)")
+    return out
 
 
 def _handover(plant, psi, alpha, lam):
