@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shlex
 import signal
 import sys
@@ -75,6 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also load plugin .py files from DIR (or set DNAPGEN_PLUGINS_DIR)")
     sub = p.add_subparsers(dest="command", parser_class=_Parser)
 
+    from .pointing_cli import add_point_parser
+    add_point_parser(sub, _task, _posint, _nonneg, _rate)
+
     g = sub.add_parser("generate", help="generate a population and export it")
     g.add_argument("--profile", default="default", help="shipped profile name or JSON path")
     g.add_argument("--task", action="append", type=_task, metavar="D,W",
@@ -109,6 +113,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--source", default="spline8", help="subject source with --subjects (default spline8)")
     g.add_argument("--spread", type=float, default=1.0,
                    help="with --subjects: factor on the between-subject knot SDs (default 1)")
+    g.add_argument("--accept-long-run", action="store_true",
+                   help="start a run whose time estimate exceeds 24 h (memory and disk "
+                        "limits still apply)")
     g.add_argument("--resume", action="store_true",
                    help="with --workers/--scheduler: continue an interrupted run, reusing "
                         "partitions already written with the same seed and parameters")
@@ -133,6 +140,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "smoothed mean (default) or the smoothed mean itself")
     f.add_argument("--smooth", type=int, default=6,
                    help="binomial smoothing passes of the mean DNAP in zeta (default 6)")
+    f.add_argument("--corrector", default=None,
+                   help="corrector to calibrate (its plugin's calibrate); default minjerk")
     f.add_argument("--strict", action="store_true", help="a bad trial is an error, not a skip")
     f.add_argument("--force", action="store_true", help="replace an existing profile")
 
@@ -183,6 +192,8 @@ def _add_report_parser(sub):
     r.add_argument("--fig-trials", type=_nonneg, default=2000,
                    help="simulated trials for the variance figure (default 2000)")
     r.add_argument("--force", action="store_true", help="replace an existing report directory")
+    r.add_argument("--accept-long-run", action="store_true",
+                   help="start a report whose time estimate exceeds 24 h")
 
 
 def _on_signal(signum, frame):
@@ -202,7 +213,44 @@ def _interrupt_behind(exc):
     return None
 
 
+def _redeliver_swallowed_interrupt(hook, previous):
+    """An interrupt raised inside a C callback (numba loading its cache calls back through
+    ctypes) is printed as "Exception ignored" and lost; send the signal again so that it
+    is raised once the callback has returned."""
+    exc = hook.exc_value
+    if (isinstance(exc, KeyboardInterrupt) and exc.args and isinstance(exc.args[0], int)
+            and not isinstance(exc.args[0], bool)):
+        os.kill(os.getpid(), exc.args[0])
+        return
+    previous(hook)
+
+
 def main(argv=None) -> int:
+    for s in (signal.SIGINT, signal.SIGTERM):  # from here on an interrupt cleans up outputs
+        try:
+            signal.signal(s, _on_signal)
+        except ValueError:  # not the main thread: the caller's handlers stay
+            pass
+    if not getattr(sys.unraisablehook, "_dnapgen", False):
+        previous = sys.unraisablehook
+
+        def hook(h, previous=previous):
+            _redeliver_swallowed_interrupt(h, previous)
+        hook._dnapgen = True
+        sys.unraisablehook = hook
+    try:
+        return _main(argv)
+    except KeyboardInterrupt as exc:
+        return _interrupted(exc)
+
+
+def _interrupted(exc) -> int:
+    sig = exc.args[0] if exc.args and isinstance(exc.args[0], int) else signal.SIGINT
+    print("dnapgen: interrupted; no partial output was left", file=sys.stderr)
+    return 128 + int(sig)
+
+
+def _main(argv) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -211,7 +259,6 @@ def main(argv=None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
-    signal.signal(signal.SIGTERM, _on_signal)
     warnings.simplefilter("default")
     warnings.formatwarning = lambda m, c, *a, **k: f"dnapgen: warning: {m}\n"
     try:
@@ -226,11 +273,17 @@ def main(argv=None) -> int:
         print(f"dnapgen: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as exc:
-        sig = exc.args[0] if exc.args and isinstance(exc.args[0], int) else signal.SIGINT
-        print("dnapgen: interrupted; no partial output was left", file=sys.stderr)
-        return 128 + int(sig)
+        return _interrupted(exc)
     except BrokenPipeError:
         return 1
+    except RecursionError:
+        print("dnapgen: error: an input is nested too deeply to process; simplify it",
+              file=sys.stderr)
+        return 2
+    except OverflowError as exc:
+        print(f"dnapgen: error: a number is too large ({exc}); use values of a sensible size",
+              file=sys.stderr)
+        return 2
     except OSError as exc:  # disk full, permission denied, ...: outputs were aborted
         where = f" {exc.filename}" if getattr(exc, "filename", None) else ""
         print(f"dnapgen: error: cannot write{where}: {exc.strerror or exc}; free space or "
@@ -287,7 +340,8 @@ def _run_command(args, argv) -> int:
                                   unit=args.unit, name=args.name or out.stem, reader=args.reader,
                                   strict=args.strict, manager=manager, command=command,
                                   rules=args.rules, cutoff=args.cutoff, order=args.order,
-                                  onset_frac=args.onset_frac, dnap=args.dnap, smooth=args.smooth)
+                                  onset_frac=args.onset_frac, dnap=args.dnap, smooth=args.smooth,
+                                  **({"corrector": args.corrector} if args.corrector else {}))
             atomic.tmp.write_text(profile.to_json())
             atomic.commit()
         except BaseException:
@@ -295,17 +349,22 @@ def _run_command(args, argv) -> int:
             raise
         _print_fit(profile)
         return 0
+    if args.command == "point":
+        from .pointing_cli import run_point
+        return run_point(args, manager, command)
     if args.command == "generate":
         from .export import write_chunks
         from .generate import Plan, Progress
         subs = None
         if args.subjects:
             from .subjects import make_subjects
+            _check_subject_count(args.subjects, None)
             subs = make_subjects(args.profile, args.subjects, args.seed, source=args.source,
                                  manager=manager, spread=args.spread)
         plan = Plan(args.profile, args.task, args.trials, args.seed, args.rate, args.plant,
                     dict(args.plant_param), args.corrector, args.allow_plant_mismatch, manager,
                     subject_profiles=subs)
+        _check_generate(args, plan, manager)
         if args.workers or args.scheduler or args.resume:
             return _generate_distributed(args, plan, command, manager)
         prog = Progress(enabled=not args.quiet)
@@ -320,6 +379,7 @@ def _run_command(args, argv) -> int:
         return 0
     if args.command == "subjects":
         from .subjects import make_subjects, write_subjects
+        _check_subject_count(args.n, args.out)
         subs = make_subjects(args.from_profile, args.n, args.seed, source=args.source,
                              manager=manager, spread=args.spread, stats=args.stats,
                              first=args.first)
@@ -346,6 +406,7 @@ def _run_command(args, argv) -> int:
         return 0
     if args.command == "report":
         from .report import make_report
+        _check_report(args, manager)
         res = make_report(args.out, args.run, recordings=args.recordings, trials=args.trials,
                           seed=args.seed, tasks=args.task, rate=args.rate, fmt=args.format,
                           reader=args.reader, scale=args.scale, fig_trials=args.fig_trials,
@@ -356,6 +417,55 @@ def _run_command(args, argv) -> int:
         print(f"dnapgen: report in {args.out}: {verdict}", file=sys.stderr)
         return 0
     return 2
+
+
+def _out_dir(out):
+    """The directory an output goes into, if it is one this process may write (else None:
+    the output seam reports what is wrong with it)."""
+    from pathlib import Path
+    d = Path(os.path.abspath(str(out).rstrip("/") or str(out))).parent
+    return d if d.is_dir() and os.access(d, os.W_OK | os.X_OK) else None
+
+
+def _check_generate(args, plan, manager):
+    """Memory, disk and time of the run, before any work (one line with the estimate)."""
+    from .export import choose_exporter
+    from .validate import DEFAULT_BYTES_PER_SAMPLE_ON_DISK, check_resources
+    comp = choose_exporter(args.out, args.format, manager)
+    check_resources(plan, chunk_trials=args.chunk_size, what="this run", out_dir=_out_dir(args.out),
+                    bytes_per_sample=getattr(comp.obj, "bytes_per_sample",
+                                             DEFAULT_BYTES_PER_SAMPLE_ON_DISK),
+                    workers=args.workers or 0, accept_long=args.accept_long_run)
+
+
+def _check_subject_count(n, out):
+    from .validate import check_items
+    # measured: a drawn subject profile is ~6.6 kB of JSON, ~210 kB of peak memory while
+    # the subjects are drawn and held
+    check_items(n, memory_each=250_000, disk_each=8_000, what="subjects",
+                out_dir=_out_dir(out) if out is not None else None)
+
+
+def _check_report(args, manager):
+    """The report holds its simulated population (and the variance figure's) in memory."""
+    from pathlib import Path
+    from .generate import Plan
+    from .validate import check_resources
+    run = args.run
+    is_profile = run is not None and not (Path(run).exists() and not (
+        Path(run).is_file() and Path(run).suffix.lower() == ".json"))
+    prof = run if is_profile else "default"
+    if is_profile:
+        plan = Plan(prof, args.task, args.trials, args.seed, args.rate, manager=manager)
+        check_resources(plan, chunk_trials=plan.n_trials, what="the report's population",
+                        accept_long=args.accept_long_run, memory_hint="lower --trials")
+    if args.fig_trials:
+        fig = Plan(prof, (args.task or None) and args.task[:1], args.fig_trials, args.seed,
+                   args.rate, manager=manager)
+        fig.trials_per_task = args.fig_trials
+        fig.tasks = fig.tasks[:1]
+        check_resources(fig, chunk_trials=args.fig_trials, what="--fig-trials",
+                        accept_long=args.accept_long_run, memory_hint="lower --fig-trials")
 
 
 def _count_status(chunks, counts):
@@ -423,9 +533,10 @@ def _print_fit(p):
     print(f"  sigma_alpha {p.noise.sigma_alpha:.3f}  sigma_lambda {p.noise.sigma_lambda:.3f}"
           f"  (the subject's; {len(d.get('warnings', []))} warning(s) on stderr)")
     s = p.corrector["settings"]
-    if "mt_a" in s:
-        print(f"  selection time = {s['mt_a']:.3f} s + {s['mt_b']:.3f} s/bit ID"
-              f"   held-out (even fit on odd) r2 {c.get('mt_law_even_fit_r2_odd', float('nan')):.3f}")
+    if s:
+        items = ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
+                          for k, v in s.items())
+        print(f"  corrector {p.corrector['name']}: {items}")
     h = d["handover_velocity_ratio"]
     print(f"  hand-over velocity ratio: recorded median {h['recorded_median']:.2f} "
           f"IQR {h['recorded_iqr'][0]:.2f}-{h['recorded_iqr'][1]:.2f}, simulated {h['simulated_median']:.2f}")

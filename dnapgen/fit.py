@@ -29,16 +29,16 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from scipy import optimize, signal
 
 from . import __version__
 from .dnap import DNAP, problems
 from .engine import ballistic
 from .errors import DnapgenError, PluginError, RecordingError
-from .generate import check_stiffness, make_plant
+from .generate import check_stiffness, make_corrector, make_plant
 from .plugins import get_manager
 from .export import sha256_file
 from .validate import positive
+from .interfaces import CalibrationData
 from .profile import AlphaModel, LamModel, Noise, Profile
 from .recording import RecordedTrial, Trials
 from . import knots as knotlib
@@ -97,10 +97,12 @@ ONSET_SPEED_LIMIT = 0.2  # onset speed / peak speed above which the start is not
 MAX_TRIAL_SECONDS = 120.0  # a longer "trial" is a unit mistake (ms read as s) or a corrupt time
 
 
-def preprocess(tr, plant, *, scale=1.0, fs, order, cutoff, onset_frac, decel_frac, rules, **_):
-    """One trial -> dict of per-trial quantities, or raises RecordingError naming the problem."""
+def check_trial(tr, *, fs, order, **_):
+    """The checks of one trial that need no filtering (shapes, finite values, time order,
+    duration, task, length for the filter): ``(t, unique t, inverse index)`` or a
+    RecordingError. Cheap: run on every trial before any is preprocessed, so that a file
+    without enough usable trials fails at once."""
     t = np.asarray(tr.t, float)
-    th = np.asarray(tr.theta, float) * scale
     if t.size < 4:
         raise RecordingError(f"{tr.label}: only {t.size} samples")
     for what, arr in (("displacement", tr.theta), ("velocity", tr.omega), ("acceleration", tr.accel)):
@@ -121,15 +123,23 @@ def preprocess(tr, plant, *, scale=1.0, fs, order, cutoff, onset_frac, decel_fra
     tu, inv = np.unique(t, return_inverse=True)
     if tu.size < 4:
         raise RecordingError(f"{tr.label}: fewer than 4 distinct timestamps")
+    pad = 3 * (2 * ((order + 1) // 2) + 1)  # scipy's sosfiltfilt padding for butter(order)
+    if int(np.ceil((tu[-1] + 0.5 / fs - tu[0]) * fs)) <= pad:  # samples of the 1/fs grid
+        raise RecordingError(f"{tr.label}: too short ({tu[-1] - tu[0]:.3f} s) for the "
+                             f"{order}th-order filter; need more than {pad / fs:.3f} s")
+    return t, tu, inv
+
+
+def preprocess(tr, plant, *, scale=1.0, fs, order, cutoff, onset_frac, decel_frac, rules, **_):
+    """One trial -> dict of per-trial quantities, or raises RecordingError naming the problem."""
+    from scipy import signal  # here, not at import: every command's start-up would pay ~0.4 s
+    t, tu, inv = check_trial(tr, fs=fs, order=order)
+    th = np.asarray(tr.theta, float) * scale
     cnt = np.bincount(inv)
     thu = np.bincount(inv, weights=th) / cnt  # duplicated timestamps: mean
     grid = np.arange(tu[0], tu[-1] + 0.5 / fs, 1.0 / fs)
     n = grid.size
     sos = signal.butter(order, cutoff, fs=fs, output="sos")
-    pad = 3 * (2 * sos.shape[0] + 1)
-    if n <= pad:
-        raise RecordingError(f"{tr.label}: too short ({tu[-1] - tu[0]:.3f} s) for the "
-                             f"{order}th-order filter; need more than {pad / fs:.3f} s")
     thg = signal.sosfiltfilt(sos, np.interp(grid, tu, thu))
     vd = np.gradient(thg, 1.0 / fs)
     if tr.accel is not None:
@@ -204,7 +214,7 @@ def preprocess(tr, plant, *, scale=1.0, fs, order, cutoff, onset_frac, decel_fra
                 t_on=grid[on] - grid[0], t_b=(kf - on) / fs, alpha=alpha,
                 v_b=vv[kf - on], zeta=theta[:nb] / alpha, tau_bar=tau[:nb] / taumax,
                 taumax=taumax, duration=tr.duration, end=theta[-1],
-                t_settle=_settle(vv, kf - on, fs))
+                t_settle=_settle(vv, kf - on, fs), grid_theta=thg - thg[0], i_on=on, i_kf=kf)
 
 
 def _settle(v, kf, fs, frac=0.05):
@@ -507,6 +517,7 @@ def _fit_model(kind, D, ID, y):
         m = f(p)
         return np.where(m > 0, np.log(np.maximum(m, 1e-300) / y), 10.0 + np.abs(m))
 
+    from scipy import optimize  # here: importing it costs every command's start-up
     res = optimize.least_squares(resid, x0, bounds=bounds, loss="soft_l1", f_scale=0.3)
     return res.x, f
 
@@ -577,6 +588,18 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
     durations = []  # (D, W, MT) of every trial read, also those skipped for the DNAP
     intervals = []  # median sampling interval (s) of each trial
     n_read = sum(len(f[2]) for f in files)
+    cheap_ok, first_bad = 0, None
+    for path, rname, trials, _ in files:  # cheap checks of every trial first: fail fast
+        for tr in trials:
+            try:
+                check_trial(tr, **opts)
+                cheap_ok += 1
+            except RecordingError as exc:
+                first_bad = first_bad or str(exc)
+    if cheap_ok < 4 and not strict:  # --strict stops at the first bad trial, in file order
+        raise RecordingError(f"only {cheap_ok} of {n_read} trials in "
+                             f"{', '.join(str(f[0]) for f in files)} can be used (first problem: "
+                             f"{first_bad or skipped[:1]}); need at least 4")
     for path, rname, trials, _ in files:
         for tr in trials:
             tick("reading trials", len(per) + len(skipped), n_read)
@@ -669,8 +692,11 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
 
     # corrector calibration
     mt = np.array([p["duration"] for p in per])
-    corr_settings, corr_diag = (calibrate_minjerk(per, amodel, even, odd, np.array(durations))
-                                if corrector == "minjerk" else ({}, {}))
+    corr_settings, corr_diag = calibrate_corrector(
+        manager, corrector, CalibrationData(
+            trials=per, alpha_model=amodel, even=np.flatnonzero(even), odd=np.flatnonzero(odd),
+            durations=np.array(durations), plant=plant_obj, fs=float(opts["fs"]), unit=unit or "",
+            psi=psi, lam=lam))
 
     tasks = sorted({(float(d), float(w)) for d, w in zip(D, W)})
     lit = {}
@@ -750,6 +776,8 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
     unit = unit or ("rad" if scale != 1.0 else "recording unit")
     lin = bool(getattr(plant_obj, "linear", False))
     IDs = [math.log2(2 * d / w) for d, w in tasks]
+    from .lateral import from_recorded
+    lateral = from_recorded([tr for f in files for tr in f[2]], scale)
     return Profile(
         name=name, unit=unit,
         description=f"fitted by dnapgen {__version__} from {len(per)} trials",
@@ -762,7 +790,8 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
                "D_range": [min(t[0] for t in tasks), max(t[0] for t in tasks)],
                "ID_range": [min(IDs), max(IDs)]},
         max_duration=float(max(10.0, 3 * mt.max())),
-        provenance=provenance, diagnostics=diagnostics, knots=knots)
+        provenance=provenance, diagnostics=diagnostics, knots=knots,
+        lateral=lateral)
 
 
 class _Stages:
@@ -857,40 +886,26 @@ def _handover(plant, psi, alpha, lam):
     return r[np.isfinite(T)]
 
 
-def calibrate_minjerk(per, amodel, even, odd, durations):
-    """Selection-time law, corrective-submovement law and aim spread from the recordings.
-
-    ``durations`` (rows D, W, MT) covers every trial read, also those whose ballistic phase
-    could not be detected: their movement time is still a valid observation."""
-    D = np.array([p["D"] for p in per])
-    W = np.array([p["W"] for p in per])
-    ID = np.log2(2 * D / W)
-    mt = np.array([p["duration"] for p in per])
-    X = np.c_[np.ones_like(ID), ID]
-    # selection-time law: least squares on per-task means of all trials (tasks weigh
-    # equally); the even-half fit is reported as the held-out check
-    dD, dW, dM = durations.T
-    keys = sorted({(d, w) for d, w in zip(dD, dW)})
-    tm = np.array([[1.0, math.log2(2 * d / w), dM[(dD == d) & (dW == w)].mean()] for d, w in keys])
-    coef, *_ = np.linalg.lstsq(tm[:, :2], tm[:, 2], rcond=None)
-    coef_even, *_ = np.linalg.lstsq(X[even], mt[even], rcond=None)
-    pred = X @ coef
-    pred_even = X @ coef_even
-    rel = mt / pred - 1
-    rem = np.abs(np.array([p["target"] - p["alpha"] for p in per]))
-    xs = np.log2(1 + rem / W)
-    ts = np.array([p["t_settle"] for p in per])
-    Xs = np.c_[np.ones_like(xs), xs]
-    cs, *_ = np.linalg.lstsq(Xs[even], ts[even], rcond=None)
-    sub_min = float(max(0.05, np.percentile(ts, 5)))
-    aim = np.array([(p["end"] - p["target"]) / p["W"] for p in per])
-    settings = {"mt_a": float(coef[0]), "mt_b": float(coef[1]),
-                "mt_sigma": float(min(_robust_sd(rel), 0.4)), "mt_bounds": [-2.0, 2.0],
-                "sub_a": float(cs[0]), "sub_b": float(cs[1]), "sub_min": sub_min,
-                "aim_sd": float(_robust_sd(aim))}
-    diag = {"mt_law_r2_task_means": _r2(tm[:, 2], tm[:, :2] @ coef),
-            "mt_law_even_fit": [float(coef_even[0]), float(coef_even[1])],
-            "mt_law_even_fit_r2_odd": _r2(mt[odd], pred_even[odd]),
-            "mt_law_even_fit_median_abs_rel_error_odd": float(np.median(np.abs(mt[odd] / pred_even[odd] - 1))),
-            "submovement_law_r2_even": _r2(ts[even], (Xs @ cs)[even])}
+def calibrate_corrector(manager, name, data):
+    """``(settings, diagnostics)`` of corrector ``name`` from its factory's optional
+    ``calibrate(data)`` (a dict of settings; a ``"diagnostics"`` entry, if any, goes to the
+    profile's diagnostics). Without ``calibrate``: the corrector's defaults (empty
+    settings). The settings are checked by building the corrector from them."""
+    comp = manager.get("corrector", name)
+    cal = getattr(comp.obj, "calibrate", None)
+    if cal is None:
+        return {}, {}
+    who = f"corrector {name!r} of plugin {comp.plugin!r}"
+    try:
+        settings = cal(data)
+    except DnapgenError:
+        raise
+    except Exception as exc:
+        raise PluginError(f"{who}: calibrate() failed: {type(exc).__name__}: {exc}") from None
+    if not isinstance(settings, dict):
+        raise PluginError(f"{who}: calibrate() must return a dict of settings, got "
+                          f"{type(settings).__name__}")
+    settings = dict(settings)
+    diag = settings.pop("diagnostics", {})
+    make_corrector(manager, name, settings)
     return settings, diag

@@ -48,6 +48,9 @@ class _Guarded:
                 return attr(*args, **kwargs)
             except DnapgenError:
                 raise
+            except SystemExit as exc:  # a plugin may not end the process (nor fake success)
+                raise PluginError(f"{who}: {name}() called sys.exit({exc.code!r}); the plugin "
+                                  "is broken") from None
             except Exception as exc:
                 raise PluginError(f"{who}: {name}() raised {type(exc).__name__}: {exc}") from exc
         self._cache[name] = call
@@ -65,6 +68,9 @@ def check_plant(plant, name: str, plugin: str):
     """A plant built by a plugin factory must have forward/inverse/params that work on
     arrays; otherwise a PluginError names the plugin (not a traceback later)."""
     who = f"plant {name!r} of plugin {plugin!r}"
+    if getattr(plant, "dof", 1) != 1:
+        raise DnapgenError(f"{who} has {plant.dof} degrees of freedom; the 1-D engine needs a "
+                           "1-DOF plant (a multi-DOF plant follows 2-D paths: dnapgen.multidof)")
     miss = _missing(plant, ("forward", "inverse", "params"))
     if miss:
         raise PluginError(f"{who}: its factory returned {type(plant).__name__!r}, which lacks "
@@ -115,7 +121,7 @@ def make_corrector(manager: Manager, name: str, settings: dict):
         raise PluginError(f"corrector {name!r} of plugin {comp.plugin!r}: its factory returned "
                           f"{type(corr).__name__!r}, which lacks {', '.join(miss)}")
     return _Guarded(corr, f"corrector {name!r} of plugin {comp.plugin!r}",
-                    ("plan", "end_time", "reference", "rest", "torque", "settings"))
+                    ("plan", "end_time", "reference", "rest", "latency", "torque", "settings"))
 
 
 def resolve_plant(manager, profile: Profile, plant=None, plant_params=None,
@@ -138,6 +144,11 @@ def resolve_plant(manager, profile: Profile, plant=None, plant_params=None,
     return obj
 
 
+MAX_ID_BITS = 16
+"""Largest index of difficulty accepted (bits): pointing studies reach about 10; beyond 16
+the target is narrower than 1/30,000 of the distance, which no movement resolves."""
+
+
 def parse_tasks(tasks, profile: Profile) -> list[tuple[float, float]]:
     if tasks is None or len(tasks) == 0:
         tasks = profile.calibrated_tasks
@@ -155,6 +166,9 @@ def parse_tasks(tasks, profile: Profile) -> list[tuple[float, float]]:
             raise DnapgenError(f"task D={D} W={W}: W must be > 0 ({profile.unit})")
         if W >= 2 * D:
             raise DnapgenError(f"task D={D} W={W}: W must be < 2 D (ID = log2(2D/W) > 0)")
+        if np.log2(2 * D / W) > MAX_ID_BITS:
+            raise DnapgenError(f"task D={D:g} W={W:g}: ID {np.log2(2 * D / W):.1f} bits is beyond "
+                               f"any aimed movement (at most {MAX_ID_BITS}); W is too small for D")
         out.append((D, W))
     rng = profile.tasks
     for D, W in out:
@@ -321,7 +335,8 @@ class Plan:
                           t_max=prof.max_duration)
         trials = dict(trial=gid, subject=np.full(gid.size, subject, np.int64), task=task,
                       D=D, W=W, ID=ID, alpha=alpha, lam=lam, eps_alpha=eps_a, eps_lambda=eps_l,
-                      t_ballistic=tr["t_ballistic"], mt=tr["mt"], theta_end=tr["theta_end"],
+                      t_ballistic=tr["t_ballistic"], latency=tr["latency"], mt=tr["mt"],
+                      theta_end=tr["theta_end"],
                       hit=tr["hit"], status=tr["status"])
         samples = dict(trial=gid[sa["trial_local"]], t=sa["t"], theta=sa["theta"],
                        omega=sa["omega"], accel=sa["accel"], torque=sa["torque"],

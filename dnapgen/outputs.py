@@ -55,6 +55,15 @@ _AT_FDCWD = -100
 MAX_MARKER_BYTES = 64 << 20  # largest JSON file read to recognise an output (bytes)
 
 _inputs: list[Path] = []
+_exporter_outputs: list = []  # recognisers (path -> bool) of the registered exporters
+
+
+def exporter_recognisers(fns) -> None:
+    """Declare the exporters' recognisers: an exporter's ``--force`` may replace the output
+    of any of them (all are dnapgen's own outputs)."""
+    for fn in fns:
+        if callable(fn) and fn not in _exporter_outputs:
+            _exporter_outputs.append(fn)
 _inputs_lock = threading.Lock()
 
 
@@ -347,7 +356,10 @@ class Output:
         self._lock_fd = None
         self._done = False
         parent = self.final.parent
-        if text.strip() == "" or self.final.name in ("", ".", ".."):
+        if self.final.name == ".." or str(self.final) in (".", ".."):
+            raise DnapgenError(f"output path {text!r} is a directory dnapgen never replaces (the "
+                               "current directory or a parent); give a new name, e.g. --out run/")
+        if text.strip() == "" or self.final.name == "":
             raise DnapgenError(f"output path {text!r} has no name; give e.g. --out run/")
         why = input_conflict(self.final) or (input_conflict(self.final, inputs) if inputs else None)
         if why:
@@ -394,17 +406,25 @@ class Output:
             elif self.owned is None:
                 why = "this command never replaces an existing path"
             else:
-                try:
-                    mine = bool(self.owned(f))
-                except Exception:
-                    mine = False
-                if not mine:
+                if not self._ours(f):
                     why = ("it was not written by dnapgen or holds other files"
                            if self.is_dir else "it was not written by dnapgen in this format")
         if why is None:
             return None
         return (f"--force replaces only dnapgen's own outputs, and {str(f)!r} is refused: "
                 f"{why}; {hint}")
+
+    def _ours(self, path) -> bool:
+        """Whether ``path`` is an output of this writer or, for an exporter's output, of any
+        exporter (``--format parquet --force`` may replace a CSV output of the same name)."""
+        checks = [self.owned] + (list(_exporter_outputs) if self.owned in _exporter_outputs else [])
+        for fn in checks:
+            try:
+                if fn is not None and fn(path):
+                    return True
+            except Exception:  # a recogniser that fails on a strange path: not ours
+                continue
+        return False
 
     def _check_existing(self):
         if not os.path.lexists(self.final):
@@ -506,22 +526,20 @@ class Output:
             if not self.existed or not self.force:
                 raise DnapgenError(
                     f"{str(f)!r} appeared while this run was writing; it was left untouched "
-                    "and this run's output was discarded; move it away and rerun")
+                    "and this run's output was not committed; move it away and rerun "
+                    "(a distributed run: with --resume)")
             why = self._refusal()
             if why:
                 raise DnapgenError(why + " (it changed while this run was writing; this "
-                                   "run's output was discarded)")
+                                   "run's output was not committed)")
             if exchange(src, f):
                 # ``src`` now holds what was under the final name: make sure it was ours
-                try:
-                    mine = bool(self.owned(src))
-                except Exception:
-                    mine = False
+                mine = self._ours(src)
                 if not mine or (self.is_dir != (src.is_dir() and not src.is_symlink())):
                     exchange(src, f)
                     raise DnapgenError(f"{str(f)!r} changed while this run was writing and is no "
                                        "longer a dnapgen output; it was left untouched and this "
-                                       "run's output was discarded")
+                                       "run's output was not committed")
                 old = src.with_name(f".{f.name}.old-{os.getpid()}.{_host()}")
                 os.rename(src, old)
                 remove_tree(old)
@@ -541,7 +559,8 @@ class Output:
         except FileExistsError:
             raise DnapgenError(
                 f"{str(f)!r} appeared while this run was writing; it was left untouched "
-                "and this run's output was discarded; move it away and rerun") from None
+                "and this run's output was not committed; move it away and rerun "
+                "(a distributed run: with --resume)") from None
 
     def abort(self):
         """Remove the temporary and release the lock (safe to call more than once)."""
@@ -550,10 +569,11 @@ class Output:
         self._unlock()
 
     def __del__(self):
-        fd = getattr(self, "_lock_fd", None)
-        if fd is not None:
+        # a writer that failed between opening the output and its first write: the lock
+        # (still held, so still ours) goes with it
+        if getattr(self, "_lock_fd", None) is not None:
             try:
-                os.close(fd)
+                self._unlock()
             except OSError:
                 pass
 

@@ -366,6 +366,9 @@ class MCAPExporter:
     / ``DNAPGEN_MCAP_GAP`` or the defaults 0.3 m and 0.5 s."""
 
     name = "mcap"
+    arm_output = True  # a manifest with an arm: links, hand path, target, cursor
+    paths_2d = True  # 2-D pointing without an arm: cursor, path, target
+    bytes_per_sample = 100  # on disk, for the run's disk estimate (~85 measured)
     topics = (TOPIC_TF, TOPIC_STATE, TOPIC_SCENE, TOPIC_TRIALS)
     owns = staticmethod(owns)
 
@@ -374,6 +377,10 @@ class MCAPExporter:
         self.gap = gap
 
     def open(self, path, manifest, force=False):
+        if "arm" in manifest or "tasks_2d" in manifest:  # 2-D: cursor, path, target (+ arm)
+            from .arm import ArmMCAPWriter
+            return ArmMCAPWriter(path, manifest, force, _setting(
+                self.gap, ENV_GAP, DEFAULT_GAP, "gap between trials (s)", 0.0, 1e6))
         return MCAPWriter(path, manifest, force, self.link_length, self.gap)
 
 
