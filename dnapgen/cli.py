@@ -40,6 +40,13 @@ def _param(text):
         raise argparse.ArgumentTypeError(f"plant parameter {text!r}: value must be a number") from None
 
 
+def _option(text):
+    if "=" not in text or not text.split("=", 1)[0].strip():
+        raise argparse.ArgumentTypeError(f"option {text!r} must be NAME=VALUE")
+    k, v = text.split("=", 1)
+    return k.strip(), v.strip()
+
+
 def _posint(text):
     try:
         v = int(text)
@@ -94,6 +101,10 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--out", required=True, help="output path: DIR/ (CSV) or a file/dir whose "
                                                 "suffix names the format")
     g.add_argument("--format", help="exporter name, overriding the --out suffix")
+    g.add_argument("--exporter-option", action="append", type=_option, default=[],
+                   metavar="NAME=VALUE",
+                   help="an option of the exporter (repeatable); `dnapgen plugins` lists "
+                        "each exporter's options")
     g.add_argument("--force", action="store_true", help="replace an existing output")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     dg = g.add_mutually_exclusive_group()  # distributed runs (dnapgen.distributed, [dask] extra)
@@ -293,7 +304,8 @@ def _run(args, argv) -> int:
         counts = {}
         name = write_chunks(_count_status(plan.iter_chunks(args.chunk_size, prog), counts),
                             args.out, plan.manifest(command), fmt=args.format,
-                            force=args.force, manager=manager)
+                            force=args.force, manager=manager,
+                            options=_options(args.exporter_option))
         if not args.quiet:
             print(f"dnapgen: wrote {plan.n_trials} trials ({name}) to {args.out}", file=sys.stderr)
             print("dnapgen: trials by status: " + ", ".join(f"{k} {v}" for k, v in counts.items()),
@@ -335,6 +347,16 @@ def _run(args, argv) -> int:
         print(f"dnapgen: report in {args.out}: {verdict}", file=sys.stderr)
         return 0
     return 2
+
+
+def _options(pairs):
+    """``--exporter-option`` pairs as a dict (None when none); a name given twice is an error."""
+    out = {}
+    for k, v in pairs:
+        if k in out:
+            raise DnapgenError(f"option {k!r} is given twice; give each --exporter-option once")
+        out[k] = v
+    return out or None
 
 
 def _count_status(chunks, counts):

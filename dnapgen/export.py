@@ -144,15 +144,6 @@ def label_codes(values, labels, what: str):
     return codes.astype(np.int8, copy=False)
 
 
-def env_choice(env: str, choices, default: str, what: str) -> str:
-    """The value of environment variable ``env`` (case-insensitive, blank = ``default``),
-    one of ``choices``, else a one-line error naming ``what`` and the choices."""
-    c = os.environ.get(env, default).strip().lower() or default
-    if c not in choices:
-        raise DnapgenError(f"{env}={c!r} is not a {what}; use one of {', '.join(choices)}")
-    return c
-
-
 def warn_if_not_radians(manifest: dict, what: str) -> None:
     """Animation exporters show theta as an angle: warn when the profile unit is not rad."""
     import warnings
@@ -180,23 +171,25 @@ def choose_exporter(path, fmt: str | None, manager: Manager):
     raise DnapgenError(f"cannot tell the output format of {s!r}; pass --format (known: {known})")
 
 
-def write_chunks(chunks, path, manifest, *, fmt=None, force=False, manager=None):
-    """Stream ``chunks`` to ``path`` through the chosen exporter; returns the exporter name."""
+def write_chunks(chunks, path, manifest, *, fmt=None, force=False, manager=None, options=None):
+    """Stream ``chunks`` to ``path`` through the chosen exporter; returns the exporter name.
+    ``options`` are the exporter's options (name -> value, checked against what it declares)."""
+    from .components import check_exporter_obj, check_writer, exporter_options
+
     manager = manager or get_manager()
     comp = choose_exporter(path, fmt, manager)
     who = f"exporter {comp.name!r} of plugin {comp.plugin!r}"
-    exporter = _plugin_call(who, "factory", path, comp.obj)
-    if not callable(getattr(exporter, "open", None)):
-        raise PluginError(f"{who}: its factory returned {type(exporter).__name__!r}, which has "
-                          "no open(path, manifest, force=...) method")
+    opts = exporter_options(comp, options)
+    exporter = check_exporter_obj(_plugin_call(who, "factory", path, comp.obj), comp)
+    extra = {} if opts is None else {"options": opts}
     writer = _plugin_call(who, "open", path, exporter.open,
-                          Path(str(path).rstrip("/") or str(path)), manifest, force=force)
-    miss = [m for m in ("write", "close", "abort") if not callable(getattr(writer, m, None))]
-    if miss:
+                          Path(str(path).rstrip("/") or str(path)), manifest, force=force, **extra)
+    try:
+        check_writer(writer, comp)
+    except PluginError:
         if callable(getattr(writer, "abort", None)):
             writer.abort()
-        raise PluginError(f"{who}: open() returned {type(writer).__name__!r}, which lacks "
-                          f"{', '.join(miss)} (a writer needs write, close and abort)")
+        raise
     try:
         for c in chunks:  # errors while generating propagate unchanged
             _plugin_call(who, "write", path, writer.write, c)
@@ -228,8 +221,9 @@ def _plugin_call(who, what, path, fn, *args, **kw):
 
 
 def export(population, path, format: str | None = None, *, force=False, chunk_size=10_000,
-           manager=None) -> str:
+           manager=None, options=None) -> str:
     """Write a :class:`~dnapgen.population.Population` to ``path`` (format from the
-    suffix or ``format``). Returns the exporter name."""
+    suffix or ``format``; ``options`` the exporter's options, e.g. ``{"compression":
+    "zstd"}``). Returns the exporter name."""
     return write_chunks(population.chunks(chunk_size), path, population.manifest, fmt=format,
-                        force=force, manager=manager)
+                        force=force, manager=manager, options=options)

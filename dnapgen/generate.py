@@ -9,113 +9,16 @@ import warnings
 import numpy as np
 
 from . import __version__
-from .engine import simulate, substeps
-from .errors import DnapgenError, PluginError, ProfileError
-from .plugins import Manager, get_manager
+from .components import check_plant, check_stiffness, make_corrector, make_plant  # noqa: F401
+from .engine import simulate
+from .errors import DnapgenError, ProfileError
+from .plugins import get_manager
 from .population import Chunk, Population
 from .profile import Profile, load_profile
 from .validate import whole
 from .rng import subject_key, truncnorm_from_uniform, uniforms
 
 N_OWN_UNIFORMS = 2  # eps_alpha, eps_lambda; the corrector's come after
-
-
-class _Guarded:
-    """A plugin component seen through its methods: an exception raised inside one of them
-    (while the engine or fit runs) becomes a PluginError naming the component and its
-    plugin, instead of a traceback from deep inside the engine. Attributes pass through."""
-
-    __slots__ = ("_obj", "_who", "_methods", "_cache")
-
-    def __init__(self, obj, who, methods):
-        object.__setattr__(self, "_obj", obj)
-        object.__setattr__(self, "_who", who)
-        object.__setattr__(self, "_methods", frozenset(methods))
-        object.__setattr__(self, "_cache", {})
-
-    def __getattr__(self, name):
-        if name in _Guarded.__slots__:
-            raise AttributeError(name)
-        if name in self._cache:
-            return self._cache[name]
-        attr = getattr(self._obj, name)
-        if name not in self._methods:
-            return attr
-        who = self._who
-
-        def call(*args, **kwargs):
-            try:
-                return attr(*args, **kwargs)
-            except DnapgenError:
-                raise
-            except Exception as exc:
-                raise PluginError(f"{who}: {name}() raised {type(exc).__name__}: {exc}") from exc
-        self._cache[name] = call
-        return call
-
-    def __repr__(self):
-        return repr(self._obj)
-
-
-def _missing(obj, names) -> list[str]:
-    return [n for n in names if not callable(getattr(obj, n, None))]
-
-
-def check_plant(plant, name: str, plugin: str):
-    """A plant built by a plugin factory must have forward/inverse/params that work on
-    arrays; otherwise a PluginError names the plugin (not a traceback later)."""
-    who = f"plant {name!r} of plugin {plugin!r}"
-    miss = _missing(plant, ("forward", "inverse", "params"))
-    if miss:
-        raise PluginError(f"{who}: its factory returned {type(plant).__name__!r}, which lacks "
-                          f"{', '.join(miss)} (a plant needs forward, inverse and params)")
-    x = np.array([0.0, 0.1, 0.5])
-    try:
-        params = plant.params()
-        with np.errstate(all="ignore"):
-            acc = np.asarray(plant.forward(x, x, x), dtype=float)
-            tau = np.asarray(plant.inverse(x, x, x), dtype=float)
-    except Exception as exc:
-        raise PluginError(f"{who} failed when probed: {type(exc).__name__}: {exc}") from None
-    if not isinstance(params, dict) or not all(
-            isinstance(k, str) and isinstance(v, (int, float)) and not isinstance(v, bool)
-            for k, v in params.items()):
-        raise PluginError(f"{who}: params() must return a dict of name -> number, got {params!r}")
-    for what, arr in (("forward", acc), ("inverse", tau)):
-        if arr.shape != x.shape or not np.all(np.isfinite(arr)):
-            raise PluginError(f"{who}: {what}() must return a finite array of the shape of its "
-                              f"inputs, got {arr!r}")
-    return plant
-
-
-def make_plant(manager: Manager, name: str, params: dict):
-    comp = manager.get("plant", name)
-    try:
-        plant = comp.obj(**params)
-    except (TypeError, ValueError) as exc:
-        raise DnapgenError(f"plant {name!r}: bad parameters {params}: {exc}") from None
-    except Exception as exc:
-        raise PluginError(f"plant {name!r} of plugin {comp.plugin!r}: its factory raised "
-                          f"{type(exc).__name__}: {exc}") from None
-    check_plant(plant, name, comp.plugin)
-    return _Guarded(plant, f"plant {name!r} of plugin {comp.plugin!r}", ("forward", "inverse", "params"))
-
-
-def make_corrector(manager: Manager, name: str, settings: dict):
-    comp = manager.get("corrector", name)
-    try:
-        corr = comp.obj(**settings)
-    except (TypeError, ValueError) as exc:
-        raise DnapgenError(f"corrector {name!r}: bad settings: {exc}") from None
-    except Exception as exc:
-        raise PluginError(f"corrector {name!r} of plugin {comp.plugin!r}: its factory raised "
-                          f"{type(exc).__name__}: {exc}") from None
-    miss = _missing(corr, ("plan", "end_time", "reference", "settings"))
-    if miss:
-        raise PluginError(f"corrector {name!r} of plugin {comp.plugin!r}: its factory returned "
-                          f"{type(corr).__name__!r}, which lacks {', '.join(miss)}")
-    return _Guarded(corr, f"corrector {name!r} of plugin {comp.plugin!r}",
-                    ("plan", "end_time", "reference", "rest", "torque", "settings"))
 
 
 def resolve_plant(manager, profile: Profile, plant=None, plant_params=None,
@@ -168,22 +71,6 @@ def parse_tasks(tasks, profile: Profile) -> list[tuple[float, float]]:
             warnings.warn(f"task D={D:g} W={W:g}: " + "; ".join(msgs) + " (extrapolating)",
                           stacklevel=3)
     return out
-
-
-def check_stiffness(plant, rate):
-    """The plant's own time scale must be resolved by the engine's fixed RK4 step at this
-    output rate (a stiff plant, e.g. beta / J >> rate, diverges to NaN)."""
-    h = 1.0 / (rate * substeps(rate))
-    with np.errstate(all="ignore"):
-        f0, fw, ft = (float(np.asarray(plant.forward(np.array([th]), np.array([om]),
-                                                      np.zeros(1)), float)[0])
-                      for th, om in ((0.0, 0.0), (0.0, 1.0), (1.0, 0.0)))
-        c_om, c_th = abs(fw - f0), abs(ft - f0)
-        if not (np.isfinite(c_om) and np.isfinite(c_th)) or max(c_om * h, np.sqrt(c_th) * h) > 2.5:
-            raise ProfileError(
-                f"plant {plant.params()} is too stiff for the integration step {h:.3g} s "
-                f"(|d accel/d omega| = {c_om:.3g} /s, |d accel/d theta| = {c_th:.3g} /s^2); "
-                "use a higher --rate or check the plant parameters")
 
 
 MAX_ACCEL_PER_ALPHA = 1e12  # 1 / s^2: a ballistic time scale of 1 microsecond
@@ -295,7 +182,7 @@ class Plan:
     def _chunk_subject(self, subject, local, gid) -> Chunk:
         prof, plant, corr = self._built[subject]
         key = subject_key(self.seed, subject)
-        n_u = N_OWN_UNIFORMS + getattr(corr, "n_uniforms", 4)
+        n_u = N_OWN_UNIFORMS + int(corr.n_uniforms)
         u = uniforms(key, local, n_u)
         task = local // self.trials_per_task
         Dt = np.array([t[0] for t in self.tasks])

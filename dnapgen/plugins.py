@@ -41,6 +41,10 @@ class Component:
     obj: Any
     plugin: str
     suffixes: tuple[str, ...] = ()
+    options: dict = field(default_factory=dict)
+    """Declared options, name -> :class:`dnapgen.interfaces.Option` (exporters)."""
+    default: bool = False
+    """Marked by its plugin as the default of its kind (:meth:`Manager.default`)."""
 
 
 class Register:
@@ -50,7 +54,7 @@ class Register:
         self._manager = manager
         self._plugin = plugin
 
-    def _add(self, kind, name, obj, suffixes=()):
+    def _add(self, kind, name, obj, suffixes=(), *, options=None, default=False):
         if not isinstance(name, str) or not name.isidentifier():
             raise PluginError(
                 f"plugin {self._plugin!r} registered a {kind} with an invalid name {name!r}; "
@@ -63,27 +67,42 @@ class Register:
                 f"plugin {self._plugin!r} registers {kind} {name!r}, already registered by "
                 f"plugin {other!r}; rename one of them or disable one with {ENV_ALLOW}"
             )
-        table[name] = Component(kind, name, obj, self._plugin, tuple(suffixes))
+        from .interfaces import check_options_spec
+        spec = check_options_spec(options, f"plugin {self._plugin!r}, {kind} {name!r}")
+        if default:
+            for other in table.values():
+                if other.default:
+                    raise PluginError(
+                        f"plugin {self._plugin!r} marks {kind} {name!r} as the default, but "
+                        f"plugin {other.plugin!r} already marked {kind} {other.name!r}; "
+                        f"disable one of them with {ENV_ALLOW}")
+        table[name] = Component(kind, name, obj, self._plugin, tuple(suffixes), spec, bool(default))
 
-    def plant(self, name: str, factory) -> None:
-        """Register a plant factory ``factory(**params) -> Plant``."""
-        self._add("plant", name, factory)
+    def plant(self, name: str, factory, *, default: bool = False) -> None:
+        """Register a plant factory ``factory(**params) -> Plant``
+        (:class:`dnapgen.interfaces.Plant`); ``default`` makes it the plant of commands
+        that are given none."""
+        self._add("plant", name, factory, default=default)
 
-    def source(self, name: str, source) -> None:
-        """Register a DNAP source (see :class:`dnapgen.source.Source`)."""
-        self._add("source", name, source)
+    def source(self, name: str, source, *, default: bool = False) -> None:
+        """Register a subject source (:class:`dnapgen.interfaces.Source`)."""
+        self._add("source", name, source, default=default)
 
     def reader(self, name: str, read, suffixes=()) -> None:
         """Register a recording reader ``read(path) -> list[RecordedTrial]``."""
         self._add("reader", name, read, suffixes)
 
-    def corrector(self, name: str, factory) -> None:
-        """Register a corrector factory ``factory(**settings) -> Corrector``."""
-        self._add("corrector", name, factory)
+    def corrector(self, name: str, factory, *, default: bool = False) -> None:
+        """Register a corrector factory ``factory(**settings) -> Corrector``
+        (:class:`dnapgen.interfaces.Corrector`)."""
+        self._add("corrector", name, factory, default=default)
 
-    def exporter(self, name: str, factory, suffixes=()) -> None:
-        """Register an exporter factory ``factory() -> Exporter``."""
-        self._add("exporter", name, factory, suffixes)
+    def exporter(self, name: str, factory, suffixes=(), *, options=None) -> None:
+        """Register an exporter factory ``factory() -> Exporter``
+        (:class:`dnapgen.interfaces.Exporter`), chosen by the ``suffixes`` of ``--out``
+        (``"/"``: a directory); ``options`` declares its options, name ->
+        :class:`dnapgen.interfaces.Option`."""
+        self._add("exporter", name, factory, suffixes, options=options)
 
 
 @dataclass
@@ -240,6 +259,19 @@ class Manager:
             raise PluginError(f"unknown {kind} {name!r}; available: {known} "
                               f"(see `dnapgen plugins`)")
         return table[name]
+
+    def default(self, kind: str) -> Component:
+        """The component of ``kind`` that its plugin marked as the default; when none is
+        marked, the only one registered. Otherwise a one-line error asking for a name."""
+        table = self.components[kind]
+        marked = [c for c in table.values() if c.default]
+        if marked:
+            return marked[0]
+        if len(table) == 1:
+            return next(iter(table.values()))
+        known = ", ".join(sorted(table)) or "none"
+        raise PluginError(f"no default {kind}: no plugin marks one as the default; name one "
+                          f"(available: {known})")
 
     def describe(self) -> list[dict]:
         out = []

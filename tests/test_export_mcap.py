@@ -135,11 +135,9 @@ def test_trial_summaries_and_scene(pop, decoded):
         assert f"trial {row.trial} " in ent["label"].texts[0].text
 
 
-def test_link_length_and_gap_options(pop, tmp_path, monkeypatch):
-    monkeypatch.setenv("DNAPGEN_MCAP_LINK_LENGTH", "0.5")
-    monkeypatch.setenv("DNAPGEN_MCAP_GAP", "0")
+def test_link_length_and_gap_options(pop, tmp_path):
     p = tmp_path / "opt.mcap"
-    dnapgen.export(pop, p)
+    dnapgen.export(pop, p, options={"link_length": "0.5", "gap": 0})
     with open(p, "rb") as f:
         r = make_reader(f)
         md = next(r.iter_metadata()).metadata
@@ -151,10 +149,12 @@ def test_link_length_and_gap_options(pop, tmp_path, monkeypatch):
     last = pop.samples.groupby("trial")["t"].max().to_numpy()
     assert np.diff([d["start_ns"] for d in logs]).tolist() == np.rint(last[:-1] * 1e9).astype(int).tolist()
     for bad in ("abc", "-1", "nan"):
-        monkeypatch.setenv("DNAPGEN_MCAP_LINK_LENGTH", bad)
-        with pytest.raises(DnapgenError, match="DNAPGEN_MCAP_LINK_LENGTH"):
-            dnapgen.export(pop, tmp_path / "bad.mcap")
+        with pytest.raises(DnapgenError, match=f"option link_length={bad!r}"):
+            dnapgen.export(pop, tmp_path / "bad.mcap", options={"link_length": bad})
         assert not (tmp_path / "bad.mcap").exists()
+    with pytest.raises(DnapgenError, match="has no option colour; valid options: link_length"):
+        dnapgen.export(pop, tmp_path / "bad.mcap", options={"colour": "red"})
+    assert not (tmp_path / "bad.mcap").exists()
 
 
 def test_interrupt_leaves_nothing(pop, tmp_path):

@@ -114,14 +114,15 @@ def test_partition_api_out_of_order(pop, tmp_path):
         ParquetExporter.read(d, verify=True)
 
 
-def test_empty_and_bad_options(pop, tmp_path, monkeypatch):
+def test_empty_and_bad_options(pop, tmp_path):
     w = ParquetExporter().open(tmp_path / "empty.parquet", pop.manifest)
     w.close()
     trials, samples, m = ParquetExporter.read(tmp_path / "empty.parquet")
     assert len(trials) == 0 and len(samples) == 0 and list(samples.columns) == SAMPLES_SCHEMA.names
-    monkeypatch.setenv("DNAPGEN_PARQUET_COMPRESSION", "zip")
-    with pytest.raises(DnapgenError, match="DNAPGEN_PARQUET_COMPRESSION"):
-        dnapgen.export(pop, tmp_path / "bad.parquet")
+    with pytest.raises(DnapgenError, match="option compression='zip' is not one of snappy"):
+        dnapgen.export(pop, tmp_path / "bad.parquet", options={"compression": "zip"})
+    with pytest.raises(DnapgenError, match="has no option level; valid options: compression"):
+        dnapgen.export(pop, tmp_path / "bad.parquet", options={"level": "9"})
     assert not (tmp_path / "bad.parquet").exists()
 
 
@@ -163,16 +164,13 @@ def test_killed_cli_leaves_no_final_output(tmp_path):
     assert not any((p / "manifest.json").exists() for p in left)
 
 
-def test_serial_writer_checksums(pop, tmp_path, monkeypatch):
-    """DNAPGEN_PARQUET_CHECKSUM: none (default) / pages (CRC32 per page, checked by
+def test_serial_writer_checksums(pop, tmp_path):
+    """Option checksum: none (default) / pages (CRC32 per page, checked by
     read(verify=True)) / sha256 (pages + sha256 per part in the manifest)."""
     def write(mode, name):
-        if mode is None:
-            monkeypatch.delenv("DNAPGEN_PARQUET_CHECKSUM", raising=False)
-        else:
-            monkeypatch.setenv("DNAPGEN_PARQUET_CHECKSUM", mode)
         out = tmp_path / name
-        dnapgen.export(pop, out, format="parquet")
+        dnapgen.export(pop, out, format="parquet",
+                       options=None if mode is None else {"checksum": mode})
         return out, json.loads((out / "manifest.json").read_text())["dataset"]["partitions"]
 
     def flip_theta_byte(ds, part):
@@ -205,7 +203,7 @@ def test_serial_writer_checksums(pop, tmp_path, monkeypatch):
             assert p["sha256"][name] == sha256_file(hashed / rel)
     ParquetExporter.read(hashed, verify=True)
 
-    monkeypatch.setenv("DNAPGEN_PARQUET_CHECKSUM", "maybe")
-    with pytest.raises(DnapgenError, match="DNAPGEN_PARQUET_CHECKSUM='maybe'"):
-        dnapgen.export(pop, tmp_path / "x.parquet", format="parquet")
+    with pytest.raises(DnapgenError, match="option checksum='maybe' is not one of none"):
+        dnapgen.export(pop, tmp_path / "x.parquet", format="parquet",
+                       options={"checksum": "maybe"})
     assert not (tmp_path / "x.parquet").exists()

@@ -242,7 +242,7 @@ def test_bad_corrector_is_named(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("plugin,fmt,needle", [
-    ("no_open", "noopen", "has no open"),
+    ("no_open", "noopen", "lacks open"),
     ("bad_writer", "halfwriter", "lacks close, abort"),
     ("fails_midway", "flaky", "encoder lost its state"),
 ])

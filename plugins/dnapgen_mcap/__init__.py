@@ -18,8 +18,7 @@ Topics:
     ``effort`` torque (exact doubles); joint ``phase``: ``position`` 0 (ballistic) or
     1 (corrective). Plot e.g. ``/arm/joint_states.joints[0].position``.
 ``/scene`` -- ``foxglove.SceneUpdate``, one per trial at the trial's start
-    entity ``link``: a cube of the link length (default 0.3 m; ``DNAPGEN_MCAP_LINK_LENGTH``
-    in m) in frame ``link``, frame-locked, so the 3D panel animates it with ``/tf``;
+    entity ``link``: a cube of the link length (option ``link_length``, m, default 0.3) in frame ``link``, frame-locked, so the 3D panel animates it with ``/tf``;
     entity ``target``: the target zone ``D +- W/2`` drawn in ``world`` (two edge lines and
     an arc); entity ``label``: a text with the trial number, task and outcome.
 ``/trials`` -- ``foxglove.Log``, one per trial at the trial's start
@@ -30,7 +29,7 @@ Topics:
     the trial's ``t = 0``.
 
 Timeline: trials are laid one after another in trial order, each followed by a gap of
-``DNAPGEN_MCAP_GAP`` seconds (default 0.5 s) during which the link rests at its final
+``gap`` seconds (option ``gap``, default 0.5 s) during which the link rests at its final
 angle. The first trial starts at log time 0. Trial ``i`` starts at ``start_ns(i) =
 start_ns(i-1) + t_last_ns(i-1) + gap_ns``, where ``t_last_ns`` is its last sample's time;
 a sample at time ``t`` of trial ``i`` is logged at ``start_ns(i) + round(t * 1e9)``
@@ -50,7 +49,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 
 
 import numpy as np
@@ -58,6 +56,7 @@ import numpy as np
 import dnapgen
 from dnapgen.engine import STATUS
 from dnapgen.errors import DnapgenError
+from dnapgen.interfaces import Option, resolve_options
 from dnapgen.export import AtomicPath, warn_if_not_radians
 from dnapgen.population import TRIAL_COLUMNS
 
@@ -65,10 +64,13 @@ from . import _wire
 
 __version__ = dnapgen.__version__
 
-ENV_LINK = "DNAPGEN_MCAP_LINK_LENGTH"
-ENV_GAP = "DNAPGEN_MCAP_GAP"
 DEFAULT_LINK = 0.3
 DEFAULT_GAP = 0.5
+OPTIONS = {
+    "link_length": Option(float, DEFAULT_LINK, "length of the drawn link, m", low=1e-6, high=1e6),
+    "gap": Option(float, DEFAULT_GAP, "rest between consecutive trials on the timeline, s",
+                  low=0.0, high=1e6),
+}
 TOPIC_TF = "/tf"
 TOPIC_STATE = "/arm/joint_states"
 TOPIC_SCENE = "/scene"
@@ -76,23 +78,6 @@ TOPIC_TRIALS = "/trials"
 LINK_WIDTH = 0.02
 BLOCK_SAMPLES = 1 << 16   # samples encoded at once (whole trials; ~10 MB of scratch)
 _NS = 1_000_000_000
-
-
-def _setting(value, env, default, what, lo, hi):
-    if value is None:
-        raw = os.environ.get(env)
-        if raw is None or raw.strip() == "":
-            return float(default)
-        value, src = raw, f"{env}={raw!r}"
-    else:
-        src = f"{what}={value!r}"
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise DnapgenError(f"{src} is not a number; give {what} in {lo}..{hi}") from None
-    if not (math.isfinite(v) and lo <= v <= hi):
-        raise DnapgenError(f"{src} is out of range; give {what} in {lo}..{hi}")
-    return v
 
 
 def _num(x):
@@ -154,8 +139,10 @@ class MCAPWriter:
     def __init__(self, path, manifest, force=False, link_length=None, gap=None):
         from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
         from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
-        self.link = _setting(link_length, ENV_LINK, DEFAULT_LINK, "link length (m)", 1e-6, 1e6)
-        self.gap = _setting(gap, ENV_GAP, DEFAULT_GAP, "gap between trials (s)", 0.0, 1e6)
+        given = {k: v for k, v in (("link_length", link_length), ("gap", gap)) if v is not None}
+        opts = resolve_options(OPTIONS, given, "exporter 'mcap'")
+        self.link = opts["link_length"]
+        self.gap = opts["gap"]
         self.gap_ns = int(round(self.gap * _NS))
         warn_if_not_radians(manifest, "MCAP")
         self.manifest = manifest
@@ -344,8 +331,8 @@ class MCAPWriter:
 
 
 class MCAPExporter:
-    """``MCAPExporter(link_length=None, gap=None)``; ``None`` takes ``DNAPGEN_MCAP_LINK_LENGTH``
-    / ``DNAPGEN_MCAP_GAP`` or the defaults 0.3 m and 0.5 s."""
+    """``MCAPExporter(link_length=None, gap=None)``; ``None`` takes the option given to
+    ``open`` or the defaults 0.3 m and 0.5 s."""
 
     name = "mcap"
     topics = (TOPIC_TF, TOPIC_STATE, TOPIC_SCENE, TOPIC_TRIALS)
@@ -354,10 +341,13 @@ class MCAPExporter:
         self.link_length = link_length
         self.gap = gap
 
-    def open(self, path, manifest, force=False):
-        return MCAPWriter(path, manifest, force, self.link_length, self.gap)
+    def open(self, path, manifest, force=False, options=None):
+        o = dict(options or {})
+        link = self.link_length if self.link_length is not None else o.get("link_length")
+        gap = self.gap if self.gap is not None else o.get("gap")
+        return MCAPWriter(path, manifest, force, link, gap)
 
 
 @dnapgen.hookimpl
 def dnapgen_register_exporters(register):
-    register.exporter("mcap", MCAPExporter, suffixes=(".mcap",))
+    register.exporter("mcap", MCAPExporter, suffixes=(".mcap",), options=OPTIONS)

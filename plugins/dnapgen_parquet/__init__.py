@@ -29,15 +29,16 @@ Each ``samples`` or ``trials`` directory is a plain Parquet dataset: ``pandas.re
 ``spark.read.parquet("run.parquet/samples")`` read it directly (files whose names start with
 ``.`` or ``_`` are ignored by all of them; part files are written as ``.part-*.tmp`` and
 renamed). Row groups hold at most :data:`ROW_GROUP_ROWS` rows (about 50 MB of samples
-uncompressed); compression is Snappy by default (``DNAPGEN_PARQUET_COMPRESSION`` =
-``snappy``, ``zstd``, ``gzip``, ``lz4``, ``brotli`` or ``none``). Float values are stored as
-IEEE doubles, so the dataset round-trips exactly.
+uncompressed); compression is Snappy by default (option ``compression`` =
+``snappy``, ``zstd``, ``gzip``, ``lz4``, ``brotli`` or ``none``, e.g. ``--exporter-option
+compression=zstd``). Float values are stored as IEEE doubles, so the dataset round-trips
+exactly.
 
 ``manifest.json`` holds the population manifest (as the CSV exporter writes it) plus a key
 ``"dataset"``: format name and version, the two schemas, total rows and a list of partitions
 ``{"index", "files", "rows", "sha256"}``. A dataset without ``manifest.json`` is incomplete.
 
-Checksums (``DNAPGEN_PARQUET_CHECKSUM``): ``none`` (default of the serial writer, as
+Checksums (option ``checksum``): ``none`` (default of the serial writer, as
 pyarrow's own default), ``pages`` (every data page carries its CRC32, Parquet page checksums
 computed by pyarrow while writing: about 15-20 % of the write time of these well-compressed
 tables) or ``sha256`` (pages, plus the sha256 of each part file in the manifest: a second
@@ -67,8 +68,9 @@ import pyarrow.parquet as pq
 import dnapgen
 from dnapgen.engine import STATUS
 from dnapgen.errors import DnapgenError
-from dnapgen.export import (AtomicPath, env_choice, label_codes, sha256_file, write_file_atomic,
+from dnapgen.export import (AtomicPath, label_codes, sha256_file, write_file_atomic,
                             write_json_atomic)
+from dnapgen.interfaces import Option
 from dnapgen.population import PHASES, SAMPLE_COLUMNS, TRIAL_COLUMNS
 
 __version__ = dnapgen.__version__
@@ -79,10 +81,15 @@ ROW_GROUP_ROWS = 1 << 20
 """Largest row group (rows): 1,048,576 sample rows is about 50 MB uncompressed."""
 PART_ROWS = ROW_GROUP_ROWS
 """The serial writer gathers consecutive chunks until a partition holds this many samples."""
-ENV_COMPRESSION = "DNAPGEN_PARQUET_COMPRESSION"
-ENV_CHECKSUM = "DNAPGEN_PARQUET_CHECKSUM"
 CHECKSUMS = ("none", "pages", "sha256")
 COMPRESSIONS = ("snappy", "zstd", "gzip", "lz4", "brotli", "none")
+OPTIONS = {
+    "compression": Option(str, "snappy", "Parquet compression codec of every column",
+                          choices=COMPRESSIONS),
+    "checksum": Option(str, "none", "none; pages (a CRC32 per data page); sha256 (pages, and "
+                                    "each part file's sha256 in the manifest)",
+                       choices=CHECKSUMS),
+}
 
 _DICT_TYPE = pa.dictionary(pa.int8(), pa.string())
 _PHASE_DICT = pa.array(list(PHASES), pa.string())
@@ -102,14 +109,6 @@ TRIALS_SCHEMA = pa.schema(
                                      "t_ballistic", "mt", "theta_end")]
     + [_f("hit", pa.bool_()), _f("status", _DICT_TYPE)])
 assert tuple(SAMPLES_SCHEMA.names) == SAMPLE_COLUMNS and tuple(TRIALS_SCHEMA.names) == TRIAL_COLUMNS
-
-
-def _compression() -> str:
-    return env_choice(ENV_COMPRESSION, COMPRESSIONS, "snappy", "Parquet compression")
-
-
-def _checksum_setting() -> str:
-    return env_choice(ENV_CHECKSUM, CHECKSUMS, "none", "checksum mode")
 
 
 def _column(values, typ, name):
@@ -155,9 +154,10 @@ class ParquetWriter:
     :data:`PART_ROWS` samples (a default 2000-trial chunk, ~1.6e6 samples, already is), manifest
     last, directory renamed on close. Memory: at most one partition's worth of chunks."""
 
-    def __init__(self, path, manifest, force=False):
-        self.compression = _compression()
-        self.checksum = _checksum_setting()
+    def __init__(self, path, manifest, force=False, options=None):
+        opts = {name: o.default for name, o in OPTIONS.items()} | dict(options or {})
+        self.compression = opts["compression"]
+        self.checksum = opts["checksum"]
         self.atomic = AtomicPath(path, is_dir=True, force=force)
         self.manifest = manifest
         self.partitions = []
@@ -207,11 +207,11 @@ class ParquetExporter:
     samples_schema = SAMPLES_SCHEMA
     trials_schema = TRIALS_SCHEMA
 
-    def open(self, path, manifest, force=False):
-        return ParquetWriter(path, manifest, force)
+    def open(self, path, manifest, force=False, options=None):
+        return ParquetWriter(path, manifest, force, options)
 
     @staticmethod
-    def write_partition(directory, index, chunk, *, compression=None, checksum="sha256") -> dict:
+    def write_partition(directory, index, chunk, *, compression="snappy", checksum="sha256") -> dict:
         """Write ``chunk`` as partition ``index`` of the dataset in ``directory``.
 
         Creates ``samples/part-{index:05d}.parquet`` and ``trials/part-{index:05d}.parquet``,
@@ -224,13 +224,15 @@ class ParquetExporter:
         """
         if checksum not in CHECKSUMS:
             raise DnapgenError(f"checksum must be one of {', '.join(CHECKSUMS)}, got {checksum!r}")
+        if compression not in COMPRESSIONS:
+            raise DnapgenError(f"compression must be one of {', '.join(COMPRESSIONS)}, "
+                               f"got {compression!r}")
         try:
             index = int(index)
         except (TypeError, ValueError):
             raise DnapgenError(f"partition index must be a whole number, got {index!r}") from None
         if index < 0:
             raise DnapgenError(f"partition index must be >= 0, got {index}")
-        compression = compression or _compression()
         d = Path(directory)
         if not d.is_dir():
             raise DnapgenError(f"dataset directory {str(d)!r} does not exist; create it first")
@@ -329,4 +331,4 @@ def read(path, *, verify=False):
 
 @dnapgen.hookimpl
 def dnapgen_register_exporters(register):
-    register.exporter("parquet", ParquetExporter, suffixes=(".parquet",))
+    register.exporter("parquet", ParquetExporter, suffixes=(".parquet",), options=OPTIONS)
