@@ -110,16 +110,20 @@ def build_parser() -> argparse.ArgumentParser:
     dg = g.add_mutually_exclusive_group()  # distributed runs (dnapgen.distributed, [dask] extra)
     dg.add_argument("--workers", type=_posint, metavar="N",
                     help="generate on a local Dask cluster of N worker processes, one "
-                         "partition per --chunk-size trials (partitioned format, e.g. .parquet)")
+                         "partition per --chunk-size trials (an exporter with partitions; "
+                         "see `dnapgen plugins`)")
     dg.add_argument("--scheduler", metavar="ADDRESS",
                     help="generate on a running Dask cluster (e.g. tcp://HOST:8786); --out "
                          "must be on a filesystem shared with the workers")
     g.add_argument("--subjects", type=_posint, default=None, metavar="N",
                    help="generate over N synthetic subjects drawn from the profile's knot "
                         "statistics (subject seeds derive from --seed); trials per subject per task")
-    g.add_argument("--source", default="spline8", help="subject source with --subjects (default spline8)")
+    g.add_argument("--source", default=None,
+                   help="subject source with --subjects (default: the registry's default source)")
     g.add_argument("--spread", type=float, default=1.0,
                    help="with --subjects: factor on the between-subject knot SDs (default 1)")
+    g.add_argument("--source-option", action="append", type=_option, default=[],
+                   metavar="NAME=VALUE", help="with --subjects: an option of the source (repeatable)")
     g.add_argument("--resume", action="store_true",
                    help="with --workers/--scheduler: continue an interrupted run, reusing "
                         "partitions already written with the same seed and parameters")
@@ -128,7 +132,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("recordings", nargs="+", metavar="RECORDING")
     f.add_argument("--out", required=True, help="profile JSON to write")
     f.add_argument("--name", default=None, help="profile name (default: the --out stem)")
-    f.add_argument("--plant", default="rotary")
+    f.add_argument("--plant", default=None, help="plant name (default: the registry's default plant)")
     f.add_argument("--plant-param", action="append", type=_param, default=[], metavar="NAME=VALUE")
     f.add_argument("--scale", type=float, default=1.0,
                    help="multiply recorded displacements by this (e.g. px -> rad)")
@@ -162,11 +166,14 @@ def _add_subject_parsers(sub):
     s.add_argument("--seed", type=_nonneg, default=0, help="population seed (default 0)")
     s.add_argument("--first", type=_nonneg, default=0, help="index of the first subject (default 0)")
     s.add_argument("--out", required=True, help="directory to write subject-KKK.json into")
-    s.add_argument("--source", default="spline8", help="subject source (default spline8)")
+    s.add_argument("--source", default=None,
+                   help="subject source (default: the registry's default source)")
     s.add_argument("--spread", type=float, default=1.0,
                    help="factor on the knot SDs (widen > 1, narrow < 1; default 1)")
-    s.add_argument("--stats", choices=("between", "bootstrap"), default="between",
-                   help="knot covariance: calibrated between-subject (default) or the bootstrap")
+    s.add_argument("--source-option", action="append", type=_option, default=[],
+                   metavar="NAME=VALUE",
+                   help="an option of the subject source (repeatable), e.g. the knot "
+                        "statistics it draws from; see the source's documentation")
     s.add_argument("--force", action="store_true", help="replace an existing directory")
     k = sub.add_parser("pool-knots", help="pool profiles' knot statistics across subjects")
     k.add_argument("profiles", nargs="+", metavar="PROFILE")
@@ -285,7 +292,7 @@ def _run(args, argv) -> int:
         except BaseException:
             atomic.abort()
             raise
-        _print_fit(profile)
+        _print_fit(profile, manager)
         return 0
     if args.command == "generate":
         from .export import write_chunks
@@ -294,7 +301,8 @@ def _run(args, argv) -> int:
         if args.subjects:
             from .subjects import make_subjects
             subs = make_subjects(args.profile, args.subjects, args.seed, source=args.source,
-                                 manager=manager, spread=args.spread)
+                                 manager=manager, spread=args.spread,
+                                 **_options(args.source_option, "--source-option"))
         plan = Plan(args.profile, args.task, args.trials, args.seed, args.rate, args.plant,
                     dict(args.plant_param), args.corrector, args.allow_plant_mismatch, manager,
                     subject_profiles=subs)
@@ -305,7 +313,7 @@ def _run(args, argv) -> int:
         name = write_chunks(_count_status(plan.iter_chunks(args.chunk_size, prog), counts),
                             args.out, plan.manifest(command), fmt=args.format,
                             force=args.force, manager=manager,
-                            options=_options(args.exporter_option))
+                            options=_options(args.exporter_option) or None)
         if not args.quiet:
             print(f"dnapgen: wrote {plan.n_trials} trials ({name}) to {args.out}", file=sys.stderr)
             print("dnapgen: trials by status: " + ", ".join(f"{k} {v}" for k, v in counts.items()),
@@ -314,7 +322,8 @@ def _run(args, argv) -> int:
     if args.command == "subjects":
         from .subjects import make_subjects, write_subjects
         subs = make_subjects(args.from_profile, args.n, args.seed, source=args.source,
-                             manager=manager, spread=args.spread, stats=args.stats,
+                             manager=manager, spread=args.spread,
+                             **_options(args.source_option, "--source-option"),
                              first=args.first)
         paths = write_subjects(subs, args.out, force=args.force)
         print(f"dnapgen: wrote {len(paths)} subject profiles to {args.out}", file=sys.stderr)
@@ -349,14 +358,17 @@ def _run(args, argv) -> int:
     return 2
 
 
-def _options(pairs):
-    """``--exporter-option`` pairs as a dict (None when none); a name given twice is an error."""
+def _options(pairs, flag="--exporter-option"):
+    """NAME=VALUE pairs of ``flag`` as a dict; a name given twice is an error."""
+    from .interfaces import SOURCE_KEYWORDS
     out = {}
     for k, v in pairs:
+        if flag == "--source-option" and k in SOURCE_KEYWORDS:
+            raise DnapgenError(f"{k!r} is not a source option; use --{k}")
         if k in out:
-            raise DnapgenError(f"option {k!r} is given twice; give each --exporter-option once")
+            raise DnapgenError(f"option {k!r} is given twice; give it once with {flag}")
         out[k] = v
-    return out or None
+    return out
 
 
 def _count_status(chunks, counts):
@@ -376,6 +388,10 @@ def _generate_distributed(args, plan, command, manager) -> int:
     if not (args.workers or args.scheduler):
         raise DnapgenError("--resume continues a distributed run; give --workers N or "
                            "--scheduler ADDRESS as well")
+    if args.exporter_option:
+        raise DnapgenError("--exporter-option applies to single-process runs; distributed runs "
+                           "write with the exporter's partition defaults: drop the option or "
+                           "--workers/--scheduler")
     try:
         rep = generate_distributed(plan, args.out, workers=args.workers,
                                    scheduler=args.scheduler, chunk_size=args.chunk_size,
@@ -404,7 +420,10 @@ def _lenient_manager(plugins_dir):
     return Manager(plugins_dir, strict=False)
 
 
-def _print_fit(p):
+def _print_fit(p, manager):
+    from .components import make_corrector
+    from .interfaces import optional
+
     d = p.diagnostics
     c = d.get("corrector", {})
     print(f"profile {p.name!r}: {d['trials_used']} trials used, {d['trials_skipped']} skipped")
@@ -414,10 +433,10 @@ def _print_fit(p):
           f"   held-out t_ballistic error {d['lam_model']['heldout']['median_abs_rel_error_t_ballistic']:.3f}"
           f" (max tau / alpha: {d['lam_model_alternative']['heldout']['median_abs_rel_error_t_ballistic']:.3f})")
     print(f"  sigma_alpha {p.noise.sigma_alpha:.3f}  sigma_lambda {p.noise.sigma_lambda:.3f}")
-    s = p.corrector["settings"]
-    if "mt_a" in s:
-        print(f"  selection time = {s['mt_a']:.3f} s + {s['mt_b']:.3f} s/bit ID"
-              f"   held-out (even fit on odd) r2 {c.get('mt_law_even_fit_r2_odd', float('nan')):.3f}")
+    summary = optional(make_corrector(manager, p.corrector["name"], p.corrector["settings"]),
+                       "summary")
+    for line in (summary(c) if summary is not None else ()):
+        print(f"  {line}")
     h = d["handover_velocity_ratio"]
     print(f"  hand-over velocity ratio: recorded median {h['recorded_median']:.2f} "
           f"IQR {h['recorded_iqr'][0]:.2f}-{h['recorded_iqr'][1]:.2f}, simulated {h['simulated_median']:.2f}")

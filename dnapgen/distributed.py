@@ -509,14 +509,13 @@ def generate_distributed(plan, out, *, workers=None, scheduler=None, client=None
     cls = comp.obj
     if not (callable(getattr(cls, "write_partition", None))
             and callable(getattr(cls, "finalize", None))):
-        parts = [c.name for c in manager.components["exporter"].values()
+        parts = [f"{c.name} ({' '.join(c.suffixes)})" for c in manager.components["exporter"].values()
                  if callable(getattr(c.obj, "write_partition", None))]
         raise DnapgenError(
             f"exporter {comp.name!r} cannot write partitions, which distributed runs need; "
-            f"use a partitioned format ({', '.join(parts) or 'install dnapgen_parquet'}), "
-            "e.g. --out run.parquet")
+            f"use a partitioned format: {', '.join(parts) or 'none is installed'}")
     if out.name in ("", ".", ".."):
-        raise DnapgenError(f"output path {str(out)!r} has no name; give e.g. --out run.parquet")
+        raise DnapgenError(f"output path {str(out)!r} has no name; give e.g. --out run{comp.suffixes[0] if comp.suffixes else '/'}")
     if not out.parent.is_dir():
         raise DnapgenError(f"output directory {str(out.parent)!r} does not exist; create it first")
     if not os.access(out.parent, os.W_OK):

@@ -35,7 +35,8 @@ from . import __version__
 from .dnap import DNAP, problems
 from .engine import ballistic
 from .errors import DnapgenError, PluginError, RecordingError
-from .generate import check_stiffness, make_plant
+from .components import check_stiffness, make_plant
+from .rng import sigma_for_stall_share  # noqa: F401  (part of fit's public names)
 from .plugins import get_manager
 from .export import sha256_file
 from .validate import positive
@@ -320,28 +321,6 @@ def stall_lambda(plant, psi, alpha, iters=40):
 STALL_SHARE = 0.02
 
 
-def sigma_for_stall_share(ratio, lo, hi, share):
-    """Largest sigma such that a truncated normal eps on [lo sigma, hi sigma] falls below
-    ``1 / ratio - 1`` (the stall threshold for lam_hat = ratio * lam_stall) with probability
-    at most ``share``."""
-    from scipy import special
-    if ratio <= 1.0:
-        return 0.0
-    e_s = 1.0 / ratio - 1.0
-    def p(sig):
-        a, b = special.ndtr(lo), special.ndtr(hi)
-        return (special.ndtr(max(e_s / sig, lo)) - a) / (b - a)
-    if e_s < lo * 1.0:  # threshold below the bound even for sigma = 1
-        pass
-    s_lo, s_hi = 1e-6, 1.0
-    if p(s_hi) <= share:
-        return s_hi
-    for _ in range(60):
-        mid = 0.5 * (s_lo + s_hi)
-        s_lo, s_hi = (mid, s_hi) if p(mid) <= share else (s_lo, mid)
-    return s_lo
-
-
 def match_lambda(plant, psi, alpha, t_b, iters=40):
     """Duration-matched lam_j: the simulated ballistic phase lasts t_b (vectorised bisection
     in log lam; the duration decreases monotonically with lam)."""
@@ -415,15 +394,18 @@ def _check_options(opts):
                                f"of the peak), got {opts[name]:g}")
 
 
-def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, unit=None,
-                name="subject", reader=None, strict=False, corrector="minjerk", manager=None,
+def fit_profile(recordings, *, plant=None, plant_params=None, scale=1.0, unit=None,
+                name="subject", reader=None, strict=False, corrector=None, manager=None,
                 command=None, progress=True, **options):
     """Fit a subject profile from recording files (see module docstring).
 
     ``scale`` multiplies recorded displacements (e.g. px -> rad) and ``unit`` names the
-    result's unit. Returns a :class:`~dnapgen.profile.Profile`.
+    result's unit. ``plant`` and ``corrector`` default to the registry's defaults
+    (:meth:`dnapgen.plugins.Manager.default`). Returns a :class:`~dnapgen.profile.Profile`.
     """
     manager = manager or get_manager()
+    plant = plant if plant is not None else manager.default("plant").name
+    corrector = corrector if corrector is not None else manager.default("corrector").name
     opts = {**DEFAULTS, **options}
     if opts["rules"] not in ("robust", "literal"):
         raise DnapgenError(f"rules must be 'robust' or 'literal', got {opts['rules']!r}")

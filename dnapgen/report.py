@@ -30,7 +30,8 @@ C5 Fitts' law: least squares of the per-task mean MT on ID (a, b, r^2), throughp
    tasks of ID / mean MT, bit/s), relative spread of the mean MT across D at equal ID.
 C6 temporal variability: coefficient of variation of MT per task, MT percentiles.
 Energy: the balance of method note section 5 along every ballistic phase (the profile's psi
-   from the manifest; rotary-form plants ``J theta'' + beta theta' = tau`` only).
+   from the manifest; plants that give their stored energy and dissipated power, see
+   :class:`dnapgen.interfaces.Plant`).
 Hand-over: velocity at the end of the ballistic phase over ``alpha / t_b``; share of stalled
    trials.
 
@@ -723,11 +724,12 @@ def metric_c6(ts, th=THRESHOLDS["C6"]):
             "per_task": per, "pass": ok}
 
 
-def energy_residual(samples: pd.DataFrame, trials: pd.DataFrame, psi, J, beta):
-    """Per-trial largest |E_in - E_kin - E_diss| / max E_in along the ballistic phase
+def energy_residual(samples: pd.DataFrame, trials: pd.DataFrame, psi, plant):
+    """Per-trial largest |E_in - E_stored - E_diss| / max E_in along the ballistic phase
     (method note eq. 12): E_in = lam alpha^2 int_0^zeta psi (exact for the linear
-    interpolation of psi), E_kin = J omega^2 / 2, E_diss = beta int omega^2 dt (trapezoid over
-    the samples, the last interval ending at the exact switch)."""
+    interpolation of psi), E_stored = ``plant.energy(theta, omega)``, E_diss = the integral
+    of ``plant.dissipation(theta, omega)`` over time (trapezoid over the samples, the last
+    interval ending at the exact switch)."""
     psi = np.asarray(psi, float)
     L = psi.size - 1
     C = np.concatenate([[0.0], np.cumsum(0.5 * (psi[1:] + psi[:-1]) / L)])
@@ -744,13 +746,14 @@ def energy_residual(samples: pd.DataFrame, trials: pd.DataFrame, psi, J, beta):
     f = x - k
     ipsi = C[k] + (psi[k] * f + 0.5 * f * f * (psi[k + 1] - psi[k])) / L
     e_in = lam * alpha ** 2 * ipsi
-    e_kin = 0.5 * J * om ** 2
+    e_kin = np.asarray(plant.energy(th, om), float)
+    p_diss = np.asarray(plant.dissipation(th, om), float)
     first = np.r_[True, tid[1:] != tid[:-1]]
-    inc = np.r_[0.0, 0.5 * (om[1:] ** 2 + om[:-1] ** 2) * np.diff(t)]
+    inc = np.r_[0.0, 0.5 * (p_diss[1:] + p_diss[:-1]) * np.diff(t)]
     inc[first] = 0.0
     cs = np.cumsum(inc)
     start = np.maximum.accumulate(np.where(first, np.arange(len(cs)), 0))
-    e_diss = beta * (cs - cs[start])
+    e_diss = cs - cs[start]
     res = np.abs(e_in - e_kin - e_diss)
     u, inv = np.unique(tid, return_inverse=True)
     emax = np.zeros(u.size)
@@ -760,23 +763,29 @@ def energy_residual(samples: pd.DataFrame, trials: pd.DataFrame, psi, J, beta):
     return u, np.where(emax > 0, rmax / emax, np.nan)
 
 
-def metric_energy(population, th=THRESHOLDS["energy"]):
+def metric_energy(population, th=THRESHOLDS["energy"], manager=None):
     if population is None:
         return {"applicable": False, "reason": "recorded trials have no DNAP actuation", "pass": None}
+    from .components import make_plant
+    from .interfaces import optional
+    from .plugins import get_manager
+
     trials, samples, manifest = population
     prof = manifest.get("profile") if manifest else None
     if isinstance(prof, list):
         prof = prof[0] if len({json.dumps(p.get("dnap"), sort_keys=True) for p in prof}) == 1 else None
-    plant = (manifest or {}).get("plant", {})
-    params = plant.get("params", {})
+    spec = (manifest or {}).get("plant", {})
+    plant = None
+    if spec.get("name"):
+        plant = make_plant(manager or get_manager(), spec["name"], spec.get("params", {}))
     need = {"lam", "alpha"} - set(trials.columns)
-    if not prof or "dnap" not in prof or "J" not in params or "beta" not in params or need \
-            or "phase" not in samples.columns:
+    if not prof or "dnap" not in prof or plant is None or optional(plant, "energy") is None \
+            or optional(plant, "dissipation") is None or need or "phase" not in samples.columns:
         return {"applicable": False, "pass": None,
-                "reason": "needs the profile's psi in the manifest (one DNAP), a plant with J "
-                          "and beta, per-trial lam and alpha and the sample phase"}
-    u, r = energy_residual(samples, trials, prof["dnap"]["psi"], float(params["J"]),
-                           float(params["beta"]))
+                "reason": "needs the profile's psi in the manifest (one DNAP), a plant with "
+                          "energy() and dissipation(), per-trial lam and alpha and the sample "
+                          "phase"}
+    u, r = energy_residual(samples, trials, prof["dnap"]["psi"], plant)
     mx = float(np.nanmax(r))
     tr = trials.set_index("trial").loc[u]
     per = []
@@ -820,14 +829,14 @@ def metric_handover(ts, reference_iqr=None, reference_source=None, th=THRESHOLDS
 
 
 def characteristics(ts: TraceSet, population=None, reference_iqr=None, reference_source=None,
-                    jump_reference=None, jump_source=None):
+                    jump_reference=None, jump_source=None, manager=None):
     """Every characteristic of ``ts``: one object each with its figures (``overall`` and
     ``per_task`` where it applies), its ``threshold`` and ``pass``. ``population`` =
     (trials, samples, manifest) enables the energy balance; the references are the recorded
     hand-over IQR and largest acceleration jump."""
     out = {"C1": metric_c1(ts, jump_reference=jump_reference, jump_source=jump_source),
            "C2": metric_c2(ts), "C3": metric_c3(ts), "C4": metric_c4(ts), "C5": metric_c5(ts),
-           "C6": metric_c6(ts), "energy": metric_energy(population),
+           "C6": metric_c6(ts), "energy": metric_energy(population, manager=manager),
            "handover": metric_handover(ts, reference_iqr, reference_source)}
     for k, v in out.items():
         v.setdefault("threshold", dict(THRESHOLDS[k]))
@@ -1431,7 +1440,8 @@ def make_report(out, run=None, *, recordings=(), trials=200, seed=0, tasks=None,
         else:
             tr_df = sa_df = manifest = None
         prof = _manifest_profile(manifest) if manifest else None
-        plant_spec = (manifest or {}).get("plant") or {"name": "rotary", "params": {}}
+        plant_spec = (manifest or {}).get("plant") or {"name": manager.default("plant").name,
+                                                        "params": {}}
         sim = (from_population(tr_df, sa_df, manifest, label="simulated", max_per_task=MAX_PER_TASK)
                if tr_df is not None else None)
 
@@ -1478,7 +1488,7 @@ def make_report(out, run=None, *, recordings=(), trials=200, seed=0, tasks=None,
                 jump_ref, jump_src = float(j["max"]), "profile fit diagnostics"
         if sim is not None:
             result["population"] = characteristics(sim, (tr_df, sa_df, manifest), ref_iqr, ref_src,
-                                                   jump_ref, jump_src)
+                                                   jump_ref, jump_src, manager=manager)
         result["recorded"] = rec_metrics
         nominal = plant_obj = corr = None
         if sim is not None and prof is not None:

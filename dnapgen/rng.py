@@ -52,3 +52,22 @@ def truncnorm_moments(sigma: float, lo: float, hi: float) -> tuple[float, float]
     from scipy import stats
     d = stats.truncnorm(lo, hi, scale=sigma)
     return float(d.mean()), float(d.std())
+
+
+def sigma_for_stall_share(ratio, lo, hi, share):
+    """Largest sigma such that a truncated normal eps on [lo sigma, hi sigma] falls below
+    ``1 / ratio - 1`` (the stall threshold for lam_hat = ratio * lam_stall) with probability
+    at most ``share``."""
+    if ratio <= 1.0:
+        return 0.0
+    e_s = 1.0 / ratio - 1.0
+    def p(sig):
+        a, b = special.ndtr(lo), special.ndtr(hi)
+        return (special.ndtr(max(e_s / sig, lo)) - a) / (b - a)
+    s_lo, s_hi = 1e-6, 1.0
+    if p(s_hi) <= share:
+        return s_hi
+    for _ in range(60):
+        mid = 0.5 * (s_lo + s_hi)
+        s_lo, s_hi = (mid, s_hi) if p(mid) <= share else (s_lo, mid)
+    return s_lo

@@ -2,8 +2,8 @@
 knot statistics (``dnapgen subjects``, ``dnapgen generate --subjects``, ``dnapgen
 pool-knots``).
 
-The source is a registered component (``spline8`` by default, see
-:mod:`dnapgen.hookspecs`); core code reaches it through the plugin manager only.
+The source is a registered component (the registry's default source unless one is named,
+see :mod:`dnapgen.hookspecs`); core code reaches it through the plugin manager only.
 """
 
 from __future__ import annotations
@@ -18,11 +18,12 @@ from . import knots as knotlib
 from .validate import whole
 from .errors import DnapgenError
 from .export import AtomicPath
+from .components import get_source
 from .plugins import get_manager
 from .profile import Profile, load_profile
 
 
-def make_subjects(profile, n, seed, *, source="spline8", manager=None, **options) -> list[Profile]:
+def make_subjects(profile, n, seed, *, source=None, manager=None, **options) -> list[Profile]:
     """Subject profiles ``0 .. n-1`` of population ``seed`` from ``source``.
 
     Subject ``k`` depends only on (``profile``, ``seed``, ``k``, options): the same whether
@@ -31,10 +32,10 @@ def make_subjects(profile, n, seed, *, source="spline8", manager=None, **options
     manager = manager or get_manager()
     prof = load_profile(profile)
     n = whole(n, "number of subjects")
-    comp = manager.get("source", source)
-    subs = comp.obj.subjects(prof, n, int(seed), manager=manager, **options)
+    comp, src = get_source(manager, source)
+    subs = src.subjects(prof, n, int(seed), manager=manager, **options)
     if not isinstance(subs, list) or len(subs) != n or not all(isinstance(s, Profile) for s in subs):
-        raise DnapgenError(f"source {source!r} (plugin {comp.plugin!r}) did not return {n} profiles")
+        raise DnapgenError(f"source {comp.name!r} (plugin {comp.plugin!r}) did not return {n} profiles")
     return subs
 
 

@@ -24,10 +24,8 @@ from __future__ import annotations
 
 import attrs
 import numpy as np
-from scipy import special
 
 import dnapgen
-from dnapgen.rng import truncnorm_from_uniform
 
 __version__ = dnapgen.__version__
 
@@ -92,7 +90,28 @@ class MinJerk:
         d["mt_bounds"] = list(self.mt_bounds)
         return d
 
+    def summary(self, diagnostics):
+        """The line ``dnapgen fit`` prints about the fitted selection-time law."""
+        r2 = (diagnostics or {}).get("mt_law_even_fit_r2_odd", float("nan"))
+        return [f"selection time = {self.mt_a:.3f} s + {self.mt_b:.3f} s/bit ID"
+                f"   held-out (even fit on odd) r2 {r2:.3f}"]
+
+    def for_subject(self, *, tempo, timing_factor, aim_factor, timing_sd_max, aim_sd_max):
+        """Settings of a synthetic subject: the selection-time law and the submovement
+        durations times ``tempo``; ``mt_sigma`` times ``timing_factor`` (at most
+        ``timing_sd_max``), ``aim_sd`` times ``aim_factor`` (at most ``aim_sd_max``)."""
+        st = self.settings()
+        for key in ("mt_a", "mt_b", "sub_a", "sub_b", "sub_min"):
+            st[key] = float(st[key] * tempo)
+        st["mt_sigma"] = float(min(st["mt_sigma"] * timing_factor, timing_sd_max))
+        st["aim_sd"] = float(min(st["aim_sd"] * aim_factor, aim_sd_max))
+        return st
+
     def plan(self, *, t_switch, theta, omega, accel, D, W, uniforms, plant=None, t_max=np.inf):
+        from scipy import special
+
+        from dnapgen.rng import truncnorm_from_uniform
+
         ID = np.log2(2 * D / W)
         z = special.ndtri(uniforms[:, 0])
         aim = D + self.aim_sd * W * np.clip(z, -4, 4)
@@ -190,4 +209,4 @@ def _compiled():
 
 @dnapgen.hookimpl
 def dnapgen_register_correctors(register):
-    register.corrector("minjerk", MinJerk)
+    register.corrector("minjerk", MinJerk, default=True)

@@ -32,7 +32,15 @@ class RotaryPlant:
     def params(self):
         return {"J": self.J, "beta": self.beta}
 
+    def energy(self, theta, omega):
+        """Kinetic energy ``J omega^2 / 2`` (J for rad and N m)."""
+        return 0.5 * self.J * omega ** 2
+
+    def dissipation(self, theta, omega):
+        """Power dissipated by the viscous damping, ``beta omega^2`` (W)."""
+        return self.beta * omega ** 2
+
 
 @dnapgen.hookimpl
 def dnapgen_register_plants(register):
-    register.plant("rotary", RotaryPlant)
+    register.plant("rotary", RotaryPlant, default=True)

@@ -14,20 +14,21 @@ Speed
     A tempo ``k = exp(speed_sd z)``, z standard normal, ``speed_sd = 0.15`` (assumption: the
     one recorded subject cannot show between-subject spread; 0.15 gives subjects whose mean
     movement times differ by about 15 %, the order of between-participant differences in
-    Fitts' law studies). The selection-time law and the corrective submovement durations
-    (``mt_a``, ``mt_b``, ``sub_a``, ``sub_b``, ``sub_min``) are multiplied by ``k``; the
+    Fitts' law studies). The corrector's durations are multiplied by ``k`` (through its
+    ``for_subject``, see :class:`dnapgen.interfaces.Corrector`); the
     difficulty factor by ``m = (lam_stall_subject / lam_stall_parent) k^-2`` (the ballistic
     time scales as ``lam^-1/2``; relative to its own stall threshold, as a DNAP with a weaker
     positive lobe needs more drive to reach ``zeta = 1``), floored so that
     ``lam_hat >= stall_margin (1.05) x lam_stall`` at every corner of the calibrated task box.
 Trial-to-trial sigmas
-    ``sigma_alpha``, ``sigma_lambda`` and the corrector's ``mt_sigma`` are the parent's times
-    ``exp(sigma_sd z)`` (``sigma_sd = 0.2``, assumption), ``aim_sd`` times
+    ``sigma_alpha``, ``sigma_lambda`` and the corrector's timing spread are the parent's
+    times ``exp(sigma_sd z)`` (``sigma_sd = 0.2``, assumption), its aim spread times
     ``exp(aim_sd_sd z)`` (``aim_sd_sd = 0.1``), each z independent standard normal; then
-    capped: ``sigma_alpha <= 0.4`` (alpha stays > 0.2 alpha_hat, as in fit), ``mt_sigma <=
-    0.3``, ``aim_sd <= 0.255`` (expected hit rate >= 95 %), and ``sigma_lambda`` by
-    :func:`dnapgen.fit.sigma_for_stall_share` so that at most 2 % of the trials of the
-    hardest calibrated task stall.
+    capped: ``sigma_alpha <= 0.4`` (alpha stays > 0.2 alpha_hat, as in fit), timing spread
+    ``<= 0.3`` (``mt_sigma_max``), aim spread ``<= 0.255`` target widths (``aim_sd_max``,
+    expected hit rate >= 95 %), and ``sigma_lambda`` by
+    :func:`dnapgen.rng.sigma_for_stall_share` so that at most 2 % of the trials of the
+    hardest calibrated task stall. A corrector without ``for_subject`` keeps its settings.
 
 Seeds: subject ``k`` of population ``seed`` uses ``SeedSequence(subject_key(seed, k))``
 (:func:`dnapgen.rng.subject_key`, the key its trials use too), spawned into one Generator
@@ -55,7 +56,6 @@ __version__ = dnapgen.__version__
 DEFAULTS = dict(spread=1.0, stats="between", speed_sd=0.15, sigma_sd=0.2, aim_sd_sd=0.1,
                 stall_margin=1.05, stall_share=0.02, sigma_alpha_max=0.4, mt_sigma_max=0.3,
                 aim_sd_max=0.255)
-TIME_SETTINGS = ("mt_a", "mt_b", "sub_a", "sub_b", "sub_min")
 N_SCALARS = 5  # speed, sigma_alpha, sigma_lambda, mt_sigma, aim_sd
 
 
@@ -165,9 +165,10 @@ class Spline8Source:
         ``profile``. Options: ``spread`` (factor on the knot SDs), ``stats``
         (``"between"``/``"bootstrap"``), ``speed_sd``, ``sigma_sd``, ``aim_sd_sd``,
         ``stall_margin``, ``stall_share``, ``first``, ``manager``."""
-        from dnapgen.fit import sigma_for_stall_share
-        from dnapgen.generate import make_plant
+        from dnapgen.components import make_corrector, make_plant
+        from dnapgen.interfaces import optional
         from dnapgen.plugins import get_manager
+        from dnapgen.rng import sigma_for_stall_share
 
         o = _opts(options)
         n = int(n)
@@ -213,18 +214,14 @@ class Spline8Source:
         sl_cap = np.array([sigma_for_stall_share(r, *nz.lambda_bounds, o["stall_share"]) for r in ratio])
         sl = np.minimum(sl_raw, sl_cap)
         settings = dict(profile.corrector.get("settings", {}))
+        vary = optional(make_corrector(manager, profile.corrector["name"], settings),
+                        "for_subject")
         out = []
         for j, k in enumerate(idx):  # one loop over subjects: build the profile objects
-            st = dict(settings)
-            for key in TIME_SETTINGS:
-                if key in st:
-                    st[key] = float(st[key] * tempo[j])
-            if "mt_sigma" in st:
-                st["mt_sigma"] = float(min(st["mt_sigma"] * math.exp(o["sigma_sd"] * Zs[j, 3]),
-                                           o["mt_sigma_max"]))
-            if "aim_sd" in st:
-                st["aim_sd"] = float(min(st["aim_sd"] * math.exp(o["aim_sd_sd"] * Zs[j, 4]),
-                                         o["aim_sd_max"]))
+            st = dict(settings) if vary is None else vary(
+                tempo=float(tempo[j]), timing_factor=math.exp(o["sigma_sd"] * Zs[j, 3]),
+                aim_factor=math.exp(o["aim_sd_sd"] * Zs[j, 4]),
+                timing_sd_max=o["mt_sigma_max"], aim_sd_max=o["aim_sd_max"])
             subject = {
                 "source": "spline8", "index": int(k), "population_seed": seed,
                 "parent": profile.name, "statistics": used, "spread": o["spread"],
@@ -256,4 +253,4 @@ class Spline8Source:
 
 @dnapgen.hookimpl
 def dnapgen_register_sources(register):
-    register.source("spline8", Spline8Source())
+    register.source("spline8", Spline8Source(), default=True)
