@@ -12,14 +12,45 @@ distance and width, ``ID = log2(2 D / W)``.
 
 __version__ = "0.1.0"
 
+import sys  # noqa: E402
+import types  # noqa: E402
+
 from .hookspecs import hookimpl, hookspec  # noqa: E402
 from .errors import DnapgenError, PluginError, ProfileError, RecordingError  # noqa: E402
-from .profile import Profile, load_profile  # noqa: E402
-from .population import Population  # noqa: E402
-from .generate import generate  # noqa: E402
-from .fit import fit_profile  # noqa: E402
-from .export import export  # noqa: E402
+
+# The heavy parts (numpy, scipy, pandas, numba) load on first use, so that the CLI and
+# plugin modules start fast: ``dnapgen --help`` imports none of them.
+_LAZY = {"Profile": "profile", "load_profile": "profile", "Population": "population",
+         "generate": "generate", "fit_profile": "fit", "export": "export"}
 
 __all__ = ["__version__", "hookimpl", "hookspec", "DnapgenError", "PluginError", "ProfileError",
            "RecordingError", "Profile", "load_profile", "Population", "generate", "fit_profile",
            "export"]
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        import importlib
+        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))
+
+
+class _Package(types.ModuleType):
+    """``dnapgen.generate`` and ``dnapgen.export`` are the functions, though modules of the
+    same names exist: importing such a module binds it as an attribute of the package,
+    which would hide the function; this keeps the function there (the module stays
+    importable: ``from dnapgen.generate import Plan``)."""
+
+    def __setattr__(self, name, value):
+        if _LAZY.get(name) == name and isinstance(value, types.ModuleType):
+            value = getattr(value, name)
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = _Package

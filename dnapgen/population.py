@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import attrs
 import numpy as np
-import pandas as pd
 
 from .engine import STATUS
 
@@ -31,11 +30,15 @@ class Chunk:
         return len(self.samples["t"])
 
     def trials_frame(self) -> pd.DataFrame:
+        import pandas as pd
+
         df = pd.DataFrame({k: self.trials[k] for k in TRIAL_COLUMNS})
         df["status"] = pd.Categorical.from_codes(self.trials["status"], categories=list(STATUS))
         return df
 
     def samples_frame(self) -> pd.DataFrame:
+        import pandas as pd
+
         df = pd.DataFrame({k: self.samples[k] for k in SAMPLE_COLUMNS})
         df["phase"] = pd.Categorical.from_codes(self.samples["phase"], categories=list(PHASES))
         return df
@@ -60,6 +63,8 @@ class Population:
             empty = Chunk({k: np.array([]) for k in TRIAL_COLUMNS},
                           {k: np.array([]) for k in SAMPLE_COLUMNS})
             chunks = [empty]
+        import pandas as pd
+
         trials = pd.concat([c.trials_frame() for c in chunks], ignore_index=True)
         samples = pd.concat([c.samples_frame() for c in chunks], ignore_index=True)
         return cls(trials=trials, samples=samples, manifest=manifest)

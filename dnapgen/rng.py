@@ -9,7 +9,6 @@ output does not depend on chunk size or worker count. Vectorised: no per-trial P
 from __future__ import annotations
 
 import numpy as np
-from scipy import special
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _C1 = np.uint64(0xBF58476D1CE4E5B9)
@@ -41,6 +40,8 @@ def uniforms(key: np.uint64, trial: np.ndarray, n_streams: int) -> np.ndarray:
 
 def truncnorm_from_uniform(u: np.ndarray, sigma: float, lo: float, hi: float) -> np.ndarray:
     """``eps ~ N(0, sigma^2)`` truncated to ``[lo sigma, hi sigma]``, by the inverse CDF."""
+    from scipy import special
+
     if sigma == 0:
         return np.zeros_like(u)
     plo, phi = special.ndtr(lo), special.ndtr(hi)
@@ -58,6 +59,8 @@ def sigma_for_stall_share(ratio, lo, hi, share):
     """Largest sigma such that a truncated normal eps on [lo sigma, hi sigma] falls below
     ``1 / ratio - 1`` (the stall threshold for lam_hat = ratio * lam_stall) with probability
     at most ``share``."""
+    from scipy import special
+
     if ratio <= 1.0:
         return 0.0
     e_s = 1.0 / ratio - 1.0

@@ -14,8 +14,6 @@ from __future__ import annotations
 import json
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.csv as pacsv
 
 import dnapgen
 from dnapgen.engine import STATUS
@@ -28,6 +26,8 @@ __version__ = dnapgen.__version__
 def _table(columns: dict, names, labels: dict):
     """A pyarrow table of the chunk's columns; int8 codes become dictionary columns over
     their string labels (written as the labels; no per-sample string objects)."""
+    import pyarrow as pa
+
     arrays = []
     for n in names:
         v = np.asarray(columns[n])
@@ -50,6 +50,8 @@ class CSVWriter:
         self._files = []
 
     def _open(self, name, schema):
+        import pyarrow.csv as pacsv
+
         f = open(self.atomic.tmp / name, "wb")
         self._files.append(f)
         f.write((",".join(schema.names) + "\n").encode())

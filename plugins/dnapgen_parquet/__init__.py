@@ -62,8 +62,6 @@ import os
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.parquet as pq
 
 import dnapgen
 from dnapgen.engine import STATUS
@@ -91,27 +89,44 @@ OPTIONS = {
                        choices=CHECKSUMS),
 }
 
-_DICT_TYPE = pa.dictionary(pa.int8(), pa.string())
-_PHASE_DICT = pa.array(list(PHASES), pa.string())
-_STATUS_DICT = pa.array(list(STATUS), pa.string())
-
-def _f(name, typ):
-    return pa.field(name, typ, nullable=False)
+_ARROW = {}
 
 
-SAMPLES_SCHEMA = pa.schema(
-    [_f("trial", pa.int64()), _f("t", pa.float64()), _f("theta", pa.float64()),
-     _f("omega", pa.float64()), _f("accel", pa.float64()), _f("torque", pa.float64()),
-     _f("phase", _DICT_TYPE)])
-TRIALS_SCHEMA = pa.schema(
-    [_f("trial", pa.int64()), _f("subject", pa.int64()), _f("task", pa.int64())]
-    + [_f(k, pa.float64()) for k in ("D", "W", "ID", "alpha", "lam", "eps_alpha", "eps_lambda",
-                                     "t_ballistic", "mt", "theta_end")]
-    + [_f("hit", pa.bool_()), _f("status", _DICT_TYPE)])
-assert tuple(SAMPLES_SCHEMA.names) == SAMPLE_COLUMNS and tuple(TRIALS_SCHEMA.names) == TRIAL_COLUMNS
+def _arrow() -> dict:
+    """pyarrow, pyarrow.parquet and the fixed schemas, imported and built on first use (so
+    that loading the plugin, e.g. for ``dnapgen --help``, does not import pyarrow)."""
+    if not _ARROW:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        def f(name, typ):
+            return pa.field(name, typ, nullable=False)
+
+        dict_type = pa.dictionary(pa.int8(), pa.string())
+        samples = pa.schema(
+            [f("trial", pa.int64()), f("t", pa.float64()), f("theta", pa.float64()),
+             f("omega", pa.float64()), f("accel", pa.float64()), f("torque", pa.float64()),
+             f("phase", dict_type)])
+        trials = pa.schema(
+            [f("trial", pa.int64()), f("subject", pa.int64()), f("task", pa.int64())]
+            + [f(k, pa.float64()) for k in ("D", "W", "ID", "alpha", "lam", "eps_alpha",
+                                            "eps_lambda", "t_ballistic", "mt", "theta_end")]
+            + [f("hit", pa.bool_()), f("status", dict_type)])
+        assert tuple(samples.names) == SAMPLE_COLUMNS and tuple(trials.names) == TRIAL_COLUMNS
+        _ARROW.update(pa=pa, pq=pq, SAMPLES_SCHEMA=samples, TRIALS_SCHEMA=trials,
+                      PHASE_DICT=pa.array(list(PHASES), pa.string()),
+                      STATUS_DICT=pa.array(list(STATUS), pa.string()))
+    return _ARROW
+
+
+def __getattr__(name):
+    if name in ("SAMPLES_SCHEMA", "TRIALS_SCHEMA"):
+        return _arrow()[name]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _column(values, typ, name):
+    pa = _arrow()["pa"]
     try:
         return pa.array(np.asarray(values), typ)
     except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError, ValueError) as exc:
@@ -119,33 +134,38 @@ def _column(values, typ, name):
                            "chunks must come from dnapgen.generate or Population.chunks") from None
 
 
-def _chunk_table(columns, schema, coded, labels, dictionary) -> pa.Table:
+def _chunk_table(columns, schema, coded, labels, dictionary):
     """A table of ``schema`` from chunk columns; the int8 column ``coded`` becomes a
     dictionary column over ``labels``."""
+    pa = _arrow()["pa"]
     cols = [_column(columns[f.name], f.type, f.name) for f in schema if f.name != coded]
     cols.append(pa.DictionaryArray.from_arrays(
         pa.array(label_codes(columns[coded], labels, coded), pa.int8()), dictionary))
     return pa.Table.from_arrays(cols, schema=schema)
 
 
-def samples_table(chunk) -> pa.Table:
-    """The ``samples`` table of a :class:`~dnapgen.population.Chunk` (zero-copy for floats)."""
-    return _chunk_table(chunk.samples, SAMPLES_SCHEMA, "phase", PHASES, _PHASE_DICT)
+def samples_table(chunk):
+    """The ``samples`` table (pyarrow) of a :class:`~dnapgen.population.Chunk` (zero-copy
+    for floats)."""
+    a = _arrow()
+    return _chunk_table(chunk.samples, a["SAMPLES_SCHEMA"], "phase", PHASES, a["PHASE_DICT"])
 
 
-def trials_table(chunk) -> pa.Table:
-    """The ``trials`` table of a :class:`~dnapgen.population.Chunk`."""
-    return _chunk_table(chunk.trials, TRIALS_SCHEMA, "status", STATUS, _STATUS_DICT)
+def trials_table(chunk):
+    """The ``trials`` table (pyarrow) of a :class:`~dnapgen.population.Chunk`."""
+    a = _arrow()
+    return _chunk_table(chunk.trials, a["TRIALS_SCHEMA"], "status", STATUS, a["STATUS_DICT"])
 
 
-def _write_atomic(table: pa.Table, final: Path, compression: str, page_checksum: bool):
+def _write_atomic(table, final: Path, compression: str, page_checksum: bool):
+    pq = _arrow()["pq"]
     write_file_atomic(final, lambda tmp: pq.write_table(
         table, tmp, row_group_size=ROW_GROUP_ROWS, compression=compression,
         use_dictionary=["phase", "status"], write_statistics=True,
         write_page_checksum=page_checksum))
 
 
-def _schema_doc(schema: pa.Schema) -> list:
+def _schema_doc(schema) -> list:
     return [{"name": f.name, "type": str(f.type)} for f in schema]
 
 
@@ -204,8 +224,6 @@ class ParquetWriter:
 
 class ParquetExporter:
     name = "parquet"
-    samples_schema = SAMPLES_SCHEMA
-    trials_schema = TRIALS_SCHEMA
 
     def open(self, path, manifest, force=False, options=None):
         return ParquetWriter(path, manifest, force, options)
@@ -271,7 +289,8 @@ class ParquetExporter:
             "format": FORMAT, "format_version": FORMAT_VERSION,
             "layout": "samples/part-NNNNN.parquet and trials/part-NNNNN.parquet, one pair per partition of consecutive trials",
             "row_group_rows": ROW_GROUP_ROWS,
-            "schemas": {"samples": _schema_doc(SAMPLES_SCHEMA), "trials": _schema_doc(TRIALS_SCHEMA)},
+            "schemas": {"samples": _schema_doc(_arrow()["SAMPLES_SCHEMA"]),
+                        "trials": _schema_doc(_arrow()["TRIALS_SCHEMA"])},
             "rows": {k: int(sum(p["rows"][k] for p in parts)) for k in ("samples", "trials")},
             "partitions": parts,
         }
@@ -291,6 +310,8 @@ def read(path, *, verify=False):
     """Read a Parquet population directory back: (trials, samples, manifest)."""
     import pandas as pd
 
+    a = _arrow()
+    pa, pq = a["pa"], a["pq"]
     d = Path(path)
     mpath = d / "manifest.json"
     if not mpath.is_file():
@@ -302,8 +323,8 @@ def read(path, *, verify=False):
         raise DnapgenError(f"{str(mpath)!r} is not a {FORMAT} manifest; point at a directory "
                            "written by the parquet exporter")
     frames = {}
-    for name, schema, cat_col, cats in (("trials", TRIALS_SCHEMA, "status", STATUS),
-                                        ("samples", SAMPLES_SCHEMA, "phase", PHASES)):
+    for name, schema, cat_col, cats in (("trials", a["TRIALS_SCHEMA"], "status", STATUS),
+                                        ("samples", a["SAMPLES_SCHEMA"], "phase", PHASES)):
         tables = []
         for p in ds["partitions"]:
             f = d / p["files"][name]
