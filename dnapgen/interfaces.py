@@ -114,11 +114,11 @@ class Corrector(Protocol):
     ``calibrate(data: CalibrationData) -> dict`` (classmethod or static)
         The corrector's settings (and diagnostics) from recorded trials, used by ``dnapgen
         fit``; ``CalibrationData`` is defined by the fit pipeline.
-    ``for_subject(*, tempo, timing_factor, aim_factor, timing_sd_max, aim_sd_max)``
+    ``for_subject(*, tempo, timing_factor, aim_factor, timing_max, aim_max)``
         The settings of a synthetic subject derived from this one (used by subject sources):
         every duration multiplied by ``tempo``, the relative trial-to-trial spread of the
-        timing by ``timing_factor`` (at most ``timing_sd_max``), the spread of the aim point
-        by ``aim_factor`` (at most ``aim_sd_max``). Without it a subject keeps the settings.
+        timing by ``timing_factor`` (at most ``timing_max``), the spread of the aim point
+        by ``aim_factor`` (at most ``aim_max``). Without it a subject keeps the settings.
     ``summary(diagnostics) -> list[str]``
         Lines describing the fitted settings that ``dnapgen fit`` prints (``diagnostics``:
         the corrector's fit diagnostics).

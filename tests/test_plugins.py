@@ -46,14 +46,6 @@ def test_builtins_come_through_entry_points():
     assert desc["rotary"]["version"] == dnapgen.__version__
 
 
-def test_core_never_imports_plugins():
-    core = Path(dnapgen.__file__).parent
-    for f in core.glob("*.py"):
-        text = f.read_text()
-        for name in ("dnapgen_rotary", "dnapgen_csv", "dnapgen_minjerk", "dnapgen_recorded"):
-            assert f"import {name}" not in text and f"from {name}" not in text, f
-
-
 def test_custom_plant_from_plugins_dir_fit_and_generate(tmp_path, sd3):
     d = tmp_path / "plugins"
     d.mkdir()

@@ -96,15 +96,15 @@ class MinJerk:
         return [f"selection time = {self.mt_a:.3f} s + {self.mt_b:.3f} s/bit ID"
                 f"   held-out (even fit on odd) r2 {r2:.3f}"]
 
-    def for_subject(self, *, tempo, timing_factor, aim_factor, timing_sd_max, aim_sd_max):
+    def for_subject(self, *, tempo, timing_factor, aim_factor, timing_max, aim_max):
         """Settings of a synthetic subject: the selection-time law and the submovement
         durations times ``tempo``; ``mt_sigma`` times ``timing_factor`` (at most
-        ``timing_sd_max``), ``aim_sd`` times ``aim_factor`` (at most ``aim_sd_max``)."""
+        ``timing_max``), ``aim_sd`` times ``aim_factor`` (at most ``aim_max``)."""
         st = self.settings()
         for key in ("mt_a", "mt_b", "sub_a", "sub_b", "sub_min"):
             st[key] = float(st[key] * tempo)
-        st["mt_sigma"] = float(min(st["mt_sigma"] * timing_factor, timing_sd_max))
-        st["aim_sd"] = float(min(st["aim_sd"] * aim_factor, aim_sd_max))
+        st["mt_sigma"] = float(min(st["mt_sigma"] * timing_factor, timing_max))
+        st["aim_sd"] = float(min(st["aim_sd"] * aim_factor, aim_max))
         return st
 
     def plan(self, *, t_switch, theta, omega, accel, D, W, uniforms, plant=None, t_max=np.inf):

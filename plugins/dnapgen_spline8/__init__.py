@@ -159,6 +159,8 @@ class Spline8Source:
     """Synthetic subjects (see the module docstring)."""
 
     name = "spline8"
+    options = dict(DEFAULTS)
+    """The options ``subjects`` accepts, with their defaults."""
 
     def subjects(self, profile, n, seed, **options):
         """Subjects ``first .. first + n - 1`` of population ``seed``, derived from
@@ -221,7 +223,7 @@ class Spline8Source:
             st = dict(settings) if vary is None else vary(
                 tempo=float(tempo[j]), timing_factor=math.exp(o["sigma_sd"] * Zs[j, 3]),
                 aim_factor=math.exp(o["aim_sd_sd"] * Zs[j, 4]),
-                timing_sd_max=o["mt_sigma_max"], aim_sd_max=o["aim_sd_max"])
+                timing_max=o["mt_sigma_max"], aim_max=o["aim_sd_max"])
             subject = {
                 "source": "spline8", "index": int(k), "population_seed": seed,
                 "parent": profile.name, "statistics": used, "spread": o["spread"],
