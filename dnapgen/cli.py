@@ -388,16 +388,13 @@ def _generate_distributed(args, plan, command, manager) -> int:
     if not (args.workers or args.scheduler):
         raise DnapgenError("--resume continues a distributed run; give --workers N or "
                            "--scheduler ADDRESS as well")
-    if args.exporter_option:
-        raise DnapgenError("--exporter-option applies to single-process runs; distributed runs "
-                           "write with the exporter's partition defaults: drop the option or "
-                           "--workers/--scheduler")
     try:
         rep = generate_distributed(plan, args.out, workers=args.workers,
                                    scheduler=args.scheduler, chunk_size=args.chunk_size,
                                    fmt=args.format, force=args.force, resume=args.resume,
                                    plugins_dir=args.plugins_dir, command=command,
-                                   quiet=args.quiet, manager=manager)
+                                   quiet=args.quiet, manager=manager,
+                                   options=_options(args.exporter_option) or None)
     except KeyboardInterrupt as exc:
         sig = exc.args[0] if exc.args and isinstance(exc.args[0], int) else signal.SIGINT
         part = partial_dir(str(args.out).rstrip("/") or args.out)

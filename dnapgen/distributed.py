@@ -92,12 +92,15 @@ def plan_spec(plan) -> dict:
 
 
 def run_key(manifest: dict, n_trials: int, chunk_size: int, exporter: str,
-            exporter_version: str) -> str:
-    """Hash of everything that determines the partitions (not the command line)."""
+            exporter_version: str, options: dict | None = None) -> str:
+    """Hash of everything that determines the partitions (not the command line); the
+    exporter options the user gave count only when there are some."""
     m = {k: v for k, v in manifest.items() if k != "command"}
-    blob = json.dumps({"manifest": m, "n_trials": n_trials, "chunk_size": chunk_size,
-                       "exporter": exporter, "exporter_version": exporter_version},
-                      sort_keys=True, allow_nan=False, default=str)
+    what = {"manifest": m, "n_trials": n_trials, "chunk_size": chunk_size,
+            "exporter": exporter, "exporter_version": exporter_version}
+    if options:
+        what["exporter_options"] = options
+    blob = json.dumps(what, sort_keys=True, allow_nan=False, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
@@ -247,21 +250,22 @@ def _check_code(where, code, client_code):
             "editable install, restart the workers after editing the code)")
 
 
-def _worker_plan(spec, plugins_dir, key, chunk_size, exporter, client_code):
+def _worker_plan(spec, plugins_dir, key, chunk_size, exporter, client_code, options=None):
     """(plan, code) for this run, rebuilt once per worker process."""
     from . import __version__
     where = f"worker {socket.gethostname()} (pid {os.getpid()}, dnapgen {__version__})"
     with _PLANS_LOCK:
         cached = _PLANS.get(key)
         if cached is None:
-            cached = _build_worker_plan(where, spec, plugins_dir, key, chunk_size, exporter)
+            cached = _build_worker_plan(where, spec, plugins_dir, key, chunk_size, exporter,
+                                        options)
             _PLANS.clear()
             _PLANS[key] = cached
     _check_code(where, cached[1], client_code)
     return cached
 
 
-def _build_worker_plan(where, spec, plugins_dir, key, chunk_size, exporter):
+def _build_worker_plan(where, spec, plugins_dir, key, chunk_size, exporter, options=None):
     from .generate import Plan
     from .plugins import get_manager
     manager = get_manager(plugins_dir)
@@ -270,7 +274,8 @@ def _build_worker_plan(where, spec, plugins_dir, key, chunk_size, exporter):
         plan = Plan(**spec, manager=manager)
     comp = manager.get("exporter", exporter)
     manifest = plan.manifest()
-    mine = run_key(manifest, plan.n_trials, chunk_size, exporter, _exporter_version(manager, comp))
+    mine = run_key(manifest, plan.n_trials, chunk_size, exporter, _exporter_version(manager, comp),
+                   options)
     if mine != key:
         raise DnapgenError(f"{where} rebuilds a different plan from the same parameters; "
                            "install the same dnapgen and plugins on every worker")
@@ -279,17 +284,18 @@ def _build_worker_plan(where, spec, plugins_dir, key, chunk_size, exporter):
 
 
 def compute_partition(spec, plugins_dir, key, chunk_size, exporter, client_code, index,
-                      start, stop, data_dir, done_dir) -> dict:
-    """Dask task: compute trials ``start..stop-1``, write partition ``index`` and its sidecar."""
+                      start, stop, data_dir, done_dir, options=None) -> dict:
+    """Dask task: compute trials ``start..stop-1``, write partition ``index`` and its sidecar
+    (``options``: the exporter options the user gave, passed to ``write_partition``)."""
     from .plugins import get_manager
     t0, c0 = time.perf_counter(), time.process_time()
-    plan, code = _worker_plan(spec, plugins_dir, key, chunk_size, exporter, client_code)
+    plan, code = _worker_plan(spec, plugins_dir, key, chunk_size, exporter, client_code, options)
     data_dir, done_dir = Path(data_dir), Path(done_dir)
     t1 = time.perf_counter()
     chunk = plan.chunk(start, stop)
     t2 = time.perf_counter()
     writer = get_manager(plugins_dir).get("exporter", exporter).obj()
-    info = writer.write_partition(data_dir, index, chunk)
+    info = writer.write_partition(data_dir, index, chunk, **(options or {}))
     t3 = time.perf_counter()
     from .engine import STATUS
     tally = np.bincount(np.asarray(chunk.trials["status"], np.int64), minlength=len(STATUS))
@@ -483,13 +489,15 @@ def generate_distributed(plan, out, *, workers=None, scheduler=None, client=None
                          chunk_size=2000, fmt=None, force=False, resume=False,
                          retries=DEFAULT_RETRIES, plugins_dir=None, command=None,
                          quiet=False, timeout=None, manager=None,
-                         stream=None) -> RunReport:
+                         stream=None, options=None) -> RunReport:
     """Generate ``plan`` on Dask into the partitioned dataset ``out``.
 
     Exactly one of ``workers`` (start a local cluster of that many 1-thread worker
     processes), ``scheduler`` (address of a running scheduler) or ``client`` (a connected
     ``distributed.Client``) is used. The dataset is identical, row for row, to a
     single-process run of the same plan, whatever the workers and ``chunk_size``.
+    ``options`` are exporter options (checked against its declaration), passed to its
+    ``write_partition``; options not given take the partition writer's own defaults.
     """
     from .export import choose_exporter
     from .generate import Progress
@@ -527,7 +535,10 @@ def generate_distributed(plan, out, *, workers=None, scheduler=None, client=None
     manifest = plan.manifest(command)
     n = plan.n_trials
     code = code_table(manager, manifest, comp.name)
-    key = run_key(manifest, n, chunk_size, comp.name, _exporter_version(manager, comp))
+    from .components import exporter_options
+    resolved = exporter_options(comp, options) or {}  # unknown or invalid: a one-line error
+    options = {k: resolved[k] for k in (options or {})}
+    key = run_key(manifest, n, chunk_size, comp.name, _exporter_version(manager, comp), options)
     ranges = [(i, a, min(n, a + chunk_size)) for i, a in enumerate(range(0, n, chunk_size))]
     part = partial_dir(os.path.abspath(out))  # absolute: workers may run in another cwd
     data_dir, done_dir, run_file = part / "data", part / "done", part / "run.json"
@@ -600,7 +611,7 @@ def generate_distributed(plan, out, *, workers=None, scheduler=None, client=None
                 raise DnapgenError(f"cannot create {str(part)!r}: {exc.strerror}") from None
             _run_tasks(distributed, client, plan, plugins_dir, key, code, chunk_size, comp.name,
                        todo, data_dir, done_dir, records, report, part, n, retries, quiet,
-                       stream, Progress, scheduler)
+                       stream, Progress, scheduler, options)
         finally:
             if own_client:
                 client.close()
@@ -636,7 +647,7 @@ def generate_distributed(plan, out, *, workers=None, scheduler=None, client=None
 
 def _run_tasks(distributed, client, plan, plugins_dir, key, code, chunk_size, exporter, todo,
                data_dir, done_dir, records, report, part, n, retries, quiet, stream,
-               Progress, scheduler):
+               Progress, scheduler, options=None):
     if scheduler:
         if not client.scheduler_info().get("workers") and not quiet:
             stream.write(f"dnapgen: waiting up to {WAIT_FOR_WORKERS:g} s for a worker to join "
@@ -675,7 +686,8 @@ def _run_tasks(distributed, client, plan, plugins_dir, key, code, chunk_size, ex
     progress = Progress(label="generating (dask)", after=0.0, stream=stream, enabled=not quiet)
     done_trials = sum(r["stop"] - r["start"] for r in records.values())
     futures = [client.submit(compute_partition, spec, plugins_dir, key, chunk_size, exporter,
-                             code, i, a, b, str(data_dir), str(done_dir), retries=retries,
+                             code, i, a, b, str(data_dir), str(done_dir), options,
+                             retries=retries,
                              pure=False, key=f"dnapgen-{key[:12]}-part-{i:06d}")
                for i, a, b in todo]
     progress.update(done_trials, n)

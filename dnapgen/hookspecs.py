@@ -35,11 +35,13 @@ hookimpl = pluggy.HookimplMarker("dnapgen")
 def dnapgen_register_plants(register) -> None:
     """Register plant factories.
 
-    Called once at load time. Call ``register.plant(name, factory)`` for each plant, where
-    ``factory(**params)`` returns an object following :class:`dnapgen.interfaces.Plant`
-    (vectorised ``forward(theta, omega, tau)`` and ``inverse(theta, omega, accel)``,
-    ``params()`` returning a JSON-able dict). The factory raises
+    Called once at load time. Call ``register.plant(name, factory, default=False)`` for each
+    plant, where ``factory(**params)`` returns an object following
+    :class:`dnapgen.interfaces.Plant` (vectorised ``forward(theta, omega, tau)`` and
+    ``inverse(theta, omega, accel)``, ``params()`` returning a JSON-able dict; optional
+    ``linear``, ``dof``, ``energy``, ``dissipation``). The factory raises
     :class:`dnapgen.errors.DnapgenError` (or ``TypeError``/``ValueError``) on bad parameters.
+    ``default=True`` makes it the plant of commands that name none.
 
     :param register: the :class:`dnapgen.plugins.Register` of this load.
     """
@@ -54,10 +56,10 @@ def dnapgen_register_plants(register) -> None:
 def dnapgen_register_sources(register) -> None:
     """Register DNAP sources.
 
-    Call ``register.source(name, source)`` where ``source`` follows
-    :class:`dnapgen.interfaces.Source`: ``subjects(profile, n, seed)`` returns ``n`` subject
-    profiles derived from ``profile`` (a recorded source returns the recorded subject
-    itself; a synthetic source draws new DNAPs).
+    Call ``register.source(name, source, default=False)`` where ``source`` follows
+    :class:`dnapgen.interfaces.Source`: ``subjects(profile, n, seed, **options)`` returns
+    ``n`` subject profiles derived from ``profile`` (a recorded source returns the recorded
+    subject itself; a synthetic source draws new DNAPs).
 
     :param register: the :class:`dnapgen.plugins.Register` of this load.
     """
@@ -87,10 +89,12 @@ def dnapgen_register_readers(register) -> None:
 def dnapgen_register_correctors(register) -> None:
     """Register correctors (the controller that takes over at the end of the ballistic phase).
 
-    Call ``register.corrector(name, factory)``; ``factory(**settings)`` returns an object
-    following :class:`dnapgen.interfaces.Corrector`. Its ``reference`` is evaluated in
-    numpy-vectorised blocks of samples; an optional ``rest(plan)`` (the time from which the
-    reference is at rest, and where) lets the engine fill those samples without calling it.
+    Call ``register.corrector(name, factory, default=False)``; ``factory(**settings)``
+    returns an object following :class:`dnapgen.interfaces.Corrector`. Its ``reference`` is
+    evaluated in numpy-vectorised blocks of samples; an optional ``rest(plan)`` (the time
+    from which the reference is at rest, and where) lets the engine fill those samples
+    without calling it; optional ``calibrate``, ``for_subject`` and ``summary`` serve
+    ``dnapgen fit`` and subject sources.
 
     :param register: the :class:`dnapgen.plugins.Register` of this load.
     """
@@ -105,10 +109,13 @@ def dnapgen_register_correctors(register) -> None:
 def dnapgen_register_exporters(register) -> None:
     """Register exporters.
 
-    Call ``register.exporter(name, factory, suffixes)``; ``factory()`` returns an object
-    following :class:`dnapgen.interfaces.Exporter` (``open(path, manifest)`` returning a
-    writer with ``write(chunk)``, ``close()`` and ``abort()``). ``suffixes`` choose the
-    exporter from ``--out`` (``".csv"``, ``"/"`` for a directory).
+    Call ``register.exporter(name, factory, suffixes, options=None)``; ``factory()`` returns
+    an object following :class:`dnapgen.interfaces.Exporter` (``open(path, manifest, *,
+    force=False, options=None)`` returning a writer with ``write(chunk)``, ``close()`` and
+    ``abort()``; optional ``read``, ``write_partition``, ``finalize``). ``suffixes`` choose
+    the exporter from ``--out`` (``".csv"``, ``"/"`` for a directory); ``options`` declares
+    its options (name -> :class:`dnapgen.interfaces.Option`), given as
+    ``--exporter-option NAME=VALUE``. The guide: ``docs/plugins.md``.
 
     :param register: the :class:`dnapgen.plugins.Register` of this load.
     """

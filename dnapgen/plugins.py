@@ -279,12 +279,19 @@ class Manager:
             info = self.infos[name]
             provides = {k: sorted(c.name for c in self.components[k].values() if c.plugin == name)
                         for k in KINDS}
+            mine = [c for k in KINDS for c in self.components[k].values() if c.plugin == name]
+            options = {f"{c.kind} {c.name}": {o: f"{spec.describe()} (default {spec.default!r}): {spec.doc}"
+                                              for o, spec in c.options.items()}
+                       for c in mine if c.options}
+            defaults = sorted(f"{c.kind} {c.name}" for c in mine if c.default)
             out.append({
                 "name": name,
                 "origin": info.origin,
                 "version": info.version,
                 "hooks": info.hooks,
                 "provides": {k: v for k, v in provides.items() if v},
+                **({"defaults": defaults} if defaults else {}),
+                **({"options": options} if options else {}),
                 "status": "broken" if info.error else "ok",
                 **({"error": info.error} if info.error else {}),
             })

@@ -114,6 +114,23 @@ def test_cli_workers_starts_a_local_cluster(exporter, reference, capsys, tmp_pat
     assert got[2]["command"].startswith("dnapgen generate") and "--workers 2" in got[2]["command"]
 
 
+def test_exporter_options_reach_the_partitions(client, plan, exporter, reference, tmp_path):
+    """An exporter option (zstd compression) is checked on the client and applied by the
+    workers' write_partition; the data are unchanged; an unknown option is one line."""
+    import pyarrow.parquet as pq
+    out = tmp_path / "zstd.parquet"
+    dd.generate_distributed(plan, out, client=client, chunk_size=500, quiet=True,
+                            options={"compression": "zstd"})
+    parts = sorted((out / "samples").glob("part-*.parquet"))
+    assert parts and all(pq.ParquetFile(f).metadata.row_group(0).column(1).compression == "ZSTD"
+                         for f in parts)
+    assert_same_data(exporter.read(out, verify=True), reference[1])
+    with pytest.raises(DnapgenError, match="has no option level; valid options: compression"):
+        dd.generate_distributed(plan, tmp_path / "bad.parquet", client=client, quiet=True,
+                                options={"level": "3"})
+    assert not (tmp_path / "bad.parquet").exists()
+
+
 def test_several_subjects(client, exporter, tmp_path):
     """Subject profiles travel with the plan: a 2-subject population is identical too."""
     from dnapgen.profile import load_profile
