@@ -264,8 +264,7 @@ def _run(args, argv) -> int:
         m = _lenient_manager(args.plugins_dir)
         print(json.dumps(m.describe(), indent=1))
         return 0
-    manager = get_manager(args.plugins_dir)
-    if args.command == "profiles":
+    if args.command == "profiles":  # reads the shipped files: no plugin is needed
         from .profile import load_profile, shipped_profiles
         for name, path in shipped_profiles().items():
             try:
@@ -274,6 +273,7 @@ def _run(args, argv) -> int:
             except DnapgenError as exc:
                 print(f"{name:12s} INVALID: {exc}")
         return 0
+    manager = get_manager(args.plugins_dir)
     if args.command == "fit":
         from pathlib import Path
         from .export import AtomicPath

@@ -64,6 +64,7 @@ import numpy as np
 
 from .dnap import lookup
 from .errors import DnapgenError
+from .layout import STATUS  # trial outcomes; the index is the status code
 
 H_MAX = 1e-3  # s, largest RK4 step in time (generic plants, first table segment)
 H_SLOW = 2e-3  # s, largest RK4 step in time for slow stretches of linear plants
@@ -76,7 +77,6 @@ BLOCK_REF = 65536  # samples per call of corrector.reference
 BLOCK_FWD = 16384  # samples per call of plant.forward on the ballistic samples
 PHASE_BALLISTIC = 0
 PHASE_CORRECTIVE = 1
-STATUS = ("ok", "miss", "stalled", "timeout")
 
 
 def substeps(rate: float, h_max: float | None = None) -> int:

@@ -5,12 +5,7 @@ from __future__ import annotations
 import attrs
 import numpy as np
 
-from .engine import STATUS
-
-PHASES = ("ballistic", "corrective")
-TRIAL_COLUMNS = ("trial", "subject", "task", "D", "W", "ID", "alpha", "lam", "eps_alpha",
-                 "eps_lambda", "t_ballistic", "mt", "theta_end", "hit", "status")
-SAMPLE_COLUMNS = ("trial", "t", "theta", "omega", "accel", "torque", "phase")
+from .layout import PHASES, SAMPLE_COLUMNS, STATUS, TRIAL_COLUMNS  # noqa: F401
 
 
 @attrs.define

@@ -16,9 +16,8 @@ import json
 import numpy as np
 
 import dnapgen
-from dnapgen.engine import STATUS
 from dnapgen.export import AtomicPath, label_codes
-from dnapgen.population import PHASES, SAMPLE_COLUMNS, TRIAL_COLUMNS
+from dnapgen.layout import PHASES, SAMPLE_COLUMNS, STATUS, TRIAL_COLUMNS
 
 __version__ = dnapgen.__version__
 

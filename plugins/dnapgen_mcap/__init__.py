@@ -54,11 +54,10 @@ import math
 import numpy as np
 
 import dnapgen
-from dnapgen.engine import STATUS
 from dnapgen.errors import DnapgenError
 from dnapgen.interfaces import Option, resolve_options
 from dnapgen.export import AtomicPath, warn_if_not_radians
-from dnapgen.population import TRIAL_COLUMNS
+from dnapgen.layout import STATUS, TRIAL_COLUMNS
 
 from . import _wire
 

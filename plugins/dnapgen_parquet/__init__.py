@@ -22,7 +22,7 @@ fixed dictionary ``["ballistic", "corrective"]``.
 ``trials`` schema: ``trial``, ``subject``, ``task`` int64; ``D``, ``W``, ``ID``, ``alpha``,
 ``lam``, ``eps_alpha``, ``eps_lambda``, ``t_ballistic`` (s), ``mt`` (s), ``theta_end``
 float64; ``hit`` bool; ``status`` dictionary<int8, string> with the fixed dictionary
-``dnapgen.engine.STATUS`` (``ok``, ``miss``, ``stalled``, ``timeout``).
+``dnapgen.layout.STATUS`` (``ok``, ``miss``, ``stalled``, ``timeout``).
 
 Each ``samples`` or ``trials`` directory is a plain Parquet dataset: ``pandas.read_parquet``,
 ``polars.scan_parquet("run.parquet/samples/*.parquet")``, ``pyarrow.dataset`` and Spark's
@@ -64,12 +64,11 @@ from pathlib import Path
 import numpy as np
 
 import dnapgen
-from dnapgen.engine import STATUS
 from dnapgen.errors import DnapgenError
 from dnapgen.export import (AtomicPath, label_codes, sha256_file, write_file_atomic,
                             write_json_atomic)
 from dnapgen.interfaces import Option
-from dnapgen.population import PHASES, SAMPLE_COLUMNS, TRIAL_COLUMNS
+from dnapgen.layout import PHASES, SAMPLE_COLUMNS, STATUS, TRIAL_COLUMNS
 
 __version__ = dnapgen.__version__
 
