@@ -17,6 +17,7 @@ import types  # noqa: E402
 
 from .hookspecs import hookimpl, hookspec  # noqa: E402
 from .errors import DnapgenError, PluginError, ProfileError, RecordingError  # noqa: E402
+from . import examples  # noqa: E402  (paths only: no import cost)
 
 # The heavy parts (numpy, scipy, pandas, numba) load on first use, so that the CLI and
 # plugin modules start fast: ``dnapgen --help`` imports none of them.
@@ -24,7 +25,7 @@ _LAZY = {"Profile": "profile", "load_profile": "profile", "Population": "populat
          "generate": "generate", "fit_profile": "fit", "export": "export"}
 
 __all__ = ["__version__", "hookimpl", "hookspec", "DnapgenError", "PluginError", "ProfileError",
-           "RecordingError", "Profile", "load_profile", "Population", "generate", "fit_profile",
+           "RecordingError", "Profile", "load_profile", "Population", "generate", "fit_profile", "examples",
            "export"]
 
 
