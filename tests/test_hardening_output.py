@@ -220,6 +220,19 @@ def test_disk_full_failing_file_object(tmp_path, capsys, monkeypatch):
 
 # ------------------------------------------------------------------- signals midway
 
+def _wait_written(d: Path, proc, min_bytes, timeout=60.0):
+    """Until the temporary outputs in ``d`` hold at least ``min_bytes`` (polling the files),
+    or the process ended."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and proc.poll() is None:
+        size = sum(f.stat().st_size for p in d.iterdir() if ".partial" in p.name
+                   for f in ([p] if p.is_file() else p.rglob("*")) if f.is_file())
+        if size >= min_bytes:
+            return True
+        time.sleep(0.02)
+    return False
+
+
 def _wait_partial(d: Path, proc, timeout=30.0):
     end = time.monotonic() + timeout
     while time.monotonic() < end:
@@ -238,8 +251,8 @@ def test_signal_midway_generate(tmp_path, sig, out_name):
                              "--trials", "200000", "--chunk-size", "200", "--quiet",
                              "--out", out_name], cwd=tmp_path, stderr=subprocess.PIPE, text=True)
     try:
-        assert _wait_partial(tmp_path, proc), "the export never started"
-        time.sleep(0.3)  # midway: a few chunks written
+        # midway: the temporary output holds a few chunks
+        assert _wait_written(tmp_path, proc, 200_000), "the export never got going"
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=60)
     finally:
@@ -256,7 +269,10 @@ def test_sigterm_midway_fit(tmp_path, sd3):
                              "0.0025", "--out", "p.json"], cwd=tmp_path, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
-        time.sleep(3.0)  # reading and preprocessing done, fitting under way
+        # fit reports the trials it skipped once every trial is preprocessed, before the
+        # models are fitted (the vendored recording has one such trial)
+        line = proc.stderr.readline()
+        assert line.startswith("dnapgen fit: skipped"), line
         assert proc.poll() is None, "fit finished before it could be interrupted"
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=60)
@@ -269,16 +285,15 @@ def test_sigterm_midway_fit(tmp_path, sd3):
 
 
 @pytest.mark.parametrize("argv,out", [
-    (["subjects", "--n", "50000", "--out", "subs"], "subs"),
+    (["subjects", "--n", "3000", "--out", "subs"], "subs"),
     (["report", "default", "--trials", "3000", "--out", "rep"], "rep"),
 ])
 def test_sigterm_midway_subjects_and_report(tmp_path, argv, out):
     proc = subprocess.Popen([sys.executable, "-m", "dnapgen.cli", *argv], cwd=tmp_path,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
-        _wait_partial(tmp_path, proc, timeout=3.0)  # the temporary, or 3 s of work
-        assert proc.poll() is None, "finished before it could be interrupted"
-        time.sleep(0.5)
+        # the temporary output exists: the command is under way and writing
+        assert _wait_partial(tmp_path, proc, timeout=300), "finished before it could be interrupted"
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=60)
     finally:
