@@ -207,6 +207,9 @@ class Exporter(Protocol):
         The partition API of distributed runs: each partition is written atomically by a
         worker and returns its record ``{"index", "files", ...}``; ``finalize`` writes the
         dataset's index last. ``options`` are the options the user gave.
+    ``owns(path) -> bool``
+        Whether an existing ``path`` is an output of this exporter (and nothing else), so
+        that ``--force`` may replace it (:mod:`dnapgen.outputs`).
     """
 
     def open(self, path, manifest: dict, *, force: bool = False, options=None) -> Writer: ...
@@ -356,7 +359,7 @@ CONTRACTS = {
                           ("name", "closed_form", "n_uniforms")),
     "source": Contract("source", ("subjects",)),
     "reader": Contract("reader", ("__call__",)),
-    "exporter": Contract("exporter", ("open",), ("read", "write_partition", "finalize")),
+    "exporter": Contract("exporter", ("open",), ("read", "write_partition", "finalize", "owns")),
     "writer": Contract("writer", ("write", "close", "abort")),
 }
 
