@@ -239,6 +239,8 @@ class Option:
         fix = self.describe()
         try:
             v = _convert(self.type, value)
+            if self.choices and isinstance(v, str):
+                v = v.lower()
         except (TypeError, ValueError):
             raise DnapgenError(f"{who}: option {name}={value!r} is not a {self.type.__name__}; "
                                f"give {name}={fix}") from None
@@ -275,7 +277,7 @@ def _convert(typ, value):
     if typ is str:
         if not isinstance(value, str):
             raise TypeError(value)
-        return value.strip().lower()
+        return value.strip()
     if typ is int:
         if isinstance(value, bool):
             raise TypeError(value)

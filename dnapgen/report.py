@@ -1432,7 +1432,8 @@ def make_report(out, run=None, *, recordings=(), trials=200, seed=0, tasks=None,
     """
     from .fit import DEFAULTS, read_recordings
     from .outputs import Output
-    from .generate import generate, make_corrector, make_plant
+    from .components import make_corrector, make_plant
+    from .generate import generate
     from .plugins import get_manager
 
     plt = _plt()
