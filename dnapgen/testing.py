@@ -28,6 +28,10 @@ What is checked:
 ``check_source``
     ``n`` profiles; subject ``k`` alone equals subject ``k`` among ``n``; the same seed gives
     the same subjects.
+``check_reader``
+    a recording reads as trials (time increasing, finite displacement, a positive task);
+    a missing file, an empty file and truncated copies are a ``RecordingError`` (raised, or
+    returned in place of a trial), never another exception.
 """
 
 from __future__ import annotations
@@ -43,7 +47,7 @@ from .errors import DnapgenError
 from .interfaces import check_component, resolve_options
 
 __all__ = ["ConformanceError", "check_plant", "check_corrector", "check_exporter",
-           "check_source", "sample_population"]
+           "check_source", "check_reader", "sample_population"]
 
 
 class ConformanceError(AssertionError):
@@ -386,4 +390,53 @@ def check_source(source, profile="default", *, n=3, seed=11, manager=None, **opt
     _require(alone[0].to_json() == subs[-1].to_json(),
              "subject k drawn alone equals subject k among n")
     done.append("reproducible, subject k independent of n")
+    return done
+
+
+# --------------------------------------------------------------------------------------------
+# Readers
+# --------------------------------------------------------------------------------------------
+
+def check_reader(read, recording, *, directory=None) -> list[str]:
+    """Check the reader ``read`` on the recording file ``recording`` (and on damaged copies
+    of it written to ``directory``, a new temporary directory when None)."""
+    from .errors import RecordingError
+    from .recording import RecordedTrial
+
+    done = []
+    trials = read(recording)
+    _require(isinstance(trials, list) and trials, "read() returns a non-empty list")
+    good = [t for t in trials if isinstance(t, RecordedTrial)]
+    _require(all(isinstance(t, (RecordedTrial, RecordingError)) for t in trials),
+             "read() returns RecordedTrial objects (or RecordingError in place of a bad trial)")
+    _require(len(good) >= 1, "the recording has readable trials")
+    for t in good:
+        _require(t.t.size == t.theta.size >= 2 and np.all(np.diff(t.t) >= 0)
+                 and np.all(np.isfinite(t.theta)) and t.D > 0 and t.W > 0,
+                 f"trial {t.label!r}: time non-decreasing, finite theta, D > 0, W > 0")
+    done.append("trials")
+    tmp = tempfile.TemporaryDirectory() if directory is None else None
+    root = Path(directory if directory is not None else tmp.name)
+    try:
+        raw = Path(recording).read_bytes()
+        suffix = Path(recording).suffix
+        cases = {"missing": None, "empty": b"", "half": raw[: len(raw) // 2],
+                 "head": raw[: min(len(raw), 200)]}
+        for name, data in cases.items():
+            f = root / f"{name}{suffix}"
+            if data is not None:
+                f.write_bytes(data)
+            try:
+                out = read(f)
+            except RecordingError:
+                continue
+            except Exception as exc:
+                raise ConformanceError(f"read() of a {name} file raised {type(exc).__name__}: "
+                                       f"{exc} (a RecordingError naming the file is expected)")
+            _require(name != "missing", "a missing file is a RecordingError")
+            _require(isinstance(out, list), f"read() of a {name} file returns a list")
+        done.append("damaged files")
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
     return done

@@ -1,12 +1,15 @@
 """Every built-in component passes the conformance kit (dnapgen.testing), and the kit
 catches components that break their contract."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from dnapgen.plugins import get_manager
+from dnapgen.examples import P50
 from dnapgen.testing import (ConformanceError, check_corrector, check_exporter, check_plant,
-                             check_source, sample_population)
+                             check_reader, check_source, sample_population)
 
 from plants import Gravity
 
@@ -54,6 +57,22 @@ def test_builtin_exporters(pop, tmp_path, name, suffix, options):
 @pytest.mark.parametrize("name", ["spline8", "recorded"])
 def test_builtin_sources(name):
     check_source(_comp("source", name).obj, manager=get_manager())
+
+
+def test_builtin_reader(tmp_path):
+    assert check_reader(_comp("reader", "sd3").obj, P50, directory=tmp_path) == \
+        ["trials", "damaged files"]
+
+
+def test_kit_catches_a_reader_that_crashes(tmp_path):
+    sd3 = _comp("reader", "sd3").obj
+
+    def brittle(path):
+        p = Path(path)
+        return sd3(p) if not p.exists() or p.stat().st_size > 1000 else 1 / 0
+
+    with pytest.raises(ConformanceError, match="raised ZeroDivisionError"):
+        check_reader(brittle, P50, directory=tmp_path)
 
 
 # -- the kit fails components that break the contract -------------------------------------
