@@ -90,17 +90,21 @@ class Corrector(Protocol):
         per trial), the task, ``n_uniforms`` uniforms per trial (shape ``(trials,
         n_uniforms)``), the plant and the longest movement (s). Returns an opaque dict of
         arrays, one row per trial (the plan).
-    ``reference(plan, trial, t)``
+    ``reference(plan, trial, t)`` (``closed_form = True``)
         (theta, omega, accel) of plan rows ``trial`` at absolute times ``t`` (s), flat arrays
         of equal length. The tracking loop is exact on the planning model, so the engine
         evaluates the reference in closed form and applies ``plant.inverse`` of it as the
-        actuation (``closed_form = True``).
+        actuation.
+    ``torque(plan, trial, t, theta_obs, omega_obs)`` (``closed_form = False``)
+        A feedback law: the actuation of plan rows ``trial`` at times ``t`` from the state
+        observed ``delay`` s earlier (attribute, default 0), which the engine integrates with
+        the plant from the switch state until ``end_time`` (where the engine supports it).
     ``end_time(plan)``
         The time (s) at which each trial's movement ends.
     ``settings()``
         JSON-able settings; ``factory(**corrector.settings())`` rebuilds the corrector.
-    ``name``, ``closed_form`` (must be True: the engine has no integrated corrective path),
-    ``n_uniforms`` (how many uniforms per trial ``plan`` consumes).
+    ``name``, ``closed_form``, ``n_uniforms`` (how many uniforms per trial ``plan``
+    consumes).
 
     Optional:
 
@@ -122,6 +126,8 @@ class Corrector(Protocol):
     ``summary(diagnostics) -> list[str]``
         Lines describing the fitted settings that ``dnapgen fit`` prints (``diagnostics``:
         the corrector's fit diagnostics).
+    ``latency(plan)``
+        Rest (s per trial) before the movement's onset, added to its movement time.
     """
 
     name: str
@@ -357,7 +363,7 @@ CONTRACTS = {
     "plant": Contract("plant", ("forward", "inverse", "params"),
                       ("energy", "dissipation"), ("name",), PLANT_DEFAULTS),
     "corrector": Contract("corrector", ("plan", "end_time", "reference", "settings"),
-                          ("rest", "calibrate", "for_subject", "summary"),
+                          ("rest", "calibrate", "for_subject", "summary", "torque", "latency"),
                           ("name", "closed_form", "n_uniforms")),
     "source": Contract("source", ("subjects",)),
     "reader": Contract("reader", ("__call__",)),
@@ -429,16 +435,19 @@ def check_component(kind: str, obj, who: str, *, produced_by: str = "its factory
     is missing."""
     c = CONTRACTS[kind]
     obj = unwrap(obj)
-    miss = [m for m in c.methods if not callable(getattr(obj, m, None))]
+    methods = c.methods
+    if kind == "corrector" and getattr(obj, "closed_form", True) is False:
+        methods = tuple("torque" if m == "reference" else m for m in methods)  # a feedback law
+    miss = [m for m in methods if not callable(getattr(obj, m, None))]
     miss += [a for a in c.attributes if not hasattr(obj, a)]
     if miss:
-        need = ", ".join(c.methods + c.attributes)
+        need = ", ".join(methods + c.attributes)
         article = "an" if kind[0] in "aeiou" else "a"
         raise PluginError(f"{who}: {produced_by} {type(obj).__name__!r}, which lacks "
                           f"{', '.join(miss)} ({article} {kind} needs {need})")
-    if kind == "corrector" and getattr(obj, "closed_form", True) is not True:
-        raise PluginError(f"{who}: closed_form must be True (the engine evaluates the "
-                          "corrective reference in closed form)")
+    if kind == "corrector" and getattr(obj, "closed_form") not in (True, False):
+        raise PluginError(f"{who}: closed_form must be True (a reference in closed form) or "
+                          "False (a feedback law with torque())")
     if kind == "plant":
         dof = getattr(obj, "dof", 1)
         if dof != 1:

@@ -164,7 +164,7 @@ def check_corrector(factory, settings=None, *, plant=None, D=0.5, W=0.05, trials
     done = []
     corr = factory(**(settings or {}))
     check_component("corrector", corr, f"corrector {type(corr).__name__}")
-    _require(corr.closed_form is True, "closed_form is True")
+    _require(corr.closed_form in (True, False), "closed_form is True or False")
     n_u = corr.n_uniforms
     _require(isinstance(n_u, int) and n_u >= 0, "n_uniforms is a whole number >= 0", repr(n_u))
     st = corr.settings()
@@ -191,6 +191,12 @@ def check_corrector(factory, settings=None, *, plant=None, D=0.5, W=0.05, trials
     done.append("plan and end time")
 
     rows = np.arange(n)
+    if corr.closed_form is False:  # a feedback law: the engine integrates its torque
+        tau = np.asarray(corr.torque(plan, rows, t_s, theta, omega), float)
+        _require(tau.shape == (n,) and np.all(np.isfinite(tau)),
+                 "torque(plan, trial, t, theta_obs, omega_obs) is finite, one per sample")
+        done.append("feedback torque")
+        return done
     th0, om0, _ = (np.asarray(x, float) for x in corr.reference(plan, rows, t_s))
     _require(_rel_err(th0, theta) <= 1e-9 and _rel_err(om0, omega) <= 1e-9,
              "the reference starts from the switch state (theta, omega)",
