@@ -58,7 +58,7 @@ def truncnorm_moments(sigma: float, lo: float, hi: float) -> tuple[float, float]
 def sigma_for_stall_share(ratio, lo, hi, share):
     """Largest sigma such that a truncated normal eps on [lo sigma, hi sigma] falls below
     ``1 / ratio - 1`` (the stall threshold for lam_hat = ratio * lam_stall) with probability
-    at most ``share``."""
+    at most ``share`` (used by synthetic-subject sources that bound their stall share)."""
     from scipy import special
 
     if ratio <= 1.0:
