@@ -95,9 +95,10 @@ def test_engine_equals_an_independent_rk4(inputs, plant):
     psi = np.asarray(inputs["psi"], float)
     alpha = np.asarray(inputs["alpha"], float)
     lam = np.asarray(inputs["lam"], float)
-    # two more trials that stall: too little drive to reach alpha
+    # two more trials that stall: too little drive to reach alpha (the profile's lam sit just
+    # above the stall threshold; a fraction of the smallest is below it)
     alpha = np.r_[alpha, 0.4, 0.8]
-    lam = np.r_[lam, 0.8, 1.5]
+    lam = np.r_[lam, 0.5 * lam.min(), 0.3 * lam.min()]
     n = alpha.size
     run = dict(inputs, plant=plant, alpha=alpha, lam=lam, D=np.r_[inputs["D"], 0.5, 0.9],
                W=np.r_[inputs["W"], 0.1, 0.1],
