@@ -271,8 +271,11 @@ def test_sigterm_midway_fit(tmp_path, sd3):
     try:
         # fit reports the trials it skipped once every trial is preprocessed, before the
         # models are fitted (the vendored recording has one such trial)
-        line = proc.stderr.readline()
-        assert line.startswith("dnapgen fit: skipped"), line
+        for line in proc.stderr:
+            if line.startswith("dnapgen fit: skipped"):
+                break
+        else:
+            raise AssertionError("fit never reported its skipped trials")
         assert proc.poll() is None, "fit finished before it could be interrupted"
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=60)
