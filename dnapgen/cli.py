@@ -41,6 +41,13 @@ def _param(text):
         raise argparse.ArgumentTypeError(f"plant parameter {text!r}: value must be a number") from None
 
 
+def _option(text):
+    if "=" not in text or not text.split("=", 1)[0].strip():
+        raise argparse.ArgumentTypeError(f"option {text!r} must be NAME=VALUE")
+    k, v = text.split("=", 1)
+    return k.strip(), v.strip()
+
+
 def _posint(text):
     try:
         v = int(text)
@@ -98,24 +105,32 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--out", required=True, help="output path: DIR/ (CSV) or a file/dir whose "
                                                 "suffix names the format")
     g.add_argument("--format", help="exporter name, overriding the --out suffix")
+    g.add_argument("--exporter-option", action="append", type=_option, default=[],
+                   metavar="NAME=VALUE",
+                   help="an option of the exporter (repeatable); `dnapgen plugins` lists "
+                        "each exporter's options")
     g.add_argument("--force", action="store_true", help="replace an existing output")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     dg = g.add_mutually_exclusive_group()  # distributed runs (dnapgen.distributed, [dask] extra)
     dg.add_argument("--workers", type=_posint, metavar="N",
                     help="generate on a local Dask cluster of N worker processes, one "
-                         "partition per --chunk-size trials (partitioned format, e.g. .parquet)")
+                         "partition per --chunk-size trials (an exporter with partitions; "
+                         "see `dnapgen plugins`)")
     dg.add_argument("--scheduler", metavar="ADDRESS",
                     help="generate on a running Dask cluster (e.g. tcp://HOST:8786); --out "
                          "must be on a filesystem shared with the workers")
     g.add_argument("--subjects", type=_posint, default=None, metavar="N",
                    help="generate over N synthetic subjects drawn from the profile's knot "
                         "statistics (subject seeds derive from --seed); trials per subject per task")
-    g.add_argument("--source", default="spline8", help="subject source with --subjects (default spline8)")
+    g.add_argument("--source", default=None,
+                   help="subject source with --subjects (default: the registry's default source)")
     g.add_argument("--spread", type=float, default=1.0,
                    help="with --subjects: factor on the between-subject knot SDs (default 1)")
     g.add_argument("--accept-long-run", action="store_true",
                    help="start a run whose time estimate exceeds 24 h (memory and disk "
                         "limits still apply)")
+    g.add_argument("--source-option", action="append", type=_option, default=[],
+                   metavar="NAME=VALUE", help="with --subjects: an option of the source (repeatable)")
     g.add_argument("--resume", action="store_true",
                    help="with --workers/--scheduler: continue an interrupted run, reusing "
                         "partitions already written with the same seed and parameters")
@@ -124,7 +139,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("recordings", nargs="+", metavar="RECORDING")
     f.add_argument("--out", required=True, help="profile JSON to write")
     f.add_argument("--name", default=None, help="profile name (default: the --out stem)")
-    f.add_argument("--plant", default="rotary")
+    f.add_argument("--plant", default=None, help="plant name (default: the registry's default plant)")
     f.add_argument("--plant-param", action="append", type=_param, default=[], metavar="NAME=VALUE")
     f.add_argument("--scale", type=float, default=1.0,
                    help="multiply recorded displacements by this (e.g. px -> rad)")
@@ -160,11 +175,14 @@ def _add_subject_parsers(sub):
     s.add_argument("--seed", type=_nonneg, default=0, help="population seed (default 0)")
     s.add_argument("--first", type=_nonneg, default=0, help="index of the first subject (default 0)")
     s.add_argument("--out", required=True, help="directory to write subject-KKK.json into")
-    s.add_argument("--source", default="spline8", help="subject source (default spline8)")
+    s.add_argument("--source", default=None,
+                   help="subject source (default: the registry's default source)")
     s.add_argument("--spread", type=float, default=1.0,
                    help="factor on the knot SDs (widen > 1, narrow < 1; default 1)")
-    s.add_argument("--stats", choices=("between", "bootstrap"), default="between",
-                   help="knot covariance: calibrated between-subject (default) or the bootstrap")
+    s.add_argument("--source-option", action="append", type=_option, default=[],
+                   metavar="NAME=VALUE",
+                   help="an option of the subject source (repeatable), e.g. the knot "
+                        "statistics it draws from; see the source's documentation")
     s.add_argument("--force", action="store_true", help="replace an existing directory")
     k = sub.add_parser("pool-knots", help="pool profiles' knot statistics across subjects")
     k.add_argument("profiles", nargs="+", metavar="PROFILE")
@@ -316,8 +334,7 @@ def _run_command(args, argv) -> int:
         m = _lenient_manager(args.plugins_dir)
         print(json.dumps(m.describe(), indent=1))
         return 0
-    manager = get_manager(args.plugins_dir)
-    if args.command == "profiles":
+    if args.command == "profiles":  # reads the shipped files: no plugin is needed
         from .profile import load_profile, shipped_profiles
         for name, path in shipped_profiles().items():
             try:
@@ -326,6 +343,7 @@ def _run_command(args, argv) -> int:
             except DnapgenError as exc:
                 print(f"{name:12s} INVALID: {exc}")
         return 0
+    manager = get_manager(args.plugins_dir)
     if args.command == "fit":
         from pathlib import Path
         from .fit import fit_profile
@@ -347,7 +365,7 @@ def _run_command(args, argv) -> int:
         except BaseException:
             atomic.abort()
             raise
-        _print_fit(profile)
+        _print_fit(profile, manager)
         return 0
     if args.command == "point":
         from .pointing_cli import run_point
@@ -360,7 +378,8 @@ def _run_command(args, argv) -> int:
             from .subjects import make_subjects
             _check_subject_count(args.subjects, None)
             subs = make_subjects(args.profile, args.subjects, args.seed, source=args.source,
-                                 manager=manager, spread=args.spread)
+                                 manager=manager, spread=args.spread,
+                                 **_options(args.source_option, "--source-option"))
         plan = Plan(args.profile, args.task, args.trials, args.seed, args.rate, args.plant,
                     dict(args.plant_param), args.corrector, args.allow_plant_mismatch, manager,
                     subject_profiles=subs)
@@ -371,7 +390,8 @@ def _run_command(args, argv) -> int:
         counts = {}
         name = write_chunks(_count_status(plan.iter_chunks(args.chunk_size, prog), counts),
                             args.out, plan.manifest(command), fmt=args.format,
-                            force=args.force, manager=manager)
+                            force=args.force, manager=manager,
+                            options=_options(args.exporter_option) or None)
         if not args.quiet:
             print(f"dnapgen: wrote {plan.n_trials} trials ({name}) to {args.out}", file=sys.stderr)
             print("dnapgen: trials by status: " + ", ".join(f"{k} {v}" for k, v in counts.items()),
@@ -381,7 +401,8 @@ def _run_command(args, argv) -> int:
         from .subjects import make_subjects, write_subjects
         _check_subject_count(args.n, args.out)
         subs = make_subjects(args.from_profile, args.n, args.seed, source=args.source,
-                             manager=manager, spread=args.spread, stats=args.stats,
+                             manager=manager, spread=args.spread,
+                             **_options(args.source_option, "--source-option"),
                              first=args.first)
         paths = write_subjects(subs, args.out, force=args.force)
         print(f"dnapgen: wrote {len(paths)} subject profiles to {args.out}", file=sys.stderr)
@@ -467,6 +488,18 @@ def _check_report(args, manager):
         check_resources(fig, chunk_trials=args.fig_trials, what="--fig-trials",
                         accept_long=args.accept_long_run, memory_hint="lower --fig-trials")
 
+def _options(pairs, flag="--exporter-option"):
+    """NAME=VALUE pairs of ``flag`` as a dict; a name given twice is an error."""
+    from .interfaces import SOURCE_KEYWORDS
+    out = {}
+    for k, v in pairs:
+        if flag == "--source-option" and k in SOURCE_KEYWORDS:
+            raise DnapgenError(f"{k!r} is not a source option; use --{k}")
+        if k in out:
+            raise DnapgenError(f"option {k!r} is given twice; give it once with {flag}")
+        out[k] = v
+    return out
+
 
 def _count_status(chunks, counts):
     """Pass chunks through, counting trials per status (ok, miss, stalled, timeout)."""
@@ -490,7 +523,8 @@ def _generate_distributed(args, plan, command, manager) -> int:
                                    scheduler=args.scheduler, chunk_size=args.chunk_size,
                                    fmt=args.format, force=args.force, resume=args.resume,
                                    plugins_dir=args.plugins_dir, command=command,
-                                   quiet=args.quiet, manager=manager)
+                                   quiet=args.quiet, manager=manager,
+                                   options=_options(args.exporter_option) or None)
     except KeyboardInterrupt as exc:
         sig = exc.args[0] if exc.args and isinstance(exc.args[0], int) else signal.SIGINT
         part = partial_dir(str(args.out).rstrip("/") or args.out)
@@ -521,7 +555,10 @@ def _err(heldout):
     return f"{e:.3f}"
 
 
-def _print_fit(p):
+def _print_fit(p, manager):
+    from .components import make_corrector
+    from .interfaces import optional
+
     d = p.diagnostics
     c = d.get("corrector", {})
     print(f"profile {p.name!r}: {d['trials_used']} trials used, {d['trials_skipped']} skipped")
@@ -532,11 +569,17 @@ def _print_fit(p):
           f" (max tau / alpha: {_err(d['lam_model_alternative']['heldout'])})")
     print(f"  sigma_alpha {p.noise.sigma_alpha:.3f}  sigma_lambda {p.noise.sigma_lambda:.3f}"
           f"  (the subject's; {len(d.get('warnings', []))} warning(s) on stderr)")
-    s = p.corrector["settings"]
-    if s:
-        items = ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
-                          for k, v in s.items())
-        print(f"  corrector {p.corrector['name']}: {items}")
+    corrector = make_corrector(manager, p.corrector["name"], p.corrector["settings"])
+    summary = optional(corrector, "summary")
+    if summary is not None:
+        for line in summary(c):
+            print(f"  {line}")
+    else:
+        s = p.corrector["settings"]
+        if s:
+            items = ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
+                              for k, v in s.items())
+            print(f"  corrector {p.corrector['name']}: {items}")
     h = d["handover_velocity_ratio"]
     print(f"  hand-over velocity ratio: recorded median {h['recorded_median']:.2f} "
           f"IQR {h['recorded_iqr'][0]:.2f}-{h['recorded_iqr'][1]:.2f}, simulated {h['simulated_median']:.2f}")

@@ -4,14 +4,8 @@ from __future__ import annotations
 
 import attrs
 import numpy as np
-import pandas as pd
 
-from .engine import STATUS
-
-PHASES = ("ballistic", "corrective")
-TRIAL_COLUMNS = ("trial", "subject", "task", "D", "W", "ID", "alpha", "lam", "eps_alpha",
-                 "eps_lambda", "t_ballistic", "latency", "mt", "theta_end", "hit", "status")
-SAMPLE_COLUMNS = ("trial", "t", "theta", "omega", "accel", "torque", "phase")
+from .layout import PHASES, SAMPLE_COLUMNS, STATUS, TRIAL_COLUMNS  # noqa: F401
 
 
 @attrs.define
@@ -31,11 +25,15 @@ class Chunk:
         return len(self.samples["t"])
 
     def trials_frame(self) -> pd.DataFrame:
+        import pandas as pd
+
         df = pd.DataFrame({k: self.trials[k] for k in TRIAL_COLUMNS})
         df["status"] = pd.Categorical.from_codes(self.trials["status"], categories=list(STATUS))
         return df
 
     def samples_frame(self) -> pd.DataFrame:
+        import pandas as pd
+
         df = pd.DataFrame({k: self.samples[k] for k in SAMPLE_COLUMNS})
         df["phase"] = pd.Categorical.from_codes(self.samples["phase"], categories=list(PHASES))
         return df
@@ -61,6 +59,8 @@ class Population:
             empty = Chunk({k: np.array([]) for k in TRIAL_COLUMNS},
                           {k: np.array([]) for k in SAMPLE_COLUMNS})
             chunks = [empty]
+        import pandas as pd
+
         trials = pd.concat([c.trials_frame() for c in chunks], ignore_index=True)
         samples = pd.concat([c.samples_frame() for c in chunks], ignore_index=True)
         return cls(trials=trials, samples=samples, manifest=manifest)

@@ -17,14 +17,11 @@ from __future__ import annotations
 import json
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.csv as pacsv
 
 import dnapgen
-from dnapgen.engine import STATUS
 from dnapgen.export import AtomicPath, label_codes
+from dnapgen.layout import PHASES, SAMPLE_COLUMNS, STATUS, TRIAL_COLUMNS
 from dnapgen.outputs import only_files, read_consistent, read_json_marker
-from dnapgen.population import PHASES, SAMPLE_COLUMNS, TRIAL_COLUMNS
 
 __version__ = dnapgen.__version__
 
@@ -44,6 +41,8 @@ def owns(path) -> bool:
 def _table(columns: dict, names, labels: dict):
     """A pyarrow table of the chunk's columns; int8 codes become dictionary columns over
     their string labels (written as the labels; no per-sample string objects)."""
+    import pyarrow as pa
+
     arrays = []
     for n in names:
         v = np.asarray(columns[n])
@@ -67,6 +66,8 @@ class CSVWriter:
         self._files = []
 
     def _open(self, name, schema):
+        import pyarrow.csv as pacsv
+
         f = open(self.atomic.tmp / name, "wb")
         self._files.append(f)
         f.write((",".join(schema.names) + "\n").encode())

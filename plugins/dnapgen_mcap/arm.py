@@ -21,7 +21,7 @@ Foxglove schemas (protobuf):
     of the target width at the target centre, in ``world``).
 
 Timeline as the 1-DOF exporter's: trials one after another, each followed by a gap
-(``DNAPGEN_MCAP_GAP``, default 0.5 s); a sample at time t of trial i is logged at
+(exporter option ``gap``, default 0.5 s); a sample at time t of trial i is logged at
 start_ns(i) + round(t 1e9).
 """
 

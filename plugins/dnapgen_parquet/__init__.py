@@ -22,22 +22,23 @@ fixed dictionary ``["ballistic", "corrective"]``.
 ``trials`` schema: ``trial``, ``subject``, ``task`` int64; ``D``, ``W``, ``ID``, ``alpha``,
 ``lam``, ``eps_alpha``, ``eps_lambda``, ``t_ballistic`` (s), ``mt`` (s), ``theta_end``
 float64; ``hit`` bool; ``status`` dictionary<int8, string> with the fixed dictionary
-``dnapgen.engine.STATUS`` (``ok``, ``miss``, ``stalled``, ``timeout``).
+``dnapgen.layout.STATUS`` (``ok``, ``miss``, ``stalled``, ``timeout``).
 
 Each ``samples`` or ``trials`` directory is a plain Parquet dataset: ``pandas.read_parquet``,
 ``polars.scan_parquet("run.parquet/samples/*.parquet")``, ``pyarrow.dataset`` and Spark's
 ``spark.read.parquet("run.parquet/samples")`` read it directly (files whose names start with
 ``.`` or ``_`` are ignored by all of them; part files are written as ``.part-*.tmp`` and
 renamed). Row groups hold at most :data:`ROW_GROUP_ROWS` rows (about 50 MB of samples
-uncompressed); compression is Snappy by default (``DNAPGEN_PARQUET_COMPRESSION`` =
-``snappy``, ``zstd``, ``gzip``, ``lz4``, ``brotli`` or ``none``). Float values are stored as
-IEEE doubles, so the dataset round-trips exactly.
+uncompressed); compression is Snappy by default (option ``compression`` =
+``snappy``, ``zstd``, ``gzip``, ``lz4``, ``brotli`` or ``none``, e.g. ``--exporter-option
+compression=zstd``). Float values are stored as IEEE doubles, so the dataset round-trips
+exactly.
 
 ``manifest.json`` holds the population manifest (as the CSV exporter writes it) plus a key
 ``"dataset"``: format name and version, the two schemas, total rows and a list of partitions
 ``{"index", "files", "rows", "sha256"}``. A dataset without ``manifest.json`` is incomplete.
 
-Checksums (``DNAPGEN_PARQUET_CHECKSUM``): ``none`` (default of the serial writer, as
+Checksums (option ``checksum``): ``none`` (default of the serial writer, as
 pyarrow's own default), ``pages`` (every data page carries its CRC32, Parquet page checksums
 computed by pyarrow while writing: about 15-20 % of the write time of these well-compressed
 tables) or ``sha256`` (pages, plus the sha256 of each part file in the manifest: a second
@@ -62,16 +63,14 @@ import os
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.parquet as pq
 
 import dnapgen
-from dnapgen.engine import STATUS
 from dnapgen.errors import DnapgenError
-from dnapgen.export import (AtomicPath, env_choice, label_codes, sha256_file, write_file_atomic,
+from dnapgen.export import (AtomicPath, label_codes, sha256_file, write_file_atomic,
                             write_json_atomic)
+from dnapgen.interfaces import Option
+from dnapgen.layout import PHASES, SAMPLE_COLUMNS, STATUS, TRIAL_COLUMNS
 from dnapgen.outputs import only_files, read_consistent, read_json_marker
-from dnapgen.population import PHASES, SAMPLE_COLUMNS, TRIAL_COLUMNS
 
 __version__ = dnapgen.__version__
 
@@ -81,40 +80,55 @@ ROW_GROUP_ROWS = 1 << 20
 """Largest row group (rows): 1,048,576 sample rows is about 50 MB uncompressed."""
 PART_ROWS = ROW_GROUP_ROWS
 """The serial writer gathers consecutive chunks until a partition holds this many samples."""
-ENV_COMPRESSION = "DNAPGEN_PARQUET_COMPRESSION"
-ENV_CHECKSUM = "DNAPGEN_PARQUET_CHECKSUM"
 CHECKSUMS = ("none", "pages", "sha256")
 COMPRESSIONS = ("snappy", "zstd", "gzip", "lz4", "brotli", "none")
+OPTIONS = {
+    "compression": Option(str, "snappy", "Parquet compression codec of every column",
+                          choices=COMPRESSIONS),
+    "checksum": Option(str, "none", "none; pages (a CRC32 per data page); sha256 (pages, and "
+                                    "each part file's sha256 in the manifest)",
+                       choices=CHECKSUMS),
+}
 
-_DICT_TYPE = pa.dictionary(pa.int8(), pa.string())
-_PHASE_DICT = pa.array(list(PHASES), pa.string())
-_STATUS_DICT = pa.array(list(STATUS), pa.string())
-
-def _f(name, typ):
-    return pa.field(name, typ, nullable=False)
-
-
-SAMPLES_SCHEMA = pa.schema(
-    [_f("trial", pa.int64()), _f("t", pa.float64()), _f("theta", pa.float64()),
-     _f("omega", pa.float64()), _f("accel", pa.float64()), _f("torque", pa.float64()),
-     _f("phase", _DICT_TYPE)])
-TRIALS_SCHEMA = pa.schema(
-    [_f("trial", pa.int64()), _f("subject", pa.int64()), _f("task", pa.int64())]
-    + [_f(k, pa.float64()) for k in ("D", "W", "ID", "alpha", "lam", "eps_alpha", "eps_lambda",
-                                     "t_ballistic", "latency", "mt", "theta_end")]
-    + [_f("hit", pa.bool_()), _f("status", _DICT_TYPE)])
-assert tuple(SAMPLES_SCHEMA.names) == SAMPLE_COLUMNS and tuple(TRIALS_SCHEMA.names) == TRIAL_COLUMNS
+_ARROW = {}
 
 
-def _compression() -> str:
-    return env_choice(ENV_COMPRESSION, COMPRESSIONS, "snappy", "Parquet compression")
+def _arrow() -> dict:
+    """pyarrow, pyarrow.parquet and the fixed schemas, imported and built on first use (so
+    that loading the plugin, e.g. for ``dnapgen --help``, does not import pyarrow)."""
+    if not _ARROW:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        def f(name, typ):
+            return pa.field(name, typ, nullable=False)
+
+        dict_type = pa.dictionary(pa.int8(), pa.string())
+        samples = pa.schema(
+            [f("trial", pa.int64()), f("t", pa.float64()), f("theta", pa.float64()),
+             f("omega", pa.float64()), f("accel", pa.float64()), f("torque", pa.float64()),
+             f("phase", dict_type)])
+        trials = pa.schema(
+            [f("trial", pa.int64()), f("subject", pa.int64()), f("task", pa.int64())]
+            + [f(k, pa.float64()) for k in ("D", "W", "ID", "alpha", "lam", "eps_alpha",
+                                            "eps_lambda", "t_ballistic", "latency", "mt",
+                                            "theta_end")]
+            + [f("hit", pa.bool_()), f("status", dict_type)])
+        assert tuple(samples.names) == SAMPLE_COLUMNS and tuple(trials.names) == TRIAL_COLUMNS
+        _ARROW.update(pa=pa, pq=pq, SAMPLES_SCHEMA=samples, TRIALS_SCHEMA=trials,
+                      PHASE_DICT=pa.array(list(PHASES), pa.string()),
+                      STATUS_DICT=pa.array(list(STATUS), pa.string()))
+    return _ARROW
 
 
-def _checksum_setting() -> str:
-    return env_choice(ENV_CHECKSUM, CHECKSUMS, "none", "checksum mode")
+def __getattr__(name):
+    if name in ("SAMPLES_SCHEMA", "TRIALS_SCHEMA"):
+        return _arrow()[name]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _column(values, typ, name):
+    pa = _arrow()["pa"]
     try:
         return pa.array(np.asarray(values), typ)
     except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError, ValueError) as exc:
@@ -122,26 +136,31 @@ def _column(values, typ, name):
                            "chunks must come from dnapgen.generate or Population.chunks") from None
 
 
-def _chunk_table(columns, schema, coded, labels, dictionary) -> pa.Table:
+def _chunk_table(columns, schema, coded, labels, dictionary):
     """A table of ``schema`` from chunk columns; the int8 column ``coded`` becomes a
     dictionary column over ``labels``."""
+    pa = _arrow()["pa"]
     cols = [_column(columns[f.name], f.type, f.name) for f in schema if f.name != coded]
     cols.append(pa.DictionaryArray.from_arrays(
         pa.array(label_codes(columns[coded], labels, coded), pa.int8()), dictionary))
     return pa.Table.from_arrays(cols, schema=schema)
 
 
-def samples_table(chunk) -> pa.Table:
-    """The ``samples`` table of a :class:`~dnapgen.population.Chunk` (zero-copy for floats)."""
-    return _chunk_table(chunk.samples, SAMPLES_SCHEMA, "phase", PHASES, _PHASE_DICT)
+def samples_table(chunk):
+    """The ``samples`` table (pyarrow) of a :class:`~dnapgen.population.Chunk` (zero-copy
+    for floats)."""
+    a = _arrow()
+    return _chunk_table(chunk.samples, a["SAMPLES_SCHEMA"], "phase", PHASES, a["PHASE_DICT"])
 
 
-def trials_table(chunk) -> pa.Table:
-    """The ``trials`` table of a :class:`~dnapgen.population.Chunk`."""
-    return _chunk_table(chunk.trials, TRIALS_SCHEMA, "status", STATUS, _STATUS_DICT)
+def trials_table(chunk):
+    """The ``trials`` table (pyarrow) of a :class:`~dnapgen.population.Chunk`."""
+    a = _arrow()
+    return _chunk_table(chunk.trials, a["TRIALS_SCHEMA"], "status", STATUS, a["STATUS_DICT"])
 
 
-def _write_atomic(table: pa.Table, final: Path, compression: str, page_checksum: bool):
+def _write_atomic(table, final: Path, compression: str, page_checksum: bool):
+    pq = _arrow()["pq"]
     write_file_atomic(final, lambda tmp: pq.write_table(
         table, tmp, row_group_size=ROW_GROUP_ROWS, compression=compression,
         use_dictionary=["phase", "status"], write_statistics=True,
@@ -165,7 +184,7 @@ def owns(path) -> bool:
     return only_files(path, files)
 
 
-def _schema_doc(schema: pa.Schema) -> list:
+def _schema_doc(schema) -> list:
     return [{"name": f.name, "type": str(f.type)} for f in schema]
 
 
@@ -174,9 +193,10 @@ class ParquetWriter:
     :data:`PART_ROWS` samples (a default 2000-trial chunk, ~1.6e6 samples, already is), manifest
     last, directory renamed on close. Memory: at most one partition's worth of chunks."""
 
-    def __init__(self, path, manifest, force=False):
-        self.compression = _compression()
-        self.checksum = _checksum_setting()
+    def __init__(self, path, manifest, force=False, options=None):
+        opts = {name: o.default for name, o in OPTIONS.items()} | dict(options or {})
+        self.compression = opts["compression"]
+        self.checksum = opts["checksum"]
         self.atomic = AtomicPath(path, is_dir=True, force=force, owned=owns)
         self.manifest = manifest
         self.partitions = []
@@ -224,15 +244,13 @@ class ParquetWriter:
 class ParquetExporter:
     name = "parquet"
     bytes_per_sample = 32  # on disk, for the run's disk estimate (~28 measured, snappy)
-    samples_schema = SAMPLES_SCHEMA
-    trials_schema = TRIALS_SCHEMA
     owns = staticmethod(owns)
 
-    def open(self, path, manifest, force=False):
-        return ParquetWriter(path, manifest, force)
+    def open(self, path, manifest, force=False, options=None):
+        return ParquetWriter(path, manifest, force, options)
 
     @staticmethod
-    def write_partition(directory, index, chunk, *, compression=None, checksum="sha256") -> dict:
+    def write_partition(directory, index, chunk, *, compression="snappy", checksum="sha256") -> dict:
         """Write ``chunk`` as partition ``index`` of the dataset in ``directory``.
 
         Creates ``samples/part-{index:05d}.parquet`` and ``trials/part-{index:05d}.parquet``,
@@ -245,13 +263,15 @@ class ParquetExporter:
         """
         if checksum not in CHECKSUMS:
             raise DnapgenError(f"checksum must be one of {', '.join(CHECKSUMS)}, got {checksum!r}")
+        if compression not in COMPRESSIONS:
+            raise DnapgenError(f"compression must be one of {', '.join(COMPRESSIONS)}, "
+                               f"got {compression!r}")
         try:
             index = int(index)
         except (TypeError, ValueError):
             raise DnapgenError(f"partition index must be a whole number, got {index!r}") from None
         if index < 0:
             raise DnapgenError(f"partition index must be >= 0, got {index}")
-        compression = compression or _compression()
         d = Path(directory)
         if not d.is_dir():
             raise DnapgenError(f"dataset directory {str(d)!r} does not exist; create it first")
@@ -290,7 +310,8 @@ class ParquetExporter:
             "format": FORMAT, "format_version": FORMAT_VERSION,
             "layout": "samples/part-NNNNN.parquet and trials/part-NNNNN.parquet, one pair per partition of consecutive trials",
             "row_group_rows": ROW_GROUP_ROWS,
-            "schemas": {"samples": _schema_doc(SAMPLES_SCHEMA), "trials": _schema_doc(TRIALS_SCHEMA)},
+            "schemas": {"samples": _schema_doc(_arrow()["SAMPLES_SCHEMA"]),
+                        "trials": _schema_doc(_arrow()["TRIALS_SCHEMA"])},
             "rows": {k: int(sum(p["rows"][k] for p in parts)) for k in ("samples", "trials")},
             "partitions": parts,
         }
@@ -321,6 +342,8 @@ def _read(d, open_member, verify):
 
     import pandas as pd
 
+    a = _arrow()
+    pa, pq = a["pa"], a["pq"]
     mpath = d / "manifest.json"
     with open_member("manifest.json") as f:
         manifest = json.loads(f.read())
@@ -329,8 +352,8 @@ def _read(d, open_member, verify):
         raise DnapgenError(f"{str(mpath)!r} is not a {FORMAT} manifest; point at a directory "
                            "written by the parquet exporter")
     frames = {}
-    for name, schema, cat_col, cats in (("trials", TRIALS_SCHEMA, "status", STATUS),
-                                        ("samples", SAMPLES_SCHEMA, "phase", PHASES)):
+    for name, schema, cat_col, cats in (("trials", a["TRIALS_SCHEMA"], "status", STATUS),
+                                        ("samples", a["SAMPLES_SCHEMA"], "phase", PHASES)):
         tables = []
         for p in ds["partitions"]:
             rel = p["files"][name]
@@ -365,4 +388,4 @@ def _read(d, open_member, verify):
 
 @dnapgen.hookimpl
 def dnapgen_register_exporters(register):
-    register.exporter("parquet", ParquetExporter, suffixes=(".parquet",))
+    register.exporter("parquet", ParquetExporter, suffixes=(".parquet",), options=OPTIONS)
