@@ -1193,17 +1193,17 @@ def _feedback_path(plant, corrector, plan, ts, ths, oms, nb, nc, rate):
     hist.AC[steps] = deriv(steps, hist.time(steps), th, om)[1]
     # output grid point q (q < nc) of every trial is step 1 + q m
     q = np.arange(nmax)
-    J = 1 + q * m
+    step_of = 1 + q * m
     keep = (q[None, :] < nc[:, None])  # trial-major
     r_ = np.broadcast_to(rows[:, None], keep.shape)[keep]
-    jj = np.broadcast_to(J[None, :], keep.shape)[keep]
+    jj = np.broadcast_to(step_of[None, :], keep.shape)[keep]
     t_out = g[r_] + (jj - 1) * h
     th_out = hist.TH[jj, r_]
     om_out = hist.OM[jj, r_]
     if delay == 0.0:
         tho, omo = th_out, om_out
     else:
-        a, b = hist.at(g[None, :] + (J[:, None] - 1) * h - delay, steps)
+        a, b = hist.at(g[None, :] + (step_of[:, None] - 1) * h - delay, steps)
         tho, omo = a.T[keep], b.T[keep]
     tq_out = np.asarray(law(plan, r_, t_out, tho, omo), float)
     ac_out = np.asarray(plant.forward(th_out, om_out, tq_out), float)

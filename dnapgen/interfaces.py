@@ -457,9 +457,9 @@ def check_component(kind: str, obj, who: str, *, produced_by: str = "its factory
     if kind == "plant":
         dof = getattr(obj, "dof", 1)
         if dof != 1:
-            raise DnapgenError(f"{who} has {dof!r} degrees of freedom; the 1-D engine needs "
-                               "a 1-DOF plant (a multi-DOF plant follows 2-D paths: "
-                               "dnapgen.multidof)")
+            raise PluginError(f"{who}: dof = {dof!r} degrees of freedom; the 1-D engine "
+                              "needs a 1-DOF plant (a multi-DOF plant follows 2-D paths: "
+                              "dnapgen.multidof)")
     return Guarded(obj, who, c.methods + c.optional, c.defaults) if guard else obj
 
 

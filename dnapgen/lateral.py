@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 from numpy.polynomial import legendre as npleg
 from numpy.polynomial import polynomial as nppoly
@@ -261,8 +260,7 @@ def n_uniforms(lat: dict) -> int:
     return 2 + len(lat["components"])
 
 
-@numba.njit(cache=True, nogil=True)
-def _paths(first, end, t, theta, omega, t_ballistic, D, e, f, P, start, ux, uy, k, min_blend,
+def _paths_loop(first, end, t, theta, omega, t_ballistic, D, e, f, P, start, ux, uy, k, min_blend,
            x, y, along, perp, theta_max, t_a, t_s, delta):
     for r in range(first.size):
         a0, a1 = first[r], end[r]
@@ -310,6 +308,18 @@ def _paths(first, end, t, theta, omega, t_ballistic, D, e, f, P, start, ux, uy, 
             y[i] = start[r, 1] + along[i] * uy[r] + perp[i] * ux[r]
 
 
+_COMPILED: list = []
+
+
+def _compiled_paths():
+    """The per-trial path kernel, compiled on first use (numba is not imported when a
+    profile is only read or validated)."""
+    if not _COMPILED:
+        import numba
+        _COMPILED.append(numba.njit(cache=True, nogil=True)(_paths_loop))
+    return _COMPILED[0]
+
+
 def paths(first, end, t, theta, omega, t_ballistic, D, e, f, s, start, direction, k,
           min_blend):
     """Sample columns of 2-D paths, trial by trial (rows' samples ``first[r]:end[r]``):
@@ -323,7 +333,7 @@ def paths(first, end, t, theta, omega, t_ballistic, D, e, f, s, start, direction
     x, y, along, perp = (np.empty(n) for _ in range(4))
     theta_max, t_a, t_s, delta = (np.empty(m) for _ in range(4))
     c = np.ascontiguousarray
-    _paths(c(first, np.int64), c(end, np.int64), c(t, float), c(theta, float), c(omega, float),
+    _compiled_paths()(c(first, np.int64), c(end, np.int64), c(t, float), c(theta, float), c(omega, float),
            c(t_ballistic, float), c(D, float), c(e, float), c(f, float),
            c(power_coefficients(s)), c(start, float), c(direction[:, 0], float),
            c(direction[:, 1], float), float(k), float(min_blend), x, y, along, perp,

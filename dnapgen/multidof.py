@@ -29,9 +29,17 @@ DEFAULT_M_PER_UNIT = 0.00025  # 0.25 mm of hand travel per screen pixel (about 1
 LIMIT_TOL = 1e-12
 
 
-def make_multidof_plant(name: str, params: dict | None = None, manager=None):
-    """The registered plant ``name`` built with ``params``; it must have ``dof > 1``."""
+def make_multidof_plant(name: str | None, params: dict | None = None, manager=None):
+    """The registered plant ``name`` built with ``params``; it must have ``dof > 1``.
+    Without a name, the first registered plant whose class declares ``dof > 1``."""
     manager = manager or get_manager()
+    if name is None:
+        multi = [c for c in manager.components["plant"].values()
+                 if int(getattr(c.obj, "dof", 1)) > 1]
+        if not multi:
+            raise DnapgenError("no multi-DOF plant is registered (dof > 1); install or load "
+                               "one (see `dnapgen plugins`), or name it with --plant")
+        name = multi[0].name
     comp = manager.get("plant", name)
     try:
         plant = comp.obj(**(params or {}))
@@ -122,11 +130,11 @@ class ArmPlan:
     hand on the cursor path): samples gain q_/qd_/qdd_/tau_<joint> (rad, rad/s, rad/s^2,
     N m) and hand_x_m, hand_y_m (m, in the arm's plane, shoulder at the origin)."""
 
-    def __init__(self, plan2d, plant="arm2", plant_params=None, origin=DEFAULT_ORIGIN_M,
+    def __init__(self, plan2d, plant=None, plant_params=None, origin=DEFAULT_ORIGIN_M,
                  m_per_unit=DEFAULT_M_PER_UNIT, y_down=True, centre=None, manager=None):
         self.plan2d = plan2d
-        self.plant_name = plant
         self.plant = make_multidof_plant(plant, plant_params, manager)
+        self.plant_name = plant if plant is not None else self.plant.name
         self.mapping = hand_mapping(plan2d, origin, m_per_unit, y_down, centre)
         self.m_per_unit = float(m_per_unit)
         self.y_down = bool(y_down)

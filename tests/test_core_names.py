@@ -21,18 +21,22 @@ CORE = Path(dnapgen.__file__).parent
 COINCIDENCES = {
     ("report.py", "recorded"): "the report's label of recorded trials, not the source",
     ("fit.py", "stall_share"): "the fit's own expected share of stalled trials",
+    ("motion.py", "recorded"): "the label of recorded trials beside generated ones",
+    ("report2d.py", "recorded"): "the label of recorded trials beside generated ones",
+    ("multidof.py", "arm"): "the manifest block that describes the articulated body",
+    ("pointing_cli.py", "arm"): "the manifest block that describes the articulated body",
+    ("multidof.py", "bvh"): "the manifest block of the BVH take's options",
+    **{(f, v): "a local variable (ratio, correlation, moment), not the link parameter"
+       for f in ("fit.py", "report.py", "knots.py", "lateral.py") for v in ("r1", "r2", "m1", "m2")},
 }
 
 # Namings the core still has, each with the seam that removes it. The test fails on any
 # naming not listed here, and on a listed one that no longer occurs (then delete the entry).
 KNOWN = {
-    ("dnapgen/fit.py", "names 'minjerk'"):
-        "fit calibrates minjerk itself; the corrector factory's calibrate() replaces it",
     **{("dnapgen/fit.py", f"names {k!r}"):
-       "minjerk's calibration and its plausibility warnings live in fit; they move to the "
-       "corrector (calibrate() and its diagnostics)"
-       for k in ("mt_a", "mt_b", "mt_sigma", "mt_bounds", "sub_a", "sub_b", "sub_min", "aim_sd")},
-    ("dnapgen/fit.py", "uses the setting name 'sub_min'"): "the same calibration code",
+       "fit's plausibility warning on negative timing intercepts reads these two settings; "
+       "it belongs in the corrector's calibrate() diagnostics"
+       for k in ("mt_a", "sub_a")},
 }
 
 

@@ -37,11 +37,9 @@ from __future__ import annotations
 
 import attrs
 import numpy as np
-from scipy import special
 
 import dnapgen
 
-from .calibrate import calibrate
 from .model import chain
 
 __version__ = dnapgen.__version__
@@ -80,7 +78,8 @@ def _kmax(inst, attribute, value):
 
 
 def _lognormal(u, median, sd):
-    return median * np.exp(sd * np.clip(special.ndtri(u), -Z_CLIP, Z_CLIP))
+    from scipy.special import ndtri  # on first use: loading the plugin stays light
+    return median * np.exp(sd * np.clip(ndtri(u), -Z_CLIP, Z_CLIP))
 
 
 @attrs.frozen(kw_only=True)
@@ -121,7 +120,12 @@ class SubMove:
     closed_form = True
     n_uniforms = 2 + 4 * K_MAX
 
-    calibrate = staticmethod(calibrate)
+    @staticmethod
+    def calibrate(data):
+        """The settings fitted from recorded trials (:mod:`dnapgen_submove.calibrate`,
+        imported here: it needs scipy and the motion metrics)."""
+        from .calibrate import calibrate
+        return calibrate(data)
 
     def settings(self):
         return attrs.asdict(self)
@@ -129,7 +133,8 @@ class SubMove:
     def plan(self, *, t_switch, theta, omega, accel, D, W, uniforms, plant=None, t_max=np.inf):
         n = t_switch.size
         K = K_MAX
-        z = special.ndtri(uniforms[:, 2:].reshape(n, K, 4)).clip(-Z_CLIP, Z_CLIP)
+        from scipy.special import ndtri
+        z = ndtri(uniforms[:, 2:].reshape(n, K, 4)).clip(-Z_CLIP, Z_CLIP)
         latency = (_lognormal(uniforms[:, 0], self.latency_median, self.latency_sd)
                    if self.latency_median > 0 else np.zeros(n))
         dwell = _lognormal(uniforms[:, 1], self.dwell_median, self.dwell_sd)
