@@ -16,11 +16,11 @@ from .hookspecs import hookimpl, hookspec  # noqa: E402
 from .errors import DnapgenError, PluginError, ProfileError, RecordingError  # noqa: E402
 from .profile import Profile, load_profile  # noqa: E402
 from .population import Population  # noqa: E402
-from .generate import generate  # noqa: E402
+from .generate import Plan, generate  # noqa: E402
 from .fit import fit_profile  # noqa: E402
-from .export import export  # noqa: E402
+from .export import export, write_chunks  # noqa: E402
 from . import examples  # noqa: E402  (paths only: no import cost)
 
 __all__ = ["__version__", "hookimpl", "hookspec", "DnapgenError", "PluginError", "ProfileError",
-           "RecordingError", "Profile", "load_profile", "Population", "generate", "fit_profile", "examples",
-           "export"]
+           "RecordingError", "Profile", "load_profile", "Population", "Plan", "generate",
+           "fit_profile", "examples", "export", "write_chunks"]

@@ -14,7 +14,7 @@ import sys
 import warnings
 
 from . import __version__
-from .errors import DnapgenError
+from .errors import _ON_CLI, DnapgenError, on_cli
 
 
 class _Parser(argparse.ArgumentParser):
@@ -106,6 +106,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--subjects", type=_posint, default=None, metavar="N",
                    help="generate over N synthetic subjects drawn from the profile's knot "
                         "statistics (subject seeds derive from --seed); trials per subject per task")
+    g.add_argument("--subject", type=_nonneg, default=None, metavar="K",
+                   help="generate synthetic subject K alone, with exactly the trials it has in "
+                        "the --subjects population of the same --seed (trial ids included)")
     g.add_argument("--source", default="spline8", help="subject source with --subjects (default spline8)")
     g.add_argument("--spread", type=float, default=1.0,
                    help="with --subjects: factor on the between-subject knot SDs (default 1)")
@@ -214,6 +217,7 @@ def main(argv=None) -> int:
     signal.signal(signal.SIGTERM, _on_signal)
     warnings.simplefilter("default")
     warnings.formatwarning = lambda m, c, *a, **k: f"dnapgen: warning: {m}\n"
+    token = on_cli()
     try:
         try:
             return _run(args, argv)
@@ -236,6 +240,8 @@ def main(argv=None) -> int:
         print(f"dnapgen: error: cannot write{where}: {exc.strerror or exc}; free space or "
               "choose another --out", file=sys.stderr)
         return 2
+    finally:
+        _ON_CLI.reset(token)
 
 
 def _run(args, argv) -> int:
@@ -279,14 +285,10 @@ def _run(args, argv) -> int:
     if args.command == "generate":
         from .export import write_chunks
         from .generate import Plan, Progress
-        subs = None
-        if args.subjects:
-            from .subjects import make_subjects
-            subs = make_subjects(args.profile, args.subjects, args.seed, source=args.source,
-                                 manager=manager, spread=args.spread)
         plan = Plan(args.profile, args.task, args.trials, args.seed, args.rate, args.plant,
                     dict(args.plant_param), args.corrector, args.allow_plant_mismatch, manager,
-                    subject_profiles=subs)
+                    subjects=args.subjects, subject=args.subject, source=args.source,
+                    spread=args.spread)
         if args.workers or args.scheduler or args.resume:
             return _generate_distributed(args, plan, command, manager)
         prog = Progress(enabled=not args.quiet)

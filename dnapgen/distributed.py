@@ -58,7 +58,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import DnapgenError
+from .errors import DnapgenError, option
 from .export import sha256_file, write_json_atomic
 from .validate import whole
 
@@ -88,6 +88,7 @@ def plan_spec(plan) -> dict:
                 allow_plant_mismatch=bool(allow))
     if plan.n_subjects > 1 or plan.subject_profiles[0] is not plan.profile:
         spec["subject_profiles"] = list(plan.subject_profiles)
+    spec["first_subject"] = plan.first_subject
     return spec
 
 
@@ -523,7 +524,8 @@ def generate_distributed(plan, out, *, workers=None, scheduler=None, client=None
         raise DnapgenError(f"output directory {str(out.parent)!r} is not writable; "
                            "choose another --out")
     if out.exists() and not force:
-        raise DnapgenError(f"output {str(out)!r} already exists; remove it or pass --force")
+        raise DnapgenError(f"output {str(out)!r} already exists; remove it or pass "
+                           f"{option('--force', 'force=True')}")
 
     manifest = plan.manifest(command)
     n = plan.n_trials

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextvars
+
 
 class DnapgenError(Exception):
     """Bad input or configuration: the message names the problem and the fix."""
@@ -17,3 +19,18 @@ class RecordingError(DnapgenError):
 
 class PluginError(DnapgenError):
     """A plugin failed to load, register or behave (the message names the plugin)."""
+
+
+_ON_CLI = contextvars.ContextVar("dnapgen_on_cli", default=False)
+
+
+def option(cli: str, python: str) -> str:
+    """An option as the user spells it where the call came from: ``cli`` (``--force``)
+    while the command line runs, ``python`` (``force=True``) from the Python API, so a
+    message names the fix in the user's own terms."""
+    return cli if _ON_CLI.get() else python
+
+
+def on_cli():
+    """Mark the current context as the command line (returns the token to reset)."""
+    return _ON_CLI.set(True)

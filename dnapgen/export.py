@@ -11,7 +11,7 @@ import threading
 import warnings
 from pathlib import Path
 
-from .errors import DnapgenError, PluginError
+from .errors import DnapgenError, PluginError, option
 from .plugins import Manager, get_manager
 
 
@@ -57,7 +57,8 @@ class AtomicPath:
         if not os.access(parent, os.W_OK):
             raise DnapgenError(f"output directory {str(parent)!r} is not writable; choose another --out")
         if self.final.exists() and not force:
-            raise DnapgenError(f"output {str(self.final)!r} already exists; remove it or pass --force")
+            raise DnapgenError(f"output {str(self.final)!r} already exists; remove it or pass "
+                               f"{option('--force', 'force=True')}")
         self.tmp = parent / f".{self.final.name}.partial-{os.getpid()}"
         if self.tmp.exists():
             self._remove(self.tmp)
@@ -177,7 +178,8 @@ def choose_exporter(path, fmt: str | None, manager: Manager):
         if suffix and suffix in c.suffixes:
             return c
     known = ", ".join(f"{c.name} ({' '.join(c.suffixes)})" for c in table.values())
-    raise DnapgenError(f"cannot tell the output format of {s!r}; pass --format (known: {known})")
+    raise DnapgenError(f"cannot tell the output format of {s!r}; pass "
+                      f"{option('--format', 'format=NAME')} (known: {known})")
 
 
 def write_chunks(chunks, path, manifest, *, fmt=None, force=False, manager=None):

@@ -10,7 +10,7 @@ import numpy as np
 
 from . import __version__
 from .engine import simulate, substeps
-from .errors import DnapgenError, PluginError, ProfileError
+from .errors import DnapgenError, PluginError, ProfileError, option
 from .plugins import Manager, get_manager
 from .population import Chunk, Population
 from .profile import Profile, load_profile
@@ -134,7 +134,7 @@ def resolve_plant(manager, profile: Profile, plant=None, plant_params=None,
             f"profile {profile.name!r} was fitted through plant {profile.plant['name']} "
             f"{profile.plant.get('params', {})}, not {name} {obj.params()}; its DNAP is "
             "plant-specific: refit with `dnapgen fit --plant ...` or pass "
-            "--allow-plant-mismatch to use it anyway")
+            f"{option('--allow-plant-mismatch', 'allow_plant_mismatch=True')} to use it anyway")
     return obj
 
 
@@ -142,7 +142,8 @@ def parse_tasks(tasks, profile: Profile) -> list[tuple[float, float]]:
     if tasks is None or len(tasks) == 0:
         tasks = profile.calibrated_tasks
         if not tasks:
-            raise DnapgenError(f"profile {profile.name!r} has no calibrated tasks; give --task D,W")
+            raise DnapgenError(f"profile {profile.name!r} has no calibrated tasks; give "
+                                 f"{option('--task D,W', 'tasks=[(D, W)]')}")
     out = []
     for t in tasks:
         try:
@@ -213,11 +214,21 @@ def _check_range(prof, plant, alpha, lam, rate):
 
 
 class Plan:
-    """Everything fixed for a run: profile(s), plant, corrector, tasks, seed, rate."""
+    """Everything fixed for a run: profile(s), plant, corrector, tasks, seed, rate.
+
+    ``subjects=N`` draws N synthetic subjects from the profile's knot statistics (through
+    the subject ``source``, with ``spread``), as ``dnapgen generate --subjects N``;
+    ``subject=K`` generates subject K of that population alone, with exactly the trials it
+    has among N (trial ids, seeds and values). ``subject_profiles`` gives the subject
+    profiles directly. A single profile written by ``dnapgen subjects`` keeps its subject
+    index, so its trials with the population's seed are the ones it has in the population.
+    Stream with :meth:`iter_chunks` and :func:`dnapgen.write_chunks`.
+    """
 
     def __init__(self, profile="default", tasks=None, trials=10, seed=0, rate=500.0,
                  plant=None, plant_params=None, corrector=None, allow_plant_mismatch=False,
-                 manager=None, subjects=None, subject_profiles=None):
+                 manager=None, subjects=None, subject_profiles=None, *, subject=None,
+                 source="spline8", spread=1.0, first_subject=None):
         self.manager = manager or get_manager()
         self.profile = load_profile(profile)
         self.trials_per_task = whole(trials, "trials")
@@ -234,6 +245,26 @@ class Plan:
         if not (np.isfinite(self.rate) and 1.0 <= self.rate <= 100_000):
             raise DnapgenError(f"rate must be between 1 and 100000 Hz, got {rate}")
         self.tasks = parse_tasks(tasks, self.profile)
+        self.first_subject = 0
+        if subjects is not None or subject is not None:
+            if subject_profiles:
+                raise DnapgenError("give subjects/subject or subject_profiles, not both")
+            from .subjects import make_subjects
+            if subject is not None:
+                k = whole(subject, "subject index", minimum=0)
+                if subjects is not None and k >= whole(subjects, "number of subjects"):
+                    raise DnapgenError(f"subject {k} is not among {subjects} subjects (0..{subjects - 1})")
+                subject_profiles = make_subjects(self.profile, 1, self.seed, source=source,
+                                                 manager=self.manager, spread=spread, first=k)
+                self.first_subject = k
+            else:
+                subject_profiles = make_subjects(self.profile, whole(subjects, "number of subjects"),
+                                                 self.seed, source=source, manager=self.manager,
+                                                 spread=spread)
+        elif not subject_profiles and isinstance((self.profile.subject or {}).get("index"), int):
+            self.first_subject = int(self.profile.subject["index"])
+        if first_subject is not None:  # the index of subject_profiles[0] in its population
+            self.first_subject = whole(first_subject, "first subject", minimum=0)
         self.subject_profiles = list(subject_profiles) if subject_profiles else [self.profile]
         self.plant_override = (plant, plant_params, allow_plant_mismatch)
         self.corrector_name = corrector
@@ -276,17 +307,20 @@ class Plan:
             "rate": self.rate,
             "unit": prof.unit,
             "command": command,
+            **({"first_subject": self.first_subject} if self.first_subject else {}),
         }
 
     def chunk(self, start: int, stop: int) -> Chunk:
-        """Trials ``start..stop-1`` (global trial index); depends on nothing else."""
+        """Trials ``start..stop-1`` of this plan (0 .. n_trials - 1); depends on nothing
+        else. Their ``trial`` ids count from ``first_subject * trials_per_subject``."""
         gid = np.arange(start, stop, dtype=np.int64)
         per = self.trials_per_subject
         subj = gid // per
+        off = self.first_subject * per
         parts = []
         for s in np.unique(subj):
             sel = gid[subj == s]
-            parts.append(self._chunk_subject(int(s), sel - s * per, sel))
+            parts.append(self._chunk_subject(int(s), sel - s * per, sel + off))
         if len(parts) == 1:
             return parts[0]
         return Chunk({k: np.concatenate([p.trials[k] for p in parts]) for k in parts[0].trials},
@@ -294,6 +328,7 @@ class Plan:
 
     def _chunk_subject(self, subject, local, gid) -> Chunk:
         prof, plant, corr = self._built[subject]
+        subject += self.first_subject
         key = subject_key(self.seed, subject)
         n_u = N_OWN_UNIFORMS + getattr(corr, "n_uniforms", 4)
         u = uniforms(key, local, n_u)
@@ -329,6 +364,14 @@ class Plan:
         return Chunk(trials, samples)
 
     def iter_chunks(self, chunk_size=2000, progress=None):
+        """Yield the plan's trials as :class:`~dnapgen.population.Chunk` objects of
+        ``chunk_size`` consecutive trials (the last one shorter), in trial order.
+
+        Memory is bounded by one chunk; the chunk size never changes the values. Pass the
+        iterator to :func:`dnapgen.write_chunks` with :meth:`manifest` to stream a
+        population larger than memory to disk. ``progress``: an object with
+        ``update(done, total)`` (e.g. :class:`Progress`), called after each chunk.
+        """
         chunk_size = whole(chunk_size, "chunk size")
         n = self.n_trials
         for a in range(0, n, chunk_size):
@@ -368,8 +411,9 @@ class Progress:
 
 
 def generate(profile="default", tasks=None, trials=10, seed=0, rate=500.0, plant=None,
-             corrector=None, *, plant_params=None, allow_plant_mismatch=False, chunk_size=2000,
-             manager=None) -> Population:
+             corrector=None, *, plant_params=None, allow_plant_mismatch=False, chunk_size=None,
+             manager=None, subjects=None, subject=None, source="spline8",
+             spread=1.0) -> Population:
     """Generate a population in memory.
 
     Parameters
@@ -388,7 +432,30 @@ def generate(profile="default", tasks=None, trials=10, seed=0, rate=500.0, plant
         Plant override; a plant other than the profile's needs ``allow_plant_mismatch``.
     corrector : str, optional
         Corrector override (uses that corrector's default settings).
+    subjects : int, optional
+        Draw this many synthetic subjects from the profile's knot statistics (``source``,
+        ``spread``, as ``dnapgen generate --subjects``); ``trials`` is then per subject per
+        task and the trials table's ``subject`` column says whose trial it is.
+    subject : int, optional
+        Subject ``subject`` of that population alone, with exactly its trials there.
+    chunk_size : int, optional
+        Trials per engine batch; never changes the values. Default: all trials in one
+        batch up to ``IN_MEMORY_BATCH`` trials (the result is in memory anyway, and one
+        batch needs no concatenation: the DataFrames are built over the engine's own arrays
+        without a copy), larger populations in batches of that size.
+
+    For a population larger than memory, stream instead:
+    ``plan = dnapgen.Plan(...)`` and
+    ``dnapgen.write_chunks(plan.iter_chunks(2000), "run.parquet", plan.manifest())``.
     """
     plan = Plan(profile, tasks, trials, seed, rate, plant, plant_params, corrector,
-                allow_plant_mismatch, manager)
+                allow_plant_mismatch, manager, subjects=subjects, subject=subject,
+                source=source, spread=spread)
+    if chunk_size is None:
+        chunk_size = max(1, min(plan.n_trials, IN_MEMORY_BATCH))
     return Population.from_chunks(plan.iter_chunks(chunk_size), plan.manifest())
+
+
+IN_MEMORY_BATCH = 10_000
+"""Trials per engine batch of :func:`generate` by default (~450 MB of samples at 500 Hz for
+the default profile): bounds the engine's temporaries beside the in-memory result."""

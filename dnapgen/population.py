@@ -31,14 +31,28 @@ class Chunk:
         return len(self.samples["t"])
 
     def trials_frame(self) -> pd.DataFrame:
-        df = pd.DataFrame({k: self.trials[k] for k in TRIAL_COLUMNS})
-        df["status"] = pd.Categorical.from_codes(self.trials["status"], categories=list(STATUS))
-        return df
+        """The trials as a DataFrame over the chunk's own arrays (no copy)."""
+        return _frame(self.trials, TRIAL_COLUMNS, "status", STATUS)
 
     def samples_frame(self) -> pd.DataFrame:
-        df = pd.DataFrame({k: self.samples[k] for k in SAMPLE_COLUMNS})
-        df["phase"] = pd.Categorical.from_codes(self.samples["phase"], categories=list(PHASES))
-        return df
+        """The samples as a DataFrame over the chunk's own arrays (no copy)."""
+        return _frame(self.samples, SAMPLE_COLUMNS, "phase", PHASES)
+
+
+def _frame(cols: dict, names, label: str, labels) -> pd.DataFrame:
+    """A DataFrame whose columns are the given arrays themselves: building it copies
+    nothing (one block per column, not consolidated), so it costs microseconds however
+    many samples there are; ``label`` holds int8 codes into ``labels`` (a Categorical)."""
+    data = {k: (pd.Categorical.from_codes(cols[k], categories=list(labels)) if k == label
+                else cols[k]) for k in names}
+    return pd.DataFrame(data, copy=False)
+
+
+def _concat(chunks, part: str, names) -> dict:
+    """Column arrays of all ``chunks`` end to end (one copy; none for a single chunk)."""
+    if len(chunks) == 1:
+        return {k: getattr(chunks[0], part)[k] for k in names}
+    return {k: np.concatenate([getattr(c, part)[k] for c in chunks]) for k in names}
 
 
 @attrs.define
@@ -57,12 +71,12 @@ class Population:
     def from_chunks(cls, chunks, manifest) -> "Population":
         chunks = list(chunks)
         if not chunks:
-            empty = Chunk({k: np.array([]) for k in TRIAL_COLUMNS},
-                          {k: np.array([]) for k in SAMPLE_COLUMNS})
+            empty = Chunk({k: np.array([], np.int8 if k == "status" else float) for k in TRIAL_COLUMNS},
+                          {k: np.array([], np.int8 if k == "phase" else float) for k in SAMPLE_COLUMNS})
             chunks = [empty]
-        trials = pd.concat([c.trials_frame() for c in chunks], ignore_index=True)
-        samples = pd.concat([c.samples_frame() for c in chunks], ignore_index=True)
-        return cls(trials=trials, samples=samples, manifest=manifest)
+        whole = Chunk(_concat(chunks, "trials", TRIAL_COLUMNS),
+                      _concat(chunks, "samples", SAMPLE_COLUMNS))
+        return cls(trials=whole.trials_frame(), samples=whole.samples_frame(), manifest=manifest)
 
     def trial(self, i: int) -> pd.DataFrame:
         """Samples of trial ``i``."""
