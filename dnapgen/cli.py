@@ -141,7 +141,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     _add_subject_parsers(sub)
     sub.add_parser("profiles", help="list shipped profiles")
-    sub.add_parser("plugins", help="JSON of plugins, their hooks and components")
+    pl = sub.add_parser("plugins", help="JSON of plugins, their hooks and components "
+                                        "(problems also on stderr)")
+    pl.add_argument("--check", action="store_true",
+                    help="exit with status 1 when any plugin is broken or an allow-list name "
+                         "matches no plugin (for CI and install scripts)")
     _add_report_parser(sub)
     return p
 
@@ -250,8 +254,19 @@ def _run(args, argv) -> int:
     command = "dnapgen " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
     if args.command == "plugins":
         m = _lenient_manager(args.plugins_dir)
-        print(json.dumps(m.describe(), indent=1))
-        return 0
+        desc = m.describe()
+        print(json.dumps(desc, indent=1))
+        problems = [f"plugin {d['name']!r} ({d['origin']}) is broken: {d['error']}"
+                    for d in desc if d["status"] != "ok"]
+        from .plugins import ENV_ALLOW
+        problems += [f"{ENV_ALLOW} names {n!r}, which no installed plugin or plugin file has"
+                     for n in m.unknown_allowed]
+        for line in problems:
+            print(f"dnapgen: {line}", file=sys.stderr)
+        if problems:
+            print(f"dnapgen: {len(problems)} plugin problem(s); the broken plugins' components "
+                  "are not available", file=sys.stderr)
+        return 1 if problems and args.check else 0
     manager = get_manager(args.plugins_dir)
     if args.command == "profiles":
         from .profile import load_profile, shipped_profiles

@@ -88,12 +88,30 @@ def check_plant(plant, name: str, plugin: str):
     return plant
 
 
+def _valid_names(factory, given: dict, what: str) -> str:
+    """``; valid names: J, beta`` when ``given`` has a name ``factory`` does not take."""
+    import inspect
+    try:
+        ps = inspect.signature(factory).parameters.values()
+    except (TypeError, ValueError):
+        return ""
+    if any(p.kind is p.VAR_KEYWORD for p in ps):
+        return ""
+    names = [p.name for p in ps if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    bad = [k for k in given if k not in names]
+    if not bad:
+        return ""
+    return (f" ({', '.join(map(repr, bad))} is not one; valid names for {what}: "
+            f"{', '.join(names) or 'none'})")
+
+
 def make_plant(manager: Manager, name: str, params: dict):
     comp = manager.get("plant", name)
     try:
         plant = comp.obj(**params)
     except (TypeError, ValueError) as exc:
-        raise DnapgenError(f"plant {name!r}: bad parameters {params}: {exc}") from None
+        raise DnapgenError(f"plant {name!r}: bad parameters {params}: {exc}"
+                           f"{_valid_names(comp.obj, params, option('--plant-param', 'plant_params'))}") from None
     except Exception as exc:
         raise PluginError(f"plant {name!r} of plugin {comp.plugin!r}: its factory raised "
                           f"{type(exc).__name__}: {exc}") from None
@@ -106,7 +124,8 @@ def make_corrector(manager: Manager, name: str, settings: dict):
     try:
         corr = comp.obj(**settings)
     except (TypeError, ValueError) as exc:
-        raise DnapgenError(f"corrector {name!r}: bad settings: {exc}") from None
+        raise DnapgenError(f"corrector {name!r}: bad settings: {exc}"
+                           f"{_valid_names(comp.obj, settings, 'a setting')}") from None
     except Exception as exc:
         raise PluginError(f"corrector {name!r} of plugin {comp.plugin!r}: its factory raised "
                           f"{type(exc).__name__}: {exc}") from None

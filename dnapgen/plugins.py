@@ -107,6 +107,9 @@ class Manager:
         self.infos: dict[str, PluginInfo] = {}
         allow = os.environ.get(ENV_ALLOW)
         self._allow = None if allow is None else {s.strip() for s in allow.split(",") if s.strip()}
+        self.plugins_dir = None
+        self.skipped: set[str] = set()  # plugins found but left out by the allow-list
+        self.unknown_allowed: list[str] = []  # allow-list names no plugin has
         for name, module in extra or ():
             self._register(name, module, "inline", "")
         if entry_points:
@@ -114,12 +117,28 @@ class Manager:
         if plugins_dir is None:
             plugins_dir = os.environ.get(ENV_PLUGINS_DIR) or None
         if plugins_dir is not None:
+            self.plugins_dir = str(plugins_dir)
             self._load_dir(Path(plugins_dir))
         self._check_and_collect()
+        if self._allow is not None:
+            self._check_allow_list()
+
+    def _check_allow_list(self) -> None:
+        """A name in the allow-list that no entry point or plugin file has is a typo (or a
+        plugin not installed): say so instead of silently loading less."""
+        self.unknown_allowed = sorted(self._allow - set(self.infos) - self.skipped)
+        if self.unknown_allowed:
+            known = ", ".join(sorted(set(self.infos) | self.skipped)) or "none"
+            warnings.warn(f"{ENV_ALLOW} names {', '.join(map(repr, self.unknown_allowed))}, "
+                          f"which no installed plugin or plugin file has; known plugins: {known}",
+                          stacklevel=3)
 
     # -- loading ---------------------------------------------------------------------------
     def _allowed(self, name: str) -> bool:
-        return self._allow is None or name in self._allow
+        if self._allow is None or name in self._allow:
+            return True
+        self.skipped.add(name)
+        return False
 
     def _load_entry_points(self) -> None:
         for ep in sorted(metadata.entry_points(group="dnapgen"), key=lambda e: e.name):
@@ -238,8 +257,19 @@ class Manager:
         if name not in table:
             known = ", ".join(sorted(table)) or "none"
             raise PluginError(f"unknown {kind} {name!r}; available: {known} "
-                              f"(see `dnapgen plugins`)")
+                              f"(see `dnapgen plugins`){self._hint()}")
         return table[name]
+
+    def _hint(self) -> str:
+        """Why a component may be missing: plugins left out by the allow-list, or a plugin
+        file in a directory that was not given."""
+        if self._allow is not None and self.skipped:
+            return (f"; {ENV_ALLOW}={','.join(sorted(self._allow))} left out the plugins "
+                    f"{', '.join(sorted(self.skipped))}: add the one that provides it")
+        if self.plugins_dir is None:
+            return (f"; if a plugin file provides it, pass --plugins-dir DIR (or set "
+                    f"{ENV_PLUGINS_DIR})")
+        return ""
 
     def describe(self) -> list[dict]:
         out = []
@@ -259,12 +289,14 @@ class Manager:
         return out
 
 
-_default: dict[str | None, Manager] = {}
+_default: dict[tuple, Manager] = {}
 
 
 def get_manager(plugins_dir: str | os.PathLike | None = None) -> Manager:
-    """The process-wide manager for ``plugins_dir`` (created on first use)."""
-    key = None if plugins_dir is None else str(plugins_dir)
+    """The process-wide manager for ``plugins_dir`` and the plugin environment variables
+    (created on first use; a changed allow-list or plugins directory gets its own)."""
+    key = (None if plugins_dir is None else str(plugins_dir), os.environ.get(ENV_ALLOW),
+           os.environ.get(ENV_PLUGINS_DIR))
     if key not in _default:
         _default[key] = Manager(plugins_dir)
     return _default[key]

@@ -72,3 +72,59 @@ def test_existing_output_message_speaks_the_callers_language(tmp_path, capsys):
                  str(tmp_path / "a.parquet")]) == 2
     err = capsys.readouterr().err
     assert "--force" in err and "force=True" not in err
+
+
+# -- plugins UX --------------------------------------------------------------------------
+
+BROKEN = {
+    "misspelt": "import dnapgen\n@dnapgen.hookimpl\ndef dnapgen_register_plant(register):\n    pass\n",
+    "wrongarg": "import dnapgen\n@dnapgen.hookimpl\ndef dnapgen_register_plants(reg):\n    pass\n",
+    "twice": ("import dnapgen\nclass P:\n    pass\n@dnapgen.hookimpl\n"
+              "def dnapgen_register_plants(register):\n    register.plant('rotary', P)\n"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(BROKEN))
+def test_plugins_reports_problems_on_stderr_and_check_fails(tmp_path, capsys, name):
+    d = tmp_path / "plugs"
+    d.mkdir()
+    (d / f"{name}.py").write_text(BROKEN[name])
+    assert main(["--plugins-dir", str(d), "plugins"]) == 0
+    err = capsys.readouterr().err
+    assert f"plugin {name!r}" in err and "is broken" in err
+    assert main(["--plugins-dir", str(d), "plugins", "--check"]) == 1
+    assert main(["plugins", "--check"]) == 0  # the built-ins alone are healthy
+
+
+def test_misspelled_allow_list_name_is_reported(monkeypatch, capsys):
+    monkeypatch.setenv("DNAPGEN_LOAD_PLUGINS", "rotary,minjerk,csvv")
+    with pytest.warns(UserWarning, match=r"DNAPGEN_LOAD_PLUGINS names 'csvv'.*known plugins: .*csv"):
+        assert main(["plugins", "--check"]) == 1
+    assert "'csvv'" in capsys.readouterr().err
+
+
+def test_allow_list_missing_a_needed_component_says_which_were_left_out(monkeypatch, capsys, tmp_path):
+    monkeypatch.setenv("DNAPGEN_LOAD_PLUGINS", "rotary,csv")
+    assert main(["generate", "--trials", "1", "--out", str(tmp_path / "r") + "/"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown corrector 'minjerk'" in err and "left out the plugins" in err and "minjerk" \
+        in err.split("left out the plugins")[1]
+    monkeypatch.setenv("DNAPGEN_LOAD_PLUGINS", "rotary,csv,minjerk")
+    assert main(["generate", "--trials", "1", "--quiet", "--out", str(tmp_path / "r") + "/"]) == 0
+
+
+def test_unknown_plant_parameter_lists_valid_names(capsys, tmp_path):
+    assert main(["generate", "--plant-param", "K=2", "--out", str(tmp_path / "r") + "/"]) == 2
+    assert "valid names for --plant-param: J, beta" in capsys.readouterr().err
+    with pytest.raises(dnapgen.DnapgenError, match="valid names for plant_params: J, beta"):
+        dnapgen.generate(plant_params={"K": 2.0})
+
+
+def test_profile_plant_from_an_unloaded_plugin_hints_plugins_dir(tmp_path, capsys):
+    prof = dnapgen.load_profile("default").to_dict()
+    prof["plant"]["name"] = "gravity"
+    (tmp_path / "g.json").write_text(__import__("json").dumps(prof))
+    assert main(["generate", "--profile", str(tmp_path / "g.json"), "--out",
+                 str(tmp_path / "r") + "/"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown plant 'gravity'" in err and "--plugins-dir" in err
