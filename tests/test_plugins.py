@@ -70,7 +70,7 @@ def test_custom_plant_from_plugins_dir_fit_and_generate(tmp_path, sd3):
     assert np.max(np.abs(resid)) <= 1e-6 * np.max(np.abs(s.torque))
     assert pop.trials.hit.mean() >= 0.8
     # the DNAP is plant-specific: generating the gravity profile with the rotary plant is refused
-    with pytest.raises(dnapgen.DnapgenError, match="allow-plant-mismatch"):
+    with pytest.raises(dnapgen.DnapgenError, match="allow_plant_mismatch=True"):
         dnapgen.generate(prof, tasks=[(0.5, 0.1)], trials=2, seed=1, plant="rotary", manager=m)
 
 
