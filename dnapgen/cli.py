@@ -80,6 +80,11 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--task", action="append", type=_task, metavar="D,W",
                    help="target distance and width in the profile unit (repeatable); "
                         "default: the profile's calibrated tasks")
+    g.add_argument("--unit", default=None,
+                   help="displacement unit of --task and of the output: the profile's own "
+                        "(default; rad for the shipped default), deg, mrad, m, cm, mm, or "
+                        "'recording' (the unit the profile was fitted from, e.g. pixels); "
+                        "conversions are exact")
     g.add_argument("--trials", type=_posint, default=10, help="trials per task (default 10)")
     g.add_argument("--seed", type=_nonneg, default=0, help="population seed (default 0)")
     g.add_argument("--rate", type=_rate, default=500.0, help="output rate, Hz (default 500)")
@@ -122,8 +127,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--name", default=None, help="profile name (default: the --out stem)")
     f.add_argument("--plant", default="rotary")
     f.add_argument("--plant-param", action="append", type=_param, default=[], metavar="NAME=VALUE")
-    f.add_argument("--scale", type=float, default=1.0,
-                   help="multiply recorded displacements by this (e.g. px -> rad)")
+    f.add_argument("--scale", type=float, default=None,
+                   help="multiply recorded displacements by this (e.g. 0.0025: px -> rad); "
+                        "without it the profile is in the recordings' own unit (with a warning)")
     f.add_argument("--unit", default=None, help="name of the unit after --scale (e.g. rad)")
     f.add_argument("--reader", default=None, help="reader name (default: by file suffix)")
     f.add_argument("--rules", choices=("robust", "literal"), default="robust",
@@ -283,8 +289,20 @@ def _run(args, argv) -> int:
         from .fit import fit_profile
         out = Path(args.out)
         atomic = AtomicPath(out, is_dir=False, force=args.force)
+        scale, unit = args.scale, args.unit
+        if scale is None:
+            from .units import RECORDING
+            scale, unit = 1.0, unit or RECORDING
+            warnings.warn("no --scale: fitting in the recordings' own displacement unit (pixels "
+                          f"for GoFitts traces), named {unit!r}: this profile's D, W, alpha and "
+                          "theta are in that unit; pass --scale K --unit NAME (e.g. --scale "
+                          "0.0025 --unit rad) to fit in another unit")
+        elif unit is None:
+            unit = "rad"
+            warnings.warn(f"--scale {scale:g} without --unit: naming the profile's unit 'rad'; "
+                          "pass --unit NAME if the scaled displacements are in another unit")
         profile = fit_profile(args.recordings, plant=args.plant, plant_params=dict(args.plant_param),
-                              scale=args.scale, unit=args.unit, name=args.name or out.stem,
+                              scale=scale, unit=unit, name=args.name or out.stem,
                               reader=args.reader, strict=args.strict, manager=manager,
                               command=command, rules=args.rules, cutoff=args.cutoff,
                               order=args.order, onset_frac=args.onset_frac,
@@ -303,7 +321,7 @@ def _run(args, argv) -> int:
         plan = Plan(args.profile, args.task, args.trials, args.seed, args.rate, args.plant,
                     dict(args.plant_param), args.corrector, args.allow_plant_mismatch, manager,
                     subjects=args.subjects, subject=args.subject, source=args.source,
-                    spread=args.spread)
+                    spread=args.spread, unit=args.unit)
         if args.workers or args.scheduler or args.resume:
             return _generate_distributed(args, plan, command, manager)
         prog = Progress(enabled=not args.quiet)
@@ -402,7 +420,8 @@ def _lenient_manager(plugins_dir):
 def _print_fit(p):
     d = p.diagnostics
     c = d.get("corrector", {})
-    print(f"profile {p.name!r}: {d['trials_used']} trials used, {d['trials_skipped']} skipped")
+    print(f"profile {p.name!r}: {d['trials_used']} trials used, {d['trials_skipped']} skipped; "
+          f"displacements in {p.unit!r}")
     print(f"  alpha_hat = {p.alpha_model.a:.4g} D^{p.alpha_model.b:.4g} + {p.alpha_model.c:.4g} ID"
           f"   r2 even {d['alpha_model']['r2_even']:.3f} odd {d['alpha_model']['r2_odd']:.3f}")
     print(f"  lam_hat   = {p.lam_model.d:.4g} ID^{p.lam_model.e:.4g} + {p.lam_model.f:.4g} D"

@@ -180,14 +180,47 @@ def parse_tasks(tasks, profile: Profile) -> list[tuple[float, float]]:
     for D, W in out:
         ID = np.log2(2 * D / W)
         msgs = []
-        if "D_range" in rng and not rng["D_range"][0] * 0.999 <= D <= rng["D_range"][1] * 1.001:
-            msgs.append(f"D outside calibrated range {rng['D_range']}")
-        if "ID_range" in rng and not rng["ID_range"][0] - 1e-6 <= ID <= rng["ID_range"][1] + 1e-6:
-            msgs.append(f"ID {ID:.2f} outside calibrated range {rng['ID_range']}")
+        if "D_range" in rng:
+            lo, hi = rng["D_range"]
+            if not lo / RANGE_D_FACTOR <= D <= hi * RANGE_D_FACTOR:
+                from .units import unit_hint
+                raise DnapgenError(
+                    f"task D={D:g} W={W:g}: D is outside the range this profile generates, "
+                    f"{lo / RANGE_D_FACTOR:.3g}..{hi * RANGE_D_FACTOR:.3g} {profile.unit} "
+                    f"({RANGE_D_FACTOR:g}x beyond its calibrated {lo:g}..{hi:g})"
+                    f"{unit_hint(profile, D)}")
+            if not lo * 0.999 <= D <= hi * 1.001:
+                msgs.append(f"D outside calibrated range {lo:g}..{hi:g} {profile.unit}")
+        if "ID_range" in rng:
+            lo, hi = rng["ID_range"]
+            if not lo - 1e-6 <= ID <= hi + 1e-6:
+                msgs.append(f"ID {ID:.2f} outside calibrated range {lo:.2f}..{hi:.2f} bits")
         if msgs:
-            warnings.warn(f"task D={D:g} W={W:g}: " + "; ".join(msgs) + " (extrapolating)",
-                          stacklevel=3)
+            warnings.warn(f"task D={D:g} W={W:g}: " + "; ".join(msgs) + " (extrapolating: "
+                          "the difficulty model is held at its value on the calibrated range's "
+                          "edge, the amplitude and timing laws are extended)", stacklevel=3)
     return out
+
+
+RANGE_D_FACTOR = 4.0
+"""Tasks are generated for D up to this factor beyond the calibrated distances (either
+side), with a warning outside the calibrated range; further out is an error (most often
+a task in another unit)."""
+
+
+def lam_inputs(profile: Profile, D, ID):
+    """D and ID at which the difficulty model is evaluated: the task's own inside the
+    calibrated range, its nearest edge outside it. The fitted law ``d ID^e + f D`` is a
+    local fit (with f < 0 it turns negative a little beyond the calibrated distances), so
+    outside the range the factor is held at the edge value instead of extrapolated."""
+    rng = profile.tasks
+    D = np.asarray(D, float)
+    ID = np.asarray(ID, float)
+    if "D_range" in rng:
+        D = np.clip(D, *rng["D_range"])
+    if "ID_range" in rng:
+        ID = np.clip(ID, *rng["ID_range"])
+    return D, ID
 
 
 def check_stiffness(plant, rate):
@@ -247,9 +280,10 @@ class Plan:
     def __init__(self, profile="default", tasks=None, trials=10, seed=0, rate=500.0,
                  plant=None, plant_params=None, corrector=None, allow_plant_mismatch=False,
                  manager=None, subjects=None, subject_profiles=None, *, subject=None,
-                 source="spline8", spread=1.0, first_subject=None):
+                 source="spline8", spread=1.0, first_subject=None, unit=None):
+        from .units import in_unit
         self.manager = manager or get_manager()
-        self.profile = load_profile(profile)
+        self.profile = in_unit(load_profile(profile), unit)
         self.trials_per_task = whole(trials, "trials")
         try:
             self.seed = int(seed)
@@ -284,7 +318,8 @@ class Plan:
             self.first_subject = int(self.profile.subject["index"])
         if first_subject is not None:  # the index of subject_profiles[0] in its population
             self.first_subject = whole(first_subject, "first subject", minimum=0)
-        self.subject_profiles = list(subject_profiles) if subject_profiles else [self.profile]
+        self.subject_profiles = ([in_unit(p, unit) for p in subject_profiles] if subject_profiles
+                                 else [self.profile])
         self.plant_override = (plant, plant_params, allow_plant_mismatch)
         self.corrector_name = corrector
         self._built = [self._build(p) for p in self.subject_profiles]
@@ -357,7 +392,8 @@ class Plan:
         D, W = Dt[task], Wt[task]
         ID = np.log2(2 * Dt / Wt)[task]
         alpha_hat = prof.alpha_hat(Dt, Wt)[task]
-        lam_hat = prof.lam_hat(Dt, Wt)[task]
+        lam_hat = np.asarray(prof.lam_model(*lam_inputs(prof, Dt, np.log2(2 * Dt / Wt))),
+                             float)[task]
         if np.any(~np.isfinite(alpha_hat)) or np.any(alpha_hat <= 0):
             raise ProfileError(f"profile {prof.name!r}: alpha model gives a non-positive ballistic "
                                "limit for some task; use tasks inside the calibrated range")
@@ -432,7 +468,7 @@ class Progress:
 def generate(profile="default", tasks=None, trials=10, seed=0, rate=500.0, plant=None,
              corrector=None, *, plant_params=None, allow_plant_mismatch=False, chunk_size=None,
              manager=None, subjects=None, subject=None, source="spline8",
-             spread=1.0) -> Population:
+             spread=1.0, unit=None) -> Population:
     """Generate a population in memory.
 
     Parameters
@@ -440,7 +476,11 @@ def generate(profile="default", tasks=None, trials=10, seed=0, rate=500.0, plant
     profile : str, path or Profile
         Shipped profile name or path to a profile JSON.
     tasks : list of (D, W), optional
-        Target distance and width (profile unit); default: the profile's calibrated tasks.
+        Target distance and width (in ``unit``); default: the profile's calibrated tasks.
+    unit : str, optional
+        Displacement unit of tasks and output (D, W, alpha, theta, ...): the profile's own
+        by default; another converts exactly (:mod:`dnapgen.units`: ``deg``, ``recording``
+        = the unit the profile was fitted from, ...).
     trials : int
         Trials per task.
     seed : int
@@ -469,7 +509,7 @@ def generate(profile="default", tasks=None, trials=10, seed=0, rate=500.0, plant
     """
     plan = Plan(profile, tasks, trials, seed, rate, plant, plant_params, corrector,
                 allow_plant_mismatch, manager, subjects=subjects, subject=subject,
-                source=source, spread=spread)
+                source=source, spread=spread, unit=unit)
     if chunk_size is None:
         chunk_size = max(1, min(plan.n_trials, IN_MEMORY_BATCH))
     return Population.from_chunks(plan.iter_chunks(chunk_size), plan.manifest())

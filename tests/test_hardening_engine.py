@@ -19,7 +19,7 @@ import dnapgen
 from dnapgen.cli import main
 from dnapgen.engine import STATUS
 from dnapgen.errors import DnapgenError
-from dnapgen.generate import Plan, parse_tasks
+from dnapgen.generate import RANGE_D_FACTOR, Plan, parse_tasks
 from dnapgen.plugins import Manager
 from dnapgen.profile import AlphaModel, LamModel, Noise
 from plants import Gravity
@@ -61,7 +61,7 @@ def cases(draw):
         noise=Noise(sigma_alpha=draw(st.floats(0, 0.45)), sigma_lambda=draw(st.floats(0, 1.0))),
         max_duration=draw(st.floats(0.2, 1.0 if gravity else 12.0)),
     )
-    D = draw(logu(0.02, 3.0))
+    D = draw(logu(BASE.tasks["D_range"][0] / RANGE_D_FACTOR, 3.0))  # the range generate accepts
     W = D * draw(st.floats(0.01, 1.9))
     rate = draw(st.sampled_from([60.0, 120.0, 250.0, 500.0, 1000.0]))
     return prof, (D, W), rate, draw(st.integers(0, 2**31))

@@ -128,3 +128,67 @@ def test_profile_plant_from_an_unloaded_plugin_hints_plugins_dir(tmp_path, capsy
                  str(tmp_path / "r") + "/"]) == 2
     err = capsys.readouterr().err
     assert "unknown plant 'gravity'" in err and "--plugins-dir" in err
+
+
+# -- units -------------------------------------------------------------------------------
+
+def test_generate_in_another_unit_is_an_exact_conversion():
+    rad = dnapgen.generate("default", tasks=[(0.5, 0.1)], trials=20, seed=4)
+    px = dnapgen.generate("default", tasks=[(200.0, 40.0)], trials=20, seed=4, unit="recording")
+    deg = dnapgen.generate("default", tasks=[(0.5 * 180 / np.pi, 0.1 * 180 / np.pi)], trials=20,
+                           seed=4, unit="deg")
+    for pop, k in ((px, 400.0), (deg, 180 / np.pi)):  # default: 1 px = 0.0025 rad
+        for col in ("alpha", "theta_end"):
+            np.testing.assert_allclose(pop.trials[col], k * rad.trials[col], rtol=1e-12)
+        np.testing.assert_allclose(pop.trials["mt"], rad.trials["mt"], rtol=1e-12)
+        np.testing.assert_allclose(pop.samples["theta"], k * rad.samples["theta"], rtol=1e-9,
+                                   atol=1e-12 * k)
+        # the plant's J and beta are per profile unit, so the actuation scales with theta
+        np.testing.assert_allclose(pop.samples["torque"], k * rad.samples["torque"], rtol=1e-9,
+                                   atol=1e-9 * k)
+    assert px.manifest["unit"] == "recording" and deg.manifest["unit"] == "deg"
+
+
+def test_cli_unit_option_and_unit_shaped_error_hint(tmp_path, capsys):
+    assert main(["generate", "--task", "200,40", "--trials", "2", "--out", str(tmp_path / "a/")]) == 2
+    err = capsys.readouterr().err
+    assert "unit is 'rad'" in err and "--unit recording" in err and err.count("\n") == 1
+    assert main(["generate", "--task", "200,40", "--unit", "recording", "--trials", "2",
+                 "--quiet", "--out", str(tmp_path / "a") + "/"]) == 0
+    tr = pd.read_csv(tmp_path / "a" / "trials.csv")
+    assert (tr.D == 200).all() and tr.alpha.between(50, 400).all()
+    assert main(["generate", "--unit", "furlong", "--out", str(tmp_path / "b/")]) == 2
+    assert "unknown unit 'furlong'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("D,W", [(1.5, 0.1), (3.0, 0.1), (0.1, 0.05)])
+def test_tasks_beyond_the_calibrated_range_warn_and_generate(D, W):
+    prof = dnapgen.load_profile("default")
+    with pytest.warns(UserWarning, match="outside calibrated range.*extrapolating"):
+        pop = dnapgen.generate(prof, tasks=[(D, W)], trials=200, seed=2)
+    tr = pop.trials
+    assert np.isfinite(tr.mt).all() and (tr.status != "timeout").all()
+    assert (tr.status == "stalled").mean() < 0.05
+    # the difficulty factor is the model's value at the nearest edge of the calibrated box
+    lo, hi = prof.tasks["D_range"]
+    id_lo, id_hi = prof.tasks["ID_range"]
+    De = min(max(D, lo), hi)
+    IDe = min(max(np.log2(2 * D / W), id_lo), id_hi)
+    np.testing.assert_allclose(tr.lam / (1 + tr.eps_lambda), prof.lam_model(De, IDe), rtol=1e-12)
+
+
+def test_tasks_far_outside_the_range_are_an_error_naming_the_range():
+    with pytest.raises(dnapgen.DnapgenError, match=r"outside the range this profile generates, "
+                                                   r"0.0625..4 rad"):
+        dnapgen.generate(tasks=[(4.5, 0.5)], trials=1)
+    with pytest.raises(dnapgen.DnapgenError, match=r"outside the range this profile generates"):
+        dnapgen.generate(tasks=[(0.05, 0.01)], trials=1)
+
+
+def test_fit_without_scale_says_its_unit(tmp_path, sd3, capsys):
+    with pytest.warns(UserWarning, match="no --scale: fitting in the recordings' own"):
+        assert main(["fit", str(sd3), "--out", str(tmp_path / "p.json")]) == 0
+    prof = dnapgen.load_profile(tmp_path / "p.json")
+    assert prof.unit == "recording"
+    assert "displacements in 'recording'" in capsys.readouterr().out
+    assert 100 <= prof.tasks["D_range"][0] and prof.tasks["D_range"][1] <= 400  # pixels
