@@ -144,6 +144,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="binomial smoothing passes of the mean DNAP in zeta (default 6)")
     f.add_argument("--strict", action="store_true", help="a bad trial is an error, not a skip")
     f.add_argument("--force", action="store_true", help="replace an existing profile")
+    f.add_argument("--quiet", action="store_true", help="no progress bar")
 
     _add_subject_parsers(sub)
     sub.add_parser("profiles", help="list shipped profiles")
@@ -189,6 +190,10 @@ def _add_report_parser(sub):
     r.add_argument("--task", action="append", type=_task, metavar="D,W",
                    help="tasks when RUN is a profile (default: its calibrated tasks)")
     r.add_argument("--rate", type=_rate, default=500.0, help="rate when RUN is a profile, Hz")
+    r.add_argument("--unit", default=None,
+                   help="when RUN is a profile: its displacement unit for --task, the population "
+                        "and the recordings (as `generate --unit`)")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument("--format", help="exporter that wrote RUN (default: by suffix)")
     r.add_argument("--reader", help="recording reader (default: by file suffix)")
     r.add_argument("--scale", type=float, default=None,
@@ -287,6 +292,7 @@ def _run(args, argv) -> int:
         from pathlib import Path
         from .export import AtomicPath
         from .fit import fit_profile
+        from .generate import Progress
         out = Path(args.out)
         atomic = AtomicPath(out, is_dir=False, force=args.force)
         scale, unit = args.scale, args.unit
@@ -306,7 +312,9 @@ def _run(args, argv) -> int:
                               reader=args.reader, strict=args.strict, manager=manager,
                               command=command, rules=args.rules, cutoff=args.cutoff,
                               order=args.order, onset_frac=args.onset_frac,
-                              dnap=args.dnap, smooth=args.smooth)
+                              dnap=args.dnap, smooth=args.smooth,
+                              progress=Progress("fitting", what="steps",
+                                                enabled=not args.quiet))
         try:
             atomic.tmp.write_text(profile.to_json())
             atomic.commit()
@@ -359,17 +367,41 @@ def _run(args, argv) -> int:
               file=sys.stderr)
         return 0
     if args.command == "report":
+        from .generate import Progress
         from .report import make_report
-        res = make_report(args.out, args.run, recordings=args.recordings, trials=args.trials,
+        run, recordings = _report_inputs(args.run, args.recordings, manager)
+        res = make_report(args.out, run, recordings=recordings, trials=args.trials,
                           seed=args.seed, tasks=args.task, rate=args.rate, fmt=args.format,
                           reader=args.reader, scale=args.scale, fig_trials=args.fig_trials,
-                          force=args.force, manager=manager, command=command)
-        s = res.get("summary")
-        verdict = ("every characteristic passes" if s["population_pass"] else
-                   "fails " + ", ".join(s["failed"])) if s else "recorded trials only"
-        print(f"dnapgen: report in {args.out}: {verdict}", file=sys.stderr)
+                          force=args.force, manager=manager, command=command,
+                          run_unit=args.unit,
+                          progress=Progress("report", what="steps", enabled=not args.quiet))
+        print(f"dnapgen: report in {args.out}: {' '.join(res['verdict'])}", file=sys.stderr)
         return 0
     return 2
+
+
+def _report_inputs(run, recordings, manager):
+    """RUN and the recordings of `dnapgen report`, when RUN was written after
+    --recordings (which takes every following word): the one word that is no recording
+    (a directory, a profile .json, a file with an exporter's suffix) is RUN."""
+    from pathlib import Path
+    if run is not None or not recordings:
+        return run, recordings
+    out_suffixes = {sfx for c in manager.components["exporter"].values() for sfx in c.suffixes}
+    rec_suffixes = {sfx for c in manager.components["reader"].values() for sfx in c.suffixes}
+
+    def is_run(word):
+        p = Path(word)
+        suffix = p.suffix.lower()
+        return (p.is_dir() or suffix == ".json" or suffix in out_suffixes - rec_suffixes)
+    runs = [w for w in recordings if is_run(w)]
+    if len(runs) > 1:
+        raise DnapgenError(f"more than one population among --recordings ({', '.join(runs)}); "
+                           "give one RUN, before --recordings")
+    if runs:
+        return runs[0], [w for w in recordings if w != runs[0]]
+    return run, recordings
 
 
 def _count_status(chunks, counts):

@@ -437,8 +437,16 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
     per, skipped = [], [m for f in files for m in f[3]]
     literal = []
     durations = []  # (D, W, MT) of every trial read, also those skipped for the DNAP
+    # progress in units of one trial's preprocessing; the models and the knot statistics
+    # after the trials cost about 1x and 7x the whole preprocessing (measured on P50)
+    tick = progress.update if callable(getattr(progress, "update", None)) else None
+    n_read = sum(len(f[2]) for f in files)
+    steps, done = 9 * n_read, 0
     for path, rname, trials, _ in files:
         for tr in trials:
+            if tick:
+                tick(done, steps, "preprocessing trials")
+                done += 1
             if (tr.t.size >= 2 and np.all(np.isfinite(tr.t))
                     and 0 < tr.duration <= MAX_TRIAL_SECONDS and 0 < tr.W < 2 * tr.D):
                 durations.append((tr.D * scale, tr.W * scale, tr.duration))
@@ -468,6 +476,8 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
     if even.sum() < 3 or odd.sum() < 1:
         even = np.arange(len(per)) % 2 == 0
         odd = ~even
+    if tick:
+        tick(n_read, steps, "DNAP and models")
     lam = match_lambda(plant_obj, psi, alpha, t_b)
     lam_alt = np.array([p["taumax"] for p in per]) / alpha
 
@@ -565,7 +575,11 @@ def fit_profile(recordings, *, plant="rotary", plant_params=None, scale=1.0, uni
                                         "samples after the filter, relative to the trial's peak"},
         "recorded_hit_rate": float(np.mean([abs(p["end"] - p["target"]) <= p["W"] / 2 for p in per])),
     }
+    if tick:
+        tick(2 * n_read, steps, "knot statistics")
     knots = fit_knots(psi, P, smoothed, len(per))
+    if tick:
+        tick(steps, steps, "done")
     provenance = {
         "command": command or "dnapgen.fit_profile(...)",
         "dnapgen_version": __version__,

@@ -440,13 +440,17 @@ class Plan:
 class Progress:
     """A progress line on stderr, shown only once a run has taken more than ``after`` s."""
 
-    def __init__(self, label="generating", after=2.0, stream=None, enabled=True):
-        self.label, self.after, self.enabled = label, after, enabled
+    def __init__(self, label="generating", after=2.0, stream=None, enabled=True, what="trials"):
+        self.label, self.after, self.enabled, self.what = label, after, enabled, what
+        self.note = ""
         self.stream = stream or sys.stderr
         self.t0 = time.monotonic()
         self.shown = False
 
-    def update(self, done, total):
+    def update(self, done, total, note=None):
+        """``done`` of ``total`` units of work; ``note`` names the current stage."""
+        if note is not None:
+            self.note = f" {note}"
         if not self.enabled:
             return
         el = time.monotonic() - self.t0
@@ -458,8 +462,8 @@ class Progress:
         frac = done / total if total else 1.0
         bar = "#" * int(30 * frac)
         eta = el / frac - el if frac > 0 else 0
-        self.stream.write(f"\r{self.label} [{bar:<30}] {done}/{total} trials "
-                          f"{el:5.1f}s eta {eta:5.1f}s")
+        self.stream.write(f"\r{self.label} [{bar:<30}] {done}/{total} {self.what} "
+                          f"{el:5.1f}s eta {eta:5.1f}s{self.note}\x1b[K")
         if done >= total:
             self.stream.write("\n")
         self.stream.flush()

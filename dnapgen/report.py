@@ -912,7 +912,8 @@ def _exporter_reader(path: Path, fmt, manager):
     return comp.name, read
 
 
-def load_run(run, *, trials=200, seed=0, tasks=None, rate=RATE, fmt=None, manager=None):
+def load_run(run, *, trials=200, seed=0, tasks=None, rate=RATE, fmt=None, manager=None,
+             unit=None):
     """(trials, samples, manifest, description) of RUN: an exported population (read back
     through its exporter) or a profile name/path generated with the given options."""
     from .generate import generate
@@ -933,7 +934,14 @@ def load_run(run, *, trials=200, seed=0, tasks=None, rate=RATE, fmt=None, manage
                                "output?") from None
         _check_population(tr, sa, p)
         return tr, sa, manifest or {}, f"population {p} ({name})"
-    pop = generate(str(run), tasks=tasks, trials=trials, seed=seed, rate=rate, manager=manager)
+    from .profile import shipped_profiles
+    if not p.exists() and str(run) not in shipped_profiles():
+        shipped = ", ".join(sorted(shipped_profiles())) or "none"
+        raise DnapgenError(f"{str(run)!r} does not exist: RUN is an exported population (a CSV "
+                           "directory, a .parquet dataset, ...), a profile JSON file or a "
+                           f"shipped profile name ({shipped})")
+    pop = generate(str(run), tasks=tasks, trials=trials, seed=seed, rate=rate, manager=manager,
+                   unit=unit)
     desc = (f"profile {run!r}, {trials} trials per task x {len(pop.manifest['tasks'])} tasks, "
             f"seed {seed}")
     return pop.trials, pop.samples, pop.manifest, desc
@@ -1078,7 +1086,8 @@ def fig_trajectories(plt, path, sim=None, rec=None, nominal=None):
         a.set_ylabel(f"displacement θ ({base.unit})")
         a.set_xlim(0, tmax or 1)
     axes[0].legend(fontsize=7, loc="lower right")
-    fig.suptitle("Mean trajectories ± 1 SD per task, simulated vs recorded (cf. paper Fig. 6)")
+    who = " vs ".join(n for ts, n in ((sim, "simulated"), (rec, "recorded")) if ts is not None)
+    fig.suptitle(f"Mean trajectories ± 1 SD per task, {who} (cf. paper Fig. 6)")
     _save(fig, path)
 
 
@@ -1115,7 +1124,7 @@ def fig_variance(plt, path, task, sim_var=None, n_sim=0, rec=None, sim=None):
 def fig_velocity(plt, path, task, traces=None, rec=None, unit="unit"):
     """``traces``: list of (t, omega, label, is_extreme)."""
     D, W = task
-    if not traces:
+    if not traces or rec is None:  # one panel for what there is: no empty axes
         fig, a2 = plt.subplots(figsize=(6.5, 4.2))
         a1 = a2
     else:
@@ -1127,7 +1136,8 @@ def fig_velocity(plt, path, task, traces=None, rec=None, unit="unit"):
             n_ext += 1
         else:
             a1.plot(t, om, lw=0.9, color="C0", alpha=0.7, label=label)
-    a1.set_title(f"simulated, {task_label(D, W)}", fontsize=10)
+    if traces:
+        a1.set_title(f"simulated, {task_label(D, W)}", fontsize=10)
     if rec is not None:
         kk = task_index(rec.tasks, np.array([D]), np.array([W]))[0]
         idx = np.flatnonzero(rec.task == kk) if kk >= 0 else []
@@ -1331,6 +1341,69 @@ def _verdict(v):
     return "–" if v is None else ("**pass**" if v else "**FAIL**")
 
 
+def verdict_lines(result) -> list[str]:
+    """One verdict per side: the simulated population, and the recorded humans held to
+    the same thresholds (they can fail a characteristic the population passes: the
+    thresholds describe the idealised characteristic)."""
+    out = []
+    pop, rec = result.get("population"), result.get("recorded")
+    if pop is not None:
+        failed = [k for k, v in pop.items() if v.get("pass") is False]
+        out.append("Verdict: every characteristic passes (the simulated population)." if not failed
+                   else f"Verdict: fails {', '.join(failed)} (the simulated population).")
+    if rec is not None:
+        failed = [k for k, v in rec.items() if v.get("pass") is False]
+        out.append("Recorded humans: every characteristic passes under the same thresholds."
+                   if not failed else
+                   f"Recorded humans: fail {', '.join(failed)} under the same thresholds.")
+    return out
+
+
+def sampling_note(rec_info) -> str | None:
+    """What the recordings' own sampling does to their metrics, from the data: the
+    sentence is written only when they are sampled slower than 250 Hz or irregularly."""
+    smp = (rec_info or {}).get("sampling")
+    if not smp:
+        return None
+    med, p10, p90 = smp["median_interval_ms"], smp["interval_p10_ms"], smp["interval_p90_ms"]
+    irregular = p90 > 1.5 * p10
+    if med <= 4.0 and not irregular:
+        return None
+    how = (f"sampled {'irregularly ' if irregular else ''}every {med:.1f} ms (median; "
+           f"10-90 % of the intervals {p10:.1f}-{p90:.1f} ms)")
+    step = smp.get("smallest_step")
+    res = (f", in displacement steps of about {step:.3g} {rec_info['unit']}"
+           if step is not None else "")
+    return (f"The recorded traces are {how}{res}: after the {rec_info['cutoff_hz']:g} Hz low-pass "
+            "filter their acceleration keeps a jitter from that sampling, which lowers the "
+            "sine correlation (C1) and the single-peaked share (C4) of the real trials; the "
+            "thresholds describe the idealised characteristic of the method note.")
+
+
+def recording_sampling(files, scale) -> dict | None:
+    """Median and 10/90 % sampling interval (ms) of the raw recorded samples (repeated
+    timestamps left out) and the median smallest non-zero displacement step."""
+    dts, steps = [], []
+    for _path, _reader, trials, _ in files:
+        for tr in trials:
+            t = np.asarray(tr.t, float)
+            d = np.diff(t)
+            d = d[d > 0]
+            if d.size:
+                dts.append(d)
+            dth = np.abs(np.diff(np.asarray(tr.theta, float))) * scale
+            dth = dth[dth > 0]
+            if dth.size:
+                steps.append(dth.min())
+    if not dts:
+        return None
+    d = np.concatenate(dts) * 1e3
+    return {"median_interval_ms": float(np.median(d)),
+            "interval_p10_ms": float(np.percentile(d, 10)),
+            "interval_p90_ms": float(np.percentile(d, 90)),
+            "smallest_step": float(np.median(steps)) if steps else None}
+
+
 def write_markdown(path, result, figures):
     pop, rec = result.get("population"), result.get("recorded")
     lines = ["# dnapgen validation report", ""]
@@ -1343,11 +1416,8 @@ def write_markdown(path, result, figures):
     lines.append(f"dnapgen {__version__}; metrics on a {RATE:g} Hz grid from movement onset; "
                  "all numbers in `metrics.json`.")
     lines.append("")
-    if pop is not None:
-        failed = [k for k, v in pop.items() if v.get("pass") is False]
-        lines.append("**Verdict: every characteristic passes.**" if not failed else
-                     f"**Verdict: fails {', '.join(failed)}.**")
-        lines.append("")
+    for line in verdict_lines(result):
+        lines += [f"**{line}**", ""]
     ref = (pop or {}).get("handover", {}).get("reference_iqr")
     c1t = ((pop or rec or {}).get("C1") or {}).get("threshold")
     head = "| | characteristic | threshold |"
@@ -1381,20 +1451,22 @@ def write_markdown(path, result, figures):
         p = cmp_["mt_ks_pooled"]
         lines += ["", f"MT distributions, two-sample Kolmogorov-Smirnov, all tasks pooled (MT over "
                       f"the task's recorded mean): D = {p['statistic']:.3f}, p = {p['pvalue']:.3g}.", ""]
-    if rec is not None:
-        lines += ["Recorded mouse traces are event-sampled (about 8 ms) integer pixels: after the "
-                  "paper's 18 Hz filter their acceleration carries a 10-15 Hz jitter, which lowers "
-                  "the sine correlation (C1) and the single-peaked share (C4) of the real trials; "
-                  "the thresholds describe the idealised characteristic of the method note.", ""]
+    note = sampling_note(result.get("recordings")) if rec is not None else None
+    if note:
+        lines += [note, ""]
     for name, title in figures:
         lines.append(f"![{title}]({name})")
     lines.append("")
     Path(path).write_text("\n".join(lines))
 
 
+REPORT_STEPS = 10  # progress units of make_report: its stages, weighted by their usual cost
+
+
 def make_report(out, run=None, *, recordings=(), trials=200, seed=0, tasks=None, rate=RATE,
                 fmt=None, reader=None, scale=None, unit=None, fig_trials=2000, force=False,
-                manager=None, command=None, population=None) -> dict:
+                manager=None, command=None, population=None, run_unit=None,
+                progress=None) -> dict:
     """Write ``metrics.json``, ``report.md`` and the PNG figures to the directory ``out``.
 
     ``run``: an exported population (CSV directory, Parquet dataset, ... read back through
@@ -1420,14 +1492,18 @@ def make_report(out, run=None, *, recordings=(), trials=200, seed=0, tasks=None,
             raise RecordingError(f"recording {str(f)!r} does not exist or is not a file")
     fig_trials = whole(fig_trials, "fig_trials", minimum=0)
     atomic = AtomicPath(out, is_dir=True, force=force)
+    tick = progress.update if callable(getattr(progress, "update", None)) else (lambda *a: None)
+    steps = REPORT_STEPS
     try:
         desc = None
+        tick(0, steps, "reading or generating the population")
         if population is not None:
             tr_df, sa_df, manifest = population
             desc = "population given in memory"
         elif run is not None:
             tr_df, sa_df, manifest, desc = load_run(run, trials=trials, seed=seed, tasks=tasks,
-                                                    rate=rate, fmt=fmt, manager=manager)
+                                                    rate=rate, fmt=fmt, manager=manager,
+                                                    unit=run_unit)
         else:
             tr_df = sa_df = manifest = None
         prof = _manifest_profile(manifest) if manifest else None
@@ -1437,6 +1513,7 @@ def make_report(out, run=None, *, recordings=(), trials=200, seed=0, tasks=None,
 
         rec = None
         rec_info = None
+        tick(1, steps, "reading the recordings")
         if recordings:
             plant = make_plant(manager, plant_spec["name"], plant_spec.get("params", {}))
             prov = prof.provenance if prof is not None else {}
@@ -1451,12 +1528,14 @@ def make_report(out, run=None, *, recordings=(), trials=200, seed=0, tasks=None,
             rec_info = {"files": [str(f[0]) for f in files], "readers": [f[1] for f in files],
                         "trials_used": rec.n, "trials_skipped": rec.skipped,
                         "skipped": rec.skipped_messages[:20], "scale": scale, "unit": unit,
-                        "plant": plant_spec}
+                        "plant": plant_spec, "sampling": recording_sampling(files, scale),
+                        "cutoff_hz": float(opts.get("cutoff", DEFAULTS["cutoff"]))}
             if sim is not None and not np.any(task_index(rec.tasks, np.array([t[0] for t in sim.tasks]),
                                                          np.array([t[1] for t in sim.tasks])) >= 0):
                 warnings.warn("no recorded task matches a simulated task (D, W); check --scale "
                               f"(used {scale:g})", stacklevel=2)
 
+        tick(2, steps, "metrics")
         result = {"dnapgen_version": __version__, "command": command, "run": desc,
                   "recordings": rec_info, "grid_rate_hz": RATE, "thresholds": THRESHOLDS,
                   "trajectories_per_task_max": MAX_PER_TASK,
@@ -1490,8 +1569,14 @@ def make_report(out, run=None, *, recordings=(), trials=200, seed=0, tasks=None,
         if sim is not None:
             failed = [k for k, v in result["population"].items() if v.get("pass") is False]
             result["summary"] = {"population_pass": not failed, "failed": failed}
+        if rec_metrics is not None:
+            rfailed = [k for k, v in rec_metrics.items() if v.get("pass") is False]
+            result.setdefault("summary", {}).update(recorded_pass=not rfailed,
+                                                    recorded_failed=rfailed)
+        result["verdict"] = verdict_lines(result)
 
         # figures
+        tick(4, steps, "figures")
         tmp = atomic.tmp
         figures = []
         L = (prof.dnap.psi.size - 1) if prof is not None else int(DEFAULTS["L"])
@@ -1529,10 +1614,12 @@ def make_report(out, run=None, *, recordings=(), trials=200, seed=0, tasks=None,
                                   "simulated_peak_variance": float(sim_var.max()),
                                   "simulated_peak_time": float(np.argmax(sim_var) / RATE),
                                   "simulated_endpoint_variance": float(sim_var[-1])}
+        tick(6, steps, "figures")
         fig_variance(plt, tmp / "variance.png", task, sim_var, n_var, rec, sim)
         figures.append(("variance.png", "Positional variance"))
         fig_velocity(plt, tmp / "velocity.png", task, traces, rec, base.unit)
         figures.append(("velocity.png", "Velocity traces"))
+        tick(8, steps, "figures")
         fig_fitts(plt, tmp / "fitts.png", sim, rec)
         figures.append(("fitts.png", "Fitts' law"))
         fig_mt_hist(plt, tmp / "mt_hist.png", sim, rec)
@@ -1541,6 +1628,7 @@ def make_report(out, run=None, *, recordings=(), trials=200, seed=0, tasks=None,
         (tmp / "metrics.json").write_text(json.dumps(_jsonable(result), indent=1, allow_nan=False) + "\n")
         write_markdown(tmp / "report.md", result, figures)
         atomic.commit()
+        tick(steps, steps, "done")
     except BaseException:
         atomic.abort()
         raise

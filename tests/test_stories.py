@@ -192,3 +192,100 @@ def test_fit_without_scale_says_its_unit(tmp_path, sd3, capsys):
     assert prof.unit == "recording"
     assert "displacements in 'recording'" in capsys.readouterr().out
     assert 100 <= prof.tasks["D_range"][0] and prof.tasks["D_range"][1] <= 400  # pixels
+
+
+# -- reports -----------------------------------------------------------------------------
+
+class _Ticks:
+    """A progress sink recording every update."""
+
+    def __init__(self):
+        self.calls = []
+
+    def update(self, done, total, note=None):
+        self.calls.append((done, total, note))
+
+
+def _check_ticks(calls):
+    assert len(calls) >= 3
+    done = [c[0] for c in calls]
+    assert done == sorted(done) and calls[-1][0] == calls[-1][1] == calls[0][1]
+
+
+@pytest.fixture(scope="module")
+def report_with_humans(tmp_path_factory, sd3):
+    pytest.importorskip("matplotlib")
+    d = tmp_path_factory.mktemp("rephum")
+    assert main(["generate", "--trials", "25", "--seed", "3", "--quiet", "--out",
+                 str(d / "run.parquet")]) == 0
+    return d
+
+
+def test_report_verdict_separates_population_and_humans(report_with_humans, capsys):
+    d = report_with_humans
+    from dnapgen.examples import P50
+    # the population written after --recordings is taken as RUN
+    assert main(["report", "--out", str(d / "rep"), "--fig-trials", "50", "--quiet",
+                 "--recordings", str(P50), str(d / "run.parquet")]) == 0
+    err = capsys.readouterr().err
+    m = __import__("json").loads((d / "rep" / "metrics.json").read_text())
+    assert m["run"].startswith("population") and m["recordings"]["files"] == [str(P50)]
+    rec_failed = [k for k, v in m["recorded"].items() if v.get("pass") is False]
+    pop_failed = [k for k, v in m["population"].items() if v.get("pass") is False]
+    assert m["summary"]["recorded_failed"] == rec_failed and m["summary"]["failed"] == pop_failed
+    md = (d / "rep" / "report.md").read_text()
+    if rec_failed:  # the humans fail something: it is said, apart from the population's verdict
+        assert f"Recorded humans: fail {', '.join(rec_failed)}" in md
+        assert f"Recorded humans: fail {', '.join(rec_failed)}" in err
+    assert ("every characteristic passes (the simulated population)" in md) == (not pop_failed)
+    # the sampling sentence is the recording's own, recomputed here from the raw samples
+    from dnapgen.fit import read_recordings
+    from dnapgen.plugins import get_manager
+    files = read_recordings([P50], get_manager())
+    dt = np.concatenate([np.diff(t.t)[np.diff(t.t) > 0] for t in files[0][2]]) * 1e3
+    smp = m["recordings"]["sampling"]
+    assert smp["median_interval_ms"] == pytest.approx(np.median(dt), rel=1e-12)
+    assert f"every {np.median(dt):.1f} ms" in md
+
+
+def test_sampling_note_only_when_the_sampling_warrants_it():
+    from dnapgen.report import sampling_note
+    info = {"unit": "rad", "cutoff_hz": 18.0,
+            "sampling": {"median_interval_ms": 2.0, "interval_p10_ms": 2.0,
+                         "interval_p90_ms": 2.0, "smallest_step": 1e-6}}
+    assert sampling_note(info) is None  # a regular 500 Hz recording: nothing to excuse
+    info["sampling"].update(median_interval_ms=8.0, interval_p10_ms=7.0, interval_p90_ms=23.0)
+    assert "irregularly every 8.0 ms" in sampling_note(info)
+
+
+def test_report_missing_run_says_it_does_not_exist(tmp_path, capsys):
+    assert main(["report", str(tmp_path / "nonexistent.parquet"), "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert "does not exist" in err and "unknown profile" not in err
+    assert not (tmp_path / "r").exists()
+
+
+def test_report_figures_have_no_empty_panels_without_recordings(tmp_path, monkeypatch):
+    pytest.importorskip("matplotlib")
+    from dnapgen import report as R
+    seen = {}
+    real = R._save
+
+    def capture(fig, path):
+        seen[path.name] = ([a for a in fig.axes], fig._suptitle.get_text() if fig._suptitle else "")
+        for a in fig.axes:  # every panel shows data
+            assert a.lines or a.collections or a.patches, (path.name, a.get_title())
+        real(fig, path)
+    monkeypatch.setattr(R, "_save", capture)
+    ticks = _Ticks()
+    R.make_report(tmp_path / "r", "default", trials=15, seed=1, fig_trials=40, progress=ticks)
+    assert len(seen["velocity.png"][0]) == 1
+    assert "recorded" not in seen["trajectories.png"][1]
+    _check_ticks(ticks.calls)
+
+
+def test_fit_reports_progress(sd3):
+    ticks = _Ticks()
+    dnapgen.fit_profile([sd3], scale=0.0025, unit="rad", name="p", progress=ticks)
+    _check_ticks(ticks.calls)
+    assert {c[2] for c in ticks.calls} >= {"preprocessing trials", "knot statistics"}
