@@ -289,3 +289,33 @@ def test_fit_reports_progress(sd3):
     dnapgen.fit_profile([sd3], scale=0.0025, unit="rad", name="p", progress=ticks)
     _check_ticks(ticks.calls)
     assert {c[2] for c in ticks.calls} >= {"preprocessing trials", "knot statistics"}
+
+
+# -- animation defaults ------------------------------------------------------------------
+
+def test_csv_exporter_refuses_a_file_name_instead_of_making_a_folder(tmp_path, capsys):
+    assert main(["generate", "--trials", "1", "--out", str(tmp_path / "x.csv")]) == 2
+    err = capsys.readouterr().err
+    assert "writes a directory" in err and "--out " + str(tmp_path / "x") + "/" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("rate", [500.0, 2000.0])
+def test_last_sample_is_as_documented(rate):
+    """docs/formats.md: at rest at mt; the last sample is the last grid time <= mt, exactly
+    at rest after a dwell, otherwise within 1/rate of the end (residual accel ~ 1/rate)."""
+    pop = dnapgen.generate("default", trials=40, seed=2, rate=rate)
+    last = pop.samples.groupby("trial").tail(1).set_index("trial")
+    tr = pop.trials.set_index("trial")
+    assert np.all(last.t <= tr.mt + 1e-12) and np.all(tr.mt - last.t < 1 / rate + 1e-12)
+    moving = last.accel.abs() > 0
+    assert 0 < moving.mean() < 0.5  # some trials end with the correction, most after a dwell
+    assert np.all(last.omega.abs()[~moving] == 0)
+    # a decelerating last sample is on its way to rest at mt: the acceleration extrapolated
+    # linearly from the last two samples to t = mt vanishes (to O(dt^2) of the quintic)
+    prev = pop.samples.groupby("trial").nth(-2).set_index("trial")
+    m = moving & ((tr.mt - last.t) > 0.2 / rate)
+    slope = (last.accel - prev.accel) / (last.t - prev.t)
+    at_mt = last.accel + slope * (tr.mt - last.t)
+    assert m.sum() >= 3
+    assert np.all(np.abs(at_mt[m]) <= 0.5 * np.abs(last.accel[m]) + 1e-9)  # an abrupt end: ~1

@@ -19,6 +19,7 @@ import pyarrow.csv as pacsv
 
 import dnapgen
 from dnapgen.engine import STATUS
+from dnapgen.errors import option
 from dnapgen.export import AtomicPath, label_codes
 from dnapgen.population import PHASES, SAMPLE_COLUMNS, TRIAL_COLUMNS
 
@@ -97,6 +98,13 @@ class CSVExporter:
         return read(path)
 
     def open(self, path, manifest, force=False):
+        from pathlib import Path
+        p = Path(path)
+        if p.suffix.lower() == ".csv":  # a user naming one file would get a folder x.csv/
+            raise dnapgen.DnapgenError(
+                f"the csv exporter writes a directory (samples.csv, trials.csv, manifest.json), "
+                f"not one file {str(path)!r}; give a directory, e.g. "
+                f"{option('--out ', 'path ')}{str(p.with_suffix(''))}/")
         return CSVWriter(path, manifest, force)
 
 
