@@ -233,6 +233,8 @@ def main(argv=None) -> int:
     warnings.simplefilter("default")
     warnings.formatwarning = lambda m, c, *a, **k: f"dnapgen: warning: {m}\n"
     token = on_cli()
+    from .export import COMMITTED
+    n_committed = len(COMMITTED)
     try:
         try:
             return _run(args, argv)
@@ -246,7 +248,13 @@ def main(argv=None) -> int:
         return 2
     except KeyboardInterrupt as exc:
         sig = exc.args[0] if exc.args and isinstance(exc.args[0], int) else signal.SIGINT
-        print("dnapgen: interrupted; no partial output was left", file=sys.stderr)
+        done = COMMITTED[n_committed:]
+        if done:  # the signal came after the output was renamed into place: it is whole
+            print(f"dnapgen: output complete at {', '.join(str(p) for p in done)}; interrupted "
+                  f"after it was written ({signal.Signals(sig).name}), so the exit status "
+                  "says so, but the output stands complete", file=sys.stderr)
+        else:
+            print("dnapgen: interrupted; no partial output was left", file=sys.stderr)
         return 128 + int(sig)
     except BrokenPipeError:
         return 1
@@ -337,10 +345,7 @@ def _run(args, argv) -> int:
         name = write_chunks(_count_status(plan.iter_chunks(args.chunk_size, prog), counts),
                             args.out, plan.manifest(command), fmt=args.format,
                             force=args.force, manager=manager)
-        if not args.quiet:
-            print(f"dnapgen: wrote {plan.n_trials} trials ({name}) to {args.out}", file=sys.stderr)
-            print("dnapgen: trials by status: " + ", ".join(f"{k} {v}" for k, v in counts.items()),
-                  file=sys.stderr)
+        _print_written(args, plan, name, counts)
         return 0
     if args.command == "subjects":
         from .subjects import make_subjects, write_subjects
@@ -402,6 +407,13 @@ def _report_inputs(run, recordings, manager):
     if runs:
         return runs[0], [w for w in recordings if w != runs[0]]
     return run, recordings
+
+
+def _print_written(args, plan, name, counts):
+    if not args.quiet:
+        print(f"dnapgen: wrote {plan.n_trials} trials ({name}) to {args.out}", file=sys.stderr)
+        print("dnapgen: trials by status: " + ", ".join(f"{k} {v}" for k, v in counts.items()),
+              file=sys.stderr)
 
 
 def _count_status(chunks, counts):

@@ -39,6 +39,11 @@ def _signals_held():
                 os.kill(os.getpid(), got[0])  # default action
 
 
+COMMITTED: list[Path] = []
+"""Outputs made final (renamed into place) in this process, in order: the CLI tells a
+signal that arrives after its output was complete from one that interrupted it."""
+
+
 class AtomicPath:
     """A temporary sibling of ``final`` that becomes ``final`` on :meth:`commit`.
 
@@ -88,9 +93,11 @@ class AtomicPath:
                 except BaseException:
                     os.replace(old, self.final)
                     raise
+                COMMITTED.append(self.final)
                 self._remove(old)
             else:
                 os.replace(self.tmp, self.final)
+                COMMITTED.append(self.final)
 
     def abort(self):
         self._remove(self.tmp)

@@ -319,3 +319,53 @@ def test_last_sample_is_as_documented(rate):
     at_mt = last.accel + slope * (tr.mt - last.t)
     assert m.sum() >= 3
     assert np.all(np.abs(at_mt[m]) <= 0.5 * np.abs(last.accel[m]) + 1e-9)  # an abrupt end: ~1
+
+
+# -- signals -----------------------------------------------------------------------------
+
+def test_signal_after_the_output_is_complete_says_so(tmp_path, monkeypatch, capsys):
+    """A SIGTERM delivered once the output stands under its final name (here: while the
+    summary is printed) is no "no partial output" interruption: the message says the output
+    is complete, the exit status still says a signal ended the run."""
+    import signal
+    from dnapgen import cli
+
+    def late_signal(*a, **k):
+        raise KeyboardInterrupt(signal.SIGTERM)
+    monkeypatch.setattr(cli, "_print_written", late_signal)
+    out = tmp_path / "run.parquet"
+    assert main(["generate", "--task", "0.5,0.1", "--trials", "3", "--out", str(out)]) == 143
+    err = capsys.readouterr().err
+    assert f"output complete at {out}" in err and "no partial output" not in err
+    back = pd.read_parquet(out / "samples")  # and it is whole
+    ref = dnapgen.generate("default", tasks=[(0.5, 0.1)], trials=3, seed=0)
+    np.testing.assert_array_equal(back["theta"].to_numpy(), ref.samples["theta"].to_numpy())
+
+
+def test_signal_held_during_the_rename_is_reported_as_after_completion(tmp_path, monkeypatch,
+                                                                       capsys):
+    import signal
+    from dnapgen.export import AtomicPath
+    real = AtomicPath.commit
+
+    def commit_then_signal(self):  # a signal held back during the swap fires right after
+        real(self)
+        raise KeyboardInterrupt(signal.SIGTERM)
+    monkeypatch.setattr(AtomicPath, "commit", commit_then_signal)
+    out = tmp_path / "run"
+    assert main(["generate", "--task", "0.5,0.1", "--trials", "2", "--quiet",
+                 "--out", str(out) + "/"]) == 143
+    assert "output complete at" in capsys.readouterr().err
+    assert (out / "samples.csv").exists() and (out / "manifest.json").exists()
+
+
+def test_signal_before_completion_still_says_nothing_was_left(tmp_path, monkeypatch, capsys):
+    import signal
+    from dnapgen.export import AtomicPath
+
+    def no_commit(self):
+        raise KeyboardInterrupt(signal.SIGTERM)
+    monkeypatch.setattr(AtomicPath, "commit", no_commit)
+    assert main(["generate", "--trials", "1", "--quiet", "--out", str(tmp_path / "r") + "/"]) == 143
+    assert "no partial output was left" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
