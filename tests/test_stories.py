@@ -369,3 +369,40 @@ def test_signal_before_completion_still_says_nothing_was_left(tmp_path, monkeypa
     assert main(["generate", "--trials", "1", "--quiet", "--out", str(tmp_path / "r") + "/"]) == 143
     assert "no partial output was left" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
+
+
+# -- subjects: amplitude and caps --------------------------------------------------------
+
+def test_subjects_vary_the_amplitude_model_and_no_parameter_piles_up_at_a_cap():
+    from dnapgen.subjects import make_subjects
+    parent = dnapgen.load_profile("default")
+    subs = make_subjects(parent, 40, 3)
+    ratio_a = np.array([s.alpha_model.a / parent.alpha_model.a for s in subs])
+    ratio_c = np.array([s.alpha_model.c / parent.alpha_model.c for s in subs])
+    np.testing.assert_allclose(ratio_a, ratio_c, rtol=1e-12)  # the whole law scales
+    assert all(s.alpha_model.b == parent.alpha_model.b for s in subs)
+    lr = np.log(ratio_a)
+    sd = subs[0].subject["distributions"]["amplitude_sd"]
+    assert abs(lr.mean()) < 3 * sd / np.sqrt(lr.size)
+    assert sd * (1 - 3 / np.sqrt(2 * lr.size)) < lr.std(ddof=1) < sd * (1 + 3 / np.sqrt(2 * lr.size))
+    caps = {"sigma_alpha": 0.4, "aim_sd": 0.255, "mt_sigma": 0.3}
+    vals = {"sigma_alpha": [s.noise.sigma_alpha for s in subs],
+            "sigma_lambda": [s.noise.sigma_lambda for s in subs],
+            "aim_sd": [s.corrector["settings"]["aim_sd"] for s in subs],
+            "mt_sigma": [s.corrector["settings"]["mt_sigma"] for s in subs]}
+    for k, v in vals.items():
+        assert len(set(v)) == len(v), f"{k}: subjects share a value (a pile-up)"
+        if k in caps:
+            assert max(v) < caps[k]
+
+
+def test_below_cap_is_the_truncated_lognormal():
+    from scipy import stats
+    from dnapgen_spline8 import below_cap
+    z = np.random.default_rng(0).standard_normal(20000)
+    for value, cap in ((0.3, 0.4), (0.4, 0.4), (0.5, 0.4)):
+        x = below_cap(value, 0.2, cap, z)
+        assert x.max() < cap and np.unique(x).size == x.size
+        top = stats.norm.cdf(np.log(cap / value) / 0.2)
+        cdf = lambda q: np.clip(stats.norm.cdf(np.log(q / value) / 0.2) / top, 0, 1)  # noqa: E731
+        assert stats.kstest(x, cdf).pvalue > 1e-3

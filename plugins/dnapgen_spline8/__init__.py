@@ -24,10 +24,17 @@ Trial-to-trial sigmas
     ``sigma_alpha``, ``sigma_lambda`` and the corrector's ``mt_sigma`` are the parent's times
     ``exp(sigma_sd z)`` (``sigma_sd = 0.2``, assumption), ``aim_sd`` times
     ``exp(aim_sd_sd z)`` (``aim_sd_sd = 0.1``), each z independent standard normal; then
-    capped: ``sigma_alpha <= 0.4`` (alpha stays > 0.2 alpha_hat, as in fit), ``mt_sigma <=
-    0.3``, ``aim_sd <= 0.255`` (expected hit rate >= 95 %), and ``sigma_lambda`` by
-    :func:`dnapgen.fit.sigma_for_stall_share` so that at most 2 % of the trials of the
-    hardest calibrated task stall.
+    held below caps: ``sigma_alpha <= 0.4`` (alpha stays > 0.2 alpha_hat, as in fit),
+    ``mt_sigma <= 0.3``, ``aim_sd <= 0.255`` (expected hit rate >= 95 %), and
+    ``sigma_lambda`` by :func:`dnapgen.fit.sigma_for_stall_share` so that at most 2 % of
+    the trials of the hardest calibrated task stall. A cap truncates the lognormal
+    (:func:`below_cap`, inverse CDF) rather than clipping it, so no subject sits exactly on
+    a cap; when the parent itself is at a cap (``default``: sigma_alpha 0.4) its subjects
+    spread below it.
+Amplitude
+    The ballistic-limit law ``alpha_hat = a D^b + c ID`` times ``exp(amplitude_sd z)``
+    (``a`` and ``c`` scaled; ``amplitude_sd = 0.05``, assumption: subjects whose primary
+    movements cover a few per cent more or less of the distance; the shape ``b`` is kept).
 
 Seeds: subject ``k`` of population ``seed`` uses ``SeedSequence(subject_key(seed, k))``
 (:func:`dnapgen.rng.subject_key`, the key its trials use too), spawned into one Generator
@@ -54,9 +61,24 @@ __version__ = dnapgen.__version__
 
 DEFAULTS = dict(spread=1.0, stats="between", speed_sd=0.15, sigma_sd=0.2, aim_sd_sd=0.1,
                 stall_margin=1.05, stall_share=0.02, sigma_alpha_max=0.4, mt_sigma_max=0.3,
-                aim_sd_max=0.255)
+                aim_sd_max=0.255, amplitude_sd=0.05)
 TIME_SETTINGS = ("mt_a", "mt_b", "sub_a", "sub_b", "sub_min")
-N_SCALARS = 5  # speed, sigma_alpha, sigma_lambda, mt_sigma, aim_sd
+N_SCALARS = 6  # speed, sigma_alpha, sigma_lambda, mt_sigma, aim_sd, amplitude
+
+
+def below_cap(value, sd, cap, z):
+    """``value exp(sd z)`` for a standard normal ``z``, truncated to ``<= cap`` by the
+    inverse CDF instead of clipped: the lognormal around ``value`` restricted to
+    ``(0, cap]``, so no subject sits exactly on the cap (a clip put every draw above it
+    there). ``z`` maps monotonically; with ``value >= cap`` (a parent at its cap) the
+    subjects fill the part of the distribution below it. Arrays broadcast."""
+    from scipy.special import ndtr, ndtri
+    value, cap, z = np.broadcast_arrays(*(np.asarray(x, float) for x in (value, cap, z)))
+    if sd <= 0:
+        return np.minimum(value, cap)
+    top = ndtr(np.log(cap / value) / sd)  # share of the untruncated law below the cap
+    u = np.clip(ndtr(z) * top, 1e-300, None)
+    return np.minimum(value * np.exp(sd * ndtri(u)), cap)
 
 
 def lam_stall(plant, psi_rows, alpha=(1.0,), rounds=4, k=24, lo=1e-3, hi=1e4, dx_per_cell=4):
@@ -208,10 +230,11 @@ class Spline8Source:
         m = np.where(floor, m * o["stall_margin"] / ratio, m)
         ratio = np.maximum(ratio, o["stall_margin"])
         nz = profile.noise
-        sa = np.minimum(nz.sigma_alpha * np.exp(o["sigma_sd"] * Zs[:, 1]), o["sigma_alpha_max"])
+        sa = below_cap(nz.sigma_alpha, o["sigma_sd"], o["sigma_alpha_max"], Zs[:, 1])
         sl_raw = nz.sigma_lambda * np.exp(o["sigma_sd"] * Zs[:, 2])
         sl_cap = np.array([sigma_for_stall_share(r, *nz.lambda_bounds, o["stall_share"]) for r in ratio])
-        sl = np.minimum(sl_raw, sl_cap)
+        sl = below_cap(nz.sigma_lambda, o["sigma_sd"], sl_cap, Zs[:, 2])
+        amp = np.exp(o["amplitude_sd"] * Zs[:, 5])
         settings = dict(profile.corrector.get("settings", {}))
         out = []
         for j, k in enumerate(idx):  # one loop over subjects: build the profile objects
@@ -220,22 +243,24 @@ class Spline8Source:
                 if key in st:
                     st[key] = float(st[key] * tempo[j])
             if "mt_sigma" in st:
-                st["mt_sigma"] = float(min(st["mt_sigma"] * math.exp(o["sigma_sd"] * Zs[j, 3]),
-                                           o["mt_sigma_max"]))
+                st["mt_sigma"] = float(below_cap(st["mt_sigma"], o["sigma_sd"],
+                                                 o["mt_sigma_max"], Zs[j, 3]))
             if "aim_sd" in st:
-                st["aim_sd"] = float(min(st["aim_sd"] * math.exp(o["aim_sd_sd"] * Zs[j, 4]),
-                                         o["aim_sd_max"]))
+                st["aim_sd"] = float(below_cap(st["aim_sd"], o["aim_sd_sd"], o["aim_sd_max"],
+                                               Zs[j, 4]))
             subject = {
                 "source": "spline8", "index": int(k), "population_seed": seed,
                 "parent": profile.name, "statistics": used, "spread": o["spread"],
                 "knot_vector": [float(v) for v in X[j]],
                 "tempo": float(tempo[j]), "lam_factor": float(m[j]),
+                "amplitude_factor": float(amp[j]),
                 "lam_stall": float(stall_subj[j]), "stall_ratio": float(ratio[j]),
                 "lam_floored": bool(floor[j]),
                 "sigma_lambda_capped": bool(sl_raw[j] > sl_cap[j]),
                 "knot_draws": int(tries[j]),
                 "distributions": {k2: o[k2] for k2 in ("speed_sd", "sigma_sd", "aim_sd_sd",
-                                                        "stall_margin", "stall_share")},
+                                                        "amplitude_sd", "stall_margin",
+                                                        "stall_share")},
             }
             lm = profile.lam_model
             out.append(attrs.evolve(
@@ -245,6 +270,8 @@ class Spline8Source:
                             f"(spline8 from {profile.name!r})",
                 dnap=DNAP(psi=G[j]),
                 lam_model=LamModel(d=lm.d * float(m[j]), e=lm.e, f=lm.f * float(m[j])),
+                alpha_model=attrs.evolve(profile.alpha_model, a=profile.alpha_model.a * float(amp[j]),
+                                         c=profile.alpha_model.c * float(amp[j])),
                 noise=Noise(sigma_alpha=float(sa[j]), alpha_bounds=nz.alpha_bounds,
                             sigma_lambda=float(sl[j]), lambda_bounds=nz.lambda_bounds),
                 corrector={"name": profile.corrector["name"], "settings": st},
