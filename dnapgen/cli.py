@@ -13,6 +13,8 @@ import signal
 import sys
 import warnings
 
+import numpy as np
+
 from . import __version__
 from .errors import _ON_CLI, DnapgenError, on_cli
 
@@ -330,6 +332,7 @@ def _run(args, argv) -> int:
             atomic.abort()
             raise
         _print_fit(profile)
+        _check_fit_stalls(profile, manager)
         return 0
     if args.command == "generate":
         from .export import write_chunks
@@ -346,6 +349,9 @@ def _run(args, argv) -> int:
                             args.out, plan.manifest(command), fmt=args.format,
                             force=args.force, manager=manager)
         _print_written(args, plan, name, counts)
+        from .generate import warn_if_stalling
+        warn_if_stalling(counts.get("stalled", 0), plan.n_trials, plan.profile.name,
+                         plan.manifest()["plant"]["name"])
         return 0
     if args.command == "subjects":
         from .subjects import make_subjects, write_subjects
@@ -384,6 +390,20 @@ def _run(args, argv) -> int:
         print(f"dnapgen: report in {args.out}: {' '.join(res['verdict'])}", file=sys.stderr)
         return 0
     return 2
+
+
+def _check_fit_stalls(profile, manager, trials=40):
+    """Simulate the fitted profile on its calibrated tasks (seed 0) and warn when it stalls
+    often through its plant."""
+    import warnings as _w
+    from .generate import Plan, warn_if_stalling
+    with _w.catch_warnings():
+        _w.simplefilter("ignore")  # the plant's own warnings were shown by the fit
+        plan = Plan(profile, trials=trials, seed=0, manager=manager)
+        status = np.concatenate([c.trials["status"] for c in plan.iter_chunks(2000)])
+    from .engine import STATUS
+    warn_if_stalling(int(np.sum(status == STATUS.index("stalled"))), status.size, profile.name,
+                     profile.plant["name"])
 
 
 def _report_inputs(run, recordings, manager):

@@ -85,7 +85,31 @@ def check_plant(plant, name: str, plugin: str):
         if arr.shape != x.shape or not np.all(np.isfinite(arr)):
             raise PluginError(f"{who}: {what}() must return a finite array of the shape of its "
                               f"inputs, got {arr!r}")
+    with np.errstate(all="ignore"):
+        a0 = float(np.asarray(plant.forward(np.zeros(1), np.zeros(1), np.zeros(1)), float)[0])
+        a1 = float(np.asarray(plant.forward(np.zeros(1), np.zeros(1), np.ones(1)), float)[0])
+    if np.isfinite(a0) and abs(a0) > 1e-9 * max(abs(a1), 1e-300):
+        warnings.warn(f"{who} is not at rest at theta = 0 with zero torque (acceleration "
+                      f"{a0:.3g} there, {params}): every movement starts at theta = 0 from rest, "
+                      "so trials may start backwards or stall; see docs/plant-contract.md",
+                      stacklevel=4)
     return plant
+
+
+STALL_WARN_SHARE = 0.05
+"""Share of stalled trials above which generate and fit warn (the report's hand-over check
+holds a population to fewer than 5 %)."""
+
+
+def warn_if_stalling(n_stalled: int, n: int, profile_name: str, plant_name: str) -> None:
+    """Warn when the profile stalls often with its plant: the ballistic phase stops before
+    alpha, so the corrector, not the DNAP, makes the movement."""
+    if n and n_stalled / n > STALL_WARN_SHARE:
+        warnings.warn(f"{n_stalled} of {n} trials ({n_stalled / n:.0%}) stalled: with plant "
+                      f"{plant_name!r} the DNAP of profile {profile_name!r} often stops before "
+                      "alpha (check the plant against docs/plant-contract.md: at rest at "
+                      "theta = 0 with zero torque, no force pulling back; refit through it)",
+                      stacklevel=3)
 
 
 def _valid_names(factory, given: dict, what: str) -> str:
@@ -516,7 +540,10 @@ def generate(profile="default", tasks=None, trials=10, seed=0, rate=500.0, plant
                 source=source, spread=spread, unit=unit)
     if chunk_size is None:
         chunk_size = max(1, min(plan.n_trials, IN_MEMORY_BATCH))
-    return Population.from_chunks(plan.iter_chunks(chunk_size), plan.manifest())
+    pop = Population.from_chunks(plan.iter_chunks(chunk_size), plan.manifest())
+    warn_if_stalling(int((pop.trials["status"] == "stalled").sum()), len(pop.trials),
+                     plan.profile.name, plan.manifest()["plant"]["name"])
+    return pop
 
 
 IN_MEMORY_BATCH = 10_000
