@@ -324,18 +324,18 @@ def _run_command(args, argv) -> int:
         out = Path(args.out)
         atomic = Output(out, is_dir=False, force=args.force, owned=owns_profile_file,
                         inputs=args.recordings)
-        scale, unit = args.scale, args.unit
+        scale, unit, unit_note = args.scale, args.unit, None
         if scale is None:
             from .units import RECORDING
             scale, unit = 1.0, unit or RECORDING
-            warnings.warn("no --scale: fitting in the recordings' own displacement unit (pixels "
-                          f"for GoFitts traces), named {unit!r}: this profile's D, W, alpha and "
-                          "theta are in that unit; pass --scale K --unit NAME (e.g. --scale "
-                          "0.0025 --unit rad) to fit in another unit")
+            unit_note = ("no --scale: fitted in the recordings' own displacement unit (pixels "
+                         f"for GoFitts traces), named {unit!r}: this profile's D, W, alpha and "
+                         "theta are in that unit; pass --scale K --unit NAME (e.g. --scale "
+                         "0.0025 --unit rad) to fit in another unit")
         elif unit is None:
             unit = "rad"
-            warnings.warn(f"--scale {scale:g} without --unit: naming the profile's unit 'rad'; "
-                          "pass --unit NAME if the scaled displacements are in another unit")
+            unit_note = (f"--scale {scale:g} without --unit: the profile's unit is named 'rad'; "
+                         "pass --unit NAME if the scaled displacements are in another unit")
         try:
             profile = fit_profile(args.recordings, plant=args.plant,
                                   plant_params=dict(args.plant_param), scale=scale,
@@ -345,6 +345,8 @@ def _run_command(args, argv) -> int:
                                   onset_frac=args.onset_frac, dnap=args.dnap, smooth=args.smooth,
                                   progress=Progress("fitting", what="steps",
                                                     enabled=not args.quiet))
+            if unit_note:  # said once the fit stands, so that a bad input stays one line
+                warnings.warn(unit_note)
             atomic.tmp.write_text(profile.to_json())
             atomic.commit()
         except BaseException:

@@ -186,7 +186,7 @@ def test_tasks_far_outside_the_range_are_an_error_naming_the_range():
 
 
 def test_fit_without_scale_says_its_unit(tmp_path, sd3, capsys):
-    with pytest.warns(UserWarning, match="no --scale: fitting in the recordings' own"):
+    with pytest.warns(UserWarning, match="no --scale: fitted in the recordings' own"):
         assert main(["fit", str(sd3), "--out", str(tmp_path / "p.json")]) == 0
     prof = dnapgen.load_profile(tmp_path / "p.json")
     assert prof.unit == "recording"
