@@ -101,14 +101,15 @@ STALL_WARN_SHARE = 0.05
 holds a population to fewer than 5 %)."""
 
 
-def warn_if_stalling(n_stalled: int, n: int, profile_name: str, plant_name: str) -> None:
+def warn_if_stalling(n_stalled: int, n: int, profile_name: str, plant_name: str,
+                     advice: str = "; refit through the plant you generate with") -> None:
     """Warn when the profile stalls often with its plant: the ballistic phase stops before
     alpha, so the corrector, not the DNAP, makes the movement."""
     if n and n_stalled / n > STALL_WARN_SHARE:
         warnings.warn(f"{n_stalled} of {n} trials ({n_stalled / n:.0%}) stalled: with plant "
                       f"{plant_name!r} the DNAP of profile {profile_name!r} often stops before "
                       "alpha (check the plant against docs/plant-contract.md: at rest at "
-                      "theta = 0 with zero torque, no force pulling back; refit through it)",
+                      f"theta = 0 with zero torque, no force pulling back{advice})",
                       stacklevel=3)
 
 

@@ -457,3 +457,43 @@ def test_a_plant_not_at_rest_at_zero_and_a_stalling_profile_are_warned_about():
         w.simplefilter("error")
         ok = dnapgen.generate("default", tasks=[(0.5, 0.1)], trials=100, seed=1)
     assert (ok.trials.status == "stalled").mean() <= 0.05
+
+
+SPRING_FILE = """
+import dnapgen
+
+class Spring:
+    name = "spring"
+    linear = False
+
+    def __init__(self, J=0.32, beta=0.2, k=2.0, rest=-0.3):
+        self.J, self.beta, self.k, self.rest = float(J), float(beta), float(k), float(rest)
+
+    def forward(self, theta, omega, tau):
+        return (tau - self.beta * omega - self.k * (theta - self.rest)) / self.J
+
+    def inverse(self, theta, omega, accel):
+        return self.J * accel + self.beta * omega + self.k * (theta - self.rest)
+
+    def params(self):
+        return {"J": self.J, "beta": self.beta, "k": self.k, "rest": self.rest}
+
+@dnapgen.hookimpl
+def dnapgen_register_plants(register):
+    register.plant("spring", Spring)
+"""
+
+
+@pytest.mark.slow
+def test_fit_through_a_stalling_plant_warns(tmp_path, sd3):
+    (tmp_path / "plugs").mkdir()
+    (tmp_path / "plugs" / "spring.py").write_text(SPRING_FILE)
+    with pytest.warns(UserWarning) as rec:
+        assert main(["--plugins-dir", str(tmp_path / "plugs"), "fit", str(sd3), "--plant",
+                     "spring", "--scale", "0.0025", "--unit", "rad", "--quiet",
+                     "--out", str(tmp_path / "s.json")]) == 0
+    msgs = [str(w.message) for w in rec]
+    stall = [m for m in msgs if "stalled: with plant 'spring'" in m]
+    assert stall, msgs
+    n_st, n = (int(x) for x in stall[0].split(" trials")[0].split(" of "))
+    assert n_st / n > 0.05
