@@ -101,11 +101,18 @@ STALL_WARN_SHARE = 0.05
 holds a population to fewer than 5 %)."""
 
 
+def _unlikely_at_share(k: int, n: int, p: float = STALL_WARN_SHARE) -> bool:
+    """Whether ``k`` or more stalls in ``n`` trials would be unlikely (< 1 %) if the true
+    share were ``p``: one stall in a handful of trials is no evidence of a stalling plant."""
+    from scipy.special import bdtrc
+    return bool(k >= 1 and bdtrc(k - 1, n, p) < 0.01)
+
+
 def warn_if_stalling(n_stalled: int, n: int, profile_name: str, plant_name: str,
                      advice: str = "; refit through the plant you generate with") -> None:
     """Warn when the profile stalls often with its plant: the ballistic phase stops before
     alpha, so the corrector, not the DNAP, makes the movement."""
-    if n and n_stalled / n > STALL_WARN_SHARE:
+    if n and n_stalled / n > STALL_WARN_SHARE and _unlikely_at_share(n_stalled, n):
         warnings.warn(f"{n_stalled} of {n} trials ({n_stalled / n:.0%}) stalled: with plant "
                       f"{plant_name!r} the DNAP of profile {profile_name!r} often stops before "
                       "alpha (check the plant against docs/plant-contract.md: at rest at "
