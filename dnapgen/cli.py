@@ -246,9 +246,11 @@ def main(argv=None) -> int:
                 raise
             raise ki from None
     except DnapgenError as exc:
+        _end_progress_line()
         print(f"dnapgen: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as exc:
+        _end_progress_line()
         sig = exc.args[0] if exc.args and isinstance(exc.args[0], int) else signal.SIGINT
         done = COMMITTED[n_committed:]
         if done:  # the signal came after the output was renamed into place: it is whole
@@ -267,6 +269,12 @@ def main(argv=None) -> int:
         return 2
     finally:
         _ON_CLI.reset(token)
+
+
+def _end_progress_line():
+    gen = sys.modules.get("dnapgen.generate")  # a bar exists only if generate was imported
+    if gen is not None:
+        gen.end_progress_line()
 
 
 def _inputs(args) -> list:

@@ -469,6 +469,18 @@ class Plan:
             yield c
 
 
+_OPEN_LINE = [None]  # the stream a progress line was left unfinished on, if any
+
+
+def end_progress_line() -> None:
+    """End an unfinished progress line, so that a message printed after an interrupt or an
+    error starts on its own line."""
+    stream, _OPEN_LINE[0] = _OPEN_LINE[0], None
+    if stream is not None:
+        stream.write("\n")
+        stream.flush()
+
+
 class Progress:
     """A progress line on stderr, shown only once a run has taken more than ``after`` s."""
 
@@ -498,6 +510,7 @@ class Progress:
                           f"{el:5.1f}s eta {eta:5.1f}s{self.note}\x1b[K")
         if done >= total:
             self.stream.write("\n")
+        _OPEN_LINE[0] = None if done >= total else self.stream
         self.stream.flush()
 
 
