@@ -31,7 +31,8 @@ def test_default_dnap_is_valid_and_fit_reports_both_rules(default_profile):
     assert det["literal"]["median_t_ballistic_s"] < 0.15
     assert det["literal"]["median_alpha_over_D"] < 0.2
     assert 0.3 <= det["robust"]["median_t_ballistic_s"] <= 0.6
-    assert 0.55 <= det["robust"]["median_alpha_over_D"] <= 0.8
+    # onset at rest: alpha covers the whole primary movement
+    assert 0.55 <= det["robust"]["median_alpha_over_D"] <= 0.9
     d = default_profile.diagnostics
     for k in ("r2_even", "r2_odd"):
         assert np.isfinite(d["alpha_model"][k])
@@ -121,8 +122,8 @@ def test_csv_missing_columns(tmp_path):
 
 
 def test_strict_turns_skips_into_errors(sd3):
-    # the shipped recording has one trial whose acceleration never crosses zero upwards
-    with pytest.raises(RecordingError, match="never crosses zero"):
+    # the shipped recording has trials already moving at their first sample
+    with pytest.raises(RecordingError, match="already moving"):
         dnapgen.fit_profile([sd3], scale=0.0025, strict=True)
 
 
@@ -132,10 +133,14 @@ def test_dnap_recipes(sd3, default_profile):
     from dnapgen import knots
     from dnapgen.fit import knot_dnap
     scale = default_profile.provenance["scale"]
+    # the braking balance is computed on each recipe's own DNAP; without it the two recipes
+    # share the smoothed mean
     mean = dnapgen.fit_profile([sd3], scale=scale, unit="rad", name="m", dnap="mean",
-                               progress=False)
+                               balance=False, progress=False)
+    spline = dnapgen.fit_profile([sd3], scale=scale, unit="rad", name="k", balance=False,
+                                 progress=False)
     assert mean.diagnostics["dnap_recipe"] == "mean"
-    assert np.array_equal(knot_dnap(mean.dnap.psi), default_profile.dnap.psi)
+    assert np.array_equal(knot_dnap(mean.dnap.psi), spline.dnap.psi)
     assert knots.spline_error(mean.dnap.psi) == pytest.approx(
         default_profile.diagnostics["dnap_mean_spline_max_abs_error"], abs=1e-12)
     with pytest.raises(dnapgen.DnapgenError, match="dnap must be one of knots, mean"):

@@ -284,11 +284,14 @@ def test_report_figures_have_no_empty_panels_without_recordings(tmp_path, monkey
     _check_ticks(ticks.calls)
 
 
-def test_fit_reports_progress(sd3):
-    ticks = _Ticks()
-    dnapgen.fit_profile([sd3], scale=0.0025, unit="rad", name="p", progress=ticks)
-    _check_ticks(ticks.calls)
-    assert {c[2] for c in ticks.calls} >= {"preprocessing trials", "knot statistics"}
+def test_fit_reports_progress(sd3, tmp_path, capsys):
+    assert main(["fit", str(sd3), "--scale", "0.0025", "--unit", "rad",
+                 "--out", str(tmp_path / "p.json")]) == 0
+    err = capsys.readouterr().err
+    assert "dnapgen fit: knot statistics" in err and "dnapgen fit: done in" in err
+    assert main(["fit", str(sd3), "--scale", "0.0025", "--unit", "rad", "--quiet",
+                 "--out", str(tmp_path / "q.json")]) == 0
+    assert "dnapgen fit: done in" not in capsys.readouterr().err
 
 
 # -- animation defaults ------------------------------------------------------------------
