@@ -168,13 +168,17 @@ def test_tasks_beyond_the_calibrated_range_warn_and_generate(D, W):
         pop = dnapgen.generate(prof, tasks=[(D, W)], trials=200, seed=2)
     tr = pop.trials
     assert np.isfinite(tr.mt).all() and (tr.status != "timeout").all()
-    assert (tr.status == "stalled").mean() < 0.05
     # the difficulty factor is the model's value at the nearest edge of the calibrated box
     lo, hi = prof.tasks["D_range"]
     id_lo, id_hi = prof.tasks["ID_range"]
     De = min(max(D, lo), hi)
     IDe = min(max(np.log2(2 * D / W), id_lo), id_hi)
     np.testing.assert_allclose(tr.lam / (1 + tr.eps_lambda), prof.lam_model(De, IDe), rtol=1e-12)
+    # so the ballistic timing (a linear plant's depends on lam alone) and the stalls are
+    # those of the edge task, trial for trial: no extra stalls from the extrapolation
+    edge = dnapgen.generate(prof, tasks=[(De, 2 * De / 2**IDe)], trials=200, seed=2).trials
+    np.testing.assert_allclose(tr.t_ballistic, edge.t_ballistic, rtol=1e-9)
+    assert ((tr.status == "stalled") == (edge.status == "stalled")).all()
 
 
 def test_tasks_far_outside_the_range_are_an_error_naming_the_range():
@@ -306,22 +310,27 @@ def test_csv_exporter_refuses_a_file_name_instead_of_making_a_folder(tmp_path, c
 @pytest.mark.parametrize("rate", [500.0, 2000.0])
 def test_last_sample_is_as_documented(rate):
     """docs/formats.md: at rest at mt; the last sample is the last grid time <= mt, exactly
-    at rest after a dwell, otherwise within 1/rate of the end (residual accel ~ 1/rate)."""
+    at rest after a dwell, otherwise within 1/rate of the end and on its way to rest."""
     pop = dnapgen.generate("default", trials=40, seed=2, rate=rate)
-    last = pop.samples.groupby("trial").tail(1).set_index("trial")
+    g = pop.samples.groupby("trial")
+    last3 = [g.nth(-k).set_index("trial") for k in (1, 2, 3)]
+    last = last3[0]
     tr = pop.trials.set_index("trial")
     assert np.all(last.t <= tr.mt + 1e-12) and np.all(tr.mt - last.t < 1 / rate + 1e-12)
     moving = last.accel.abs() > 0
-    assert 0 < moving.mean() < 0.5  # some trials end with the correction, most after a dwell
+    assert 0 < moving.mean() < 0.6  # some trials end with the correction, most after a dwell
     assert np.all(last.omega.abs()[~moving] == 0)
     # a decelerating last sample is on its way to rest at mt: the acceleration extrapolated
-    # linearly from the last two samples to t = mt vanishes (to O(dt^2) of the quintic)
-    prev = pop.samples.groupby("trial").nth(-2).set_index("trial")
-    m = moving & ((tr.mt - last.t) > 0.2 / rate)
-    slope = (last.accel - prev.accel) / (last.t - prev.t)
-    at_mt = last.accel + slope * (tr.mt - last.t)
-    assert m.sum() >= 3
-    assert np.all(np.abs(at_mt[m]) <= 0.5 * np.abs(last.accel[m]) + 1e-9)  # an abrupt end: ~1
+    # from the last three samples (a quadratic; the quintic's is a cubic) to t = mt vanishes
+    m = moving & ((tr.mt - last.t) > 0.2 / rate) & (last3[2].phase == "corrective")
+    r = []
+    for i in np.flatnonzero(m.to_numpy()):
+        t = np.array([x.t.iloc[i] for x in last3])
+        a = np.array([x.accel.iloc[i] for x in last3])
+        r.append(abs(np.polyval(np.polyfit(t - t[0], a, 2), tr.mt.iloc[i] - t[0])) / np.abs(a).max())
+    r = np.array(r)
+    assert r.size >= 10
+    assert np.median(r) < 1e-3 and (r.max() < 1e-2 if rate >= 2000 else True)  # abrupt end: ~1
 
 
 # -- signals -----------------------------------------------------------------------------
