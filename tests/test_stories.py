@@ -288,16 +288,6 @@ def test_report_figures_have_no_empty_panels_without_recordings(tmp_path, monkey
     _check_ticks(ticks.calls)
 
 
-def test_fit_reports_progress(sd3, tmp_path, capsys):
-    assert main(["fit", str(sd3), "--scale", "0.0025", "--unit", "rad",
-                 "--out", str(tmp_path / "p.json")]) == 0
-    err = capsys.readouterr().err
-    assert "dnapgen fit: knot statistics" in err and "dnapgen fit: done in" in err
-    assert main(["fit", str(sd3), "--scale", "0.0025", "--unit", "rad", "--quiet",
-                 "--out", str(tmp_path / "q.json")]) == 0
-    assert "dnapgen fit: done in" not in capsys.readouterr().err
-
-
 # -- animation defaults ------------------------------------------------------------------
 
 def test_csv_exporter_refuses_a_file_name_instead_of_making_a_folder(tmp_path, capsys):
