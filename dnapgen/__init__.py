@@ -48,11 +48,12 @@ from . import examples  # noqa: E402  (paths only: no import cost)
 # The heavy parts (numpy, scipy, pandas, numba) load on first use, so that the CLI and
 # plugin modules start fast: ``dnapgen --help`` imports none of them.
 _LAZY = {"Profile": "profile", "load_profile": "profile", "Population": "population",
-         "generate": "generate", "fit_profile": "fit", "export": "export"}
+         "generate": "generate", "Plan": "generate", "fit_profile": "fit", "export": "export",
+         "write_chunks": "export"}
 
 __all__ = ["__version__", "hookimpl", "hookspec", "DnapgenError", "PluginError", "ProfileError",
-           "RecordingError", "Profile", "load_profile", "Population", "generate", "fit_profile", "examples",
-           "export"]
+           "RecordingError", "Profile", "load_profile", "Population", "Plan", "generate",
+           "fit_profile", "examples", "export", "write_chunks"]
 
 
 def __getattr__(name):

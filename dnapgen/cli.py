@@ -14,8 +14,10 @@ import signal
 import sys
 import warnings
 
+import numpy as np
+
 from . import __version__
-from .errors import DnapgenError
+from .errors import _ON_CLI, DnapgenError, on_cli
 
 
 class _Parser(argparse.ArgumentParser):
@@ -91,6 +93,11 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--task", action="append", type=_task, metavar="D,W",
                    help="target distance and width in the profile unit (repeatable); "
                         "default: the profile's calibrated tasks")
+    g.add_argument("--unit", default=None,
+                   help="displacement unit of --task and of the output: the profile's own "
+                        "(default; rad for the shipped default), deg, mrad, m, cm, mm, or "
+                        "'recording' (the unit the profile was fitted from, e.g. pixels); "
+                        "conversions are exact")
     g.add_argument("--trials", type=_posint, default=10, help="trials per task (default 10)")
     g.add_argument("--seed", type=_nonneg, default=0, help="population seed (default 0)")
     g.add_argument("--rate", type=_rate, default=500.0, help="output rate, Hz (default 500)")
@@ -122,6 +129,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--subjects", type=_posint, default=None, metavar="N",
                    help="generate over N synthetic subjects drawn from the profile's knot "
                         "statistics (subject seeds derive from --seed); trials per subject per task")
+    g.add_argument("--subject", type=_nonneg, default=None, metavar="K",
+                   help="generate synthetic subject K alone, with exactly the trials it has in "
+                        "the --subjects population of the same --seed (trial ids included)")
     g.add_argument("--source", default=None,
                    help="subject source with --subjects (default: the registry's default source)")
     g.add_argument("--spread", type=float, default=1.0,
@@ -141,8 +151,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--name", default=None, help="profile name (default: the --out stem)")
     f.add_argument("--plant", default=None, help="plant name (default: the registry's default plant)")
     f.add_argument("--plant-param", action="append", type=_param, default=[], metavar="NAME=VALUE")
-    f.add_argument("--scale", type=float, default=1.0,
-                   help="multiply recorded displacements by this (e.g. px -> rad)")
+    f.add_argument("--scale", type=float, default=None,
+                   help="multiply recorded displacements by this (e.g. 0.0025: px -> rad); "
+                        "without it the profile is in the recordings' own unit (with a warning)")
     f.add_argument("--unit", default=None, help="name of the unit after --scale (e.g. rad)")
     f.add_argument("--reader", default=None, help="reader name (default: by file suffix)")
     f.add_argument("--rules", choices=("robust", "literal"), default="robust",
@@ -159,10 +170,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="corrector to calibrate (its plugin's calibrate); default minjerk")
     f.add_argument("--strict", action="store_true", help="a bad trial is an error, not a skip")
     f.add_argument("--force", action="store_true", help="replace an existing profile")
+    f.add_argument("--quiet", action="store_true", help="no progress bar")
 
     _add_subject_parsers(sub)
     sub.add_parser("profiles", help="list shipped profiles")
-    sub.add_parser("plugins", help="JSON of plugins, their hooks and components")
+    pl = sub.add_parser("plugins", help="JSON of plugins, their hooks and components "
+                                        "(problems also on stderr)")
+    pl.add_argument("--check", action="store_true",
+                    help="exit with status 1 when any plugin is broken or an allow-list name "
+                         "matches no plugin (for CI and install scripts)")
     _add_report_parser(sub)
     return p
 
@@ -203,6 +219,10 @@ def _add_report_parser(sub):
     r.add_argument("--task", action="append", type=_task, metavar="D,W",
                    help="tasks when RUN is a profile (default: its calibrated tasks)")
     r.add_argument("--rate", type=_rate, default=500.0, help="rate when RUN is a profile, Hz")
+    r.add_argument("--unit", default=None,
+                   help="when RUN is a profile: its displacement unit for --task, the population "
+                        "and the recordings (as `generate --unit`)")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument("--format", help="exporter that wrote RUN (default: by suffix)")
     r.add_argument("--reader", help="recording reader (default: by file suffix)")
     r.add_argument("--scale", type=float, default=None,
@@ -279,6 +299,9 @@ def _main(argv) -> int:
         return 2
     warnings.simplefilter("default")
     warnings.formatwarning = lambda m, c, *a, **k: f"dnapgen: warning: {m}\n"
+    token = on_cli()
+    from .export import COMMITTED
+    n_committed = len(COMMITTED)
     try:
         try:
             return _run(args, argv)
@@ -288,10 +311,20 @@ def _main(argv) -> int:
                 raise
             raise ki from None
     except DnapgenError as exc:
+        _end_progress_line()
         print(f"dnapgen: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as exc:
-        return _interrupted(exc)
+        _end_progress_line()
+        sig = exc.args[0] if exc.args and isinstance(exc.args[0], int) else signal.SIGINT
+        done = COMMITTED[n_committed:]
+        if done:  # the signal came after the output was renamed into place: it is whole
+            print(f"dnapgen: output complete at {', '.join(str(p) for p in done)}; interrupted "
+                  f"after it was written ({signal.Signals(sig).name}), so the exit status "
+                  "says so, but the output stands complete", file=sys.stderr)
+        else:
+            print("dnapgen: interrupted; no partial output was left", file=sys.stderr)
+        return 128 + int(sig)
     except BrokenPipeError:
         return 1
     except RecursionError:
@@ -307,6 +340,14 @@ def _main(argv) -> int:
         print(f"dnapgen: error: cannot write{where}: {exc.strerror or exc}; free space or "
               "choose another --out", file=sys.stderr)
         return 2
+    finally:
+        _ON_CLI.reset(token)
+
+
+def _end_progress_line():
+    gen = sys.modules.get("dnapgen.generate")  # a bar exists only if generate was imported
+    if gen is not None:
+        gen.end_progress_line()
 
 
 def _inputs(args) -> list:
@@ -332,8 +373,19 @@ def _run_command(args, argv) -> int:
     command = "dnapgen " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
     if args.command == "plugins":
         m = _lenient_manager(args.plugins_dir)
-        print(json.dumps(m.describe(), indent=1))
-        return 0
+        desc = m.describe()
+        print(json.dumps(desc, indent=1))
+        problems = [f"plugin {d['name']!r} ({d['origin']}) is broken: {d['error']}"
+                    for d in desc if d["status"] != "ok"]
+        from .plugins import ENV_ALLOW
+        problems += [f"{ENV_ALLOW} names {n!r}, which no installed plugin or plugin file has"
+                     for n in m.unknown_allowed]
+        for line in problems:
+            print(f"dnapgen: {line}", file=sys.stderr)
+        if problems:
+            print(f"dnapgen: {len(problems)} plugin problem(s); the broken plugins' components "
+                  "are not available", file=sys.stderr)
+        return 1 if problems and args.check else 0
     if args.command == "profiles":  # reads the shipped files: no plugin is needed
         from .profile import load_profile, shipped_profiles
         for name, path in shipped_profiles().items():
@@ -352,20 +404,36 @@ def _run_command(args, argv) -> int:
         out = Path(args.out)
         atomic = Output(out, is_dir=False, force=args.force, owned=owns_profile_file,
                         inputs=args.recordings)
+        scale, unit, unit_note = args.scale, args.unit, None
+        if scale is None:
+            from .units import RECORDING
+            scale, unit = 1.0, unit or RECORDING
+            unit_note = ("no --scale: fitted in the recordings' own displacement unit (pixels "
+                         f"for GoFitts traces), named {unit!r}: this profile's D, W, alpha and "
+                         "theta are in that unit; pass --scale K --unit NAME (e.g. --scale "
+                         "0.0025 --unit rad) to fit in another unit")
+        elif unit is None:
+            unit = "rad"
+            unit_note = (f"--scale {scale:g} without --unit: the profile's unit is named 'rad'; "
+                         "pass --unit NAME if the scaled displacements are in another unit")
         try:
             profile = fit_profile(args.recordings, plant=args.plant,
-                                  plant_params=dict(args.plant_param), scale=args.scale,
-                                  unit=args.unit, name=args.name or out.stem, reader=args.reader,
+                                  plant_params=dict(args.plant_param), scale=scale,
+                                  unit=unit, name=args.name or out.stem, reader=args.reader,
                                   strict=args.strict, manager=manager, command=command,
                                   rules=args.rules, cutoff=args.cutoff, order=args.order,
                                   onset_frac=args.onset_frac, dnap=args.dnap, smooth=args.smooth,
+                                  progress=not args.quiet,
                                   **({"corrector": args.corrector} if args.corrector else {}))
+            if unit_note:  # said once the fit stands, so that a bad input stays one line
+                warnings.warn(unit_note)
             atomic.tmp.write_text(profile.to_json())
             atomic.commit()
         except BaseException:
             atomic.abort()
             raise
         _print_fit(profile, manager)
+        _check_fit_stalls(profile, manager)
         return 0
     if args.command == "point":
         from .pointing_cli import run_point
@@ -382,7 +450,7 @@ def _run_command(args, argv) -> int:
                                  **_options(args.source_option, "--source-option"))
         plan = Plan(args.profile, args.task, args.trials, args.seed, args.rate, args.plant,
                     dict(args.plant_param), args.corrector, args.allow_plant_mismatch, manager,
-                    subject_profiles=subs)
+                    subject_profiles=subs, subject=args.subject, unit=args.unit)
         _check_generate(args, plan, manager)
         if args.workers or args.scheduler or args.resume:
             return _generate_distributed(args, plan, command, manager)
@@ -392,10 +460,10 @@ def _run_command(args, argv) -> int:
                             args.out, plan.manifest(command), fmt=args.format,
                             force=args.force, manager=manager,
                             options=_options(args.exporter_option) or None)
-        if not args.quiet:
-            print(f"dnapgen: wrote {plan.n_trials} trials ({name}) to {args.out}", file=sys.stderr)
-            print("dnapgen: trials by status: " + ", ".join(f"{k} {v}" for k, v in counts.items()),
-                  file=sys.stderr)
+        _print_written(args, plan, name, counts)
+        from .generate import warn_if_stalling
+        warn_if_stalling(counts.get("stalled", 0), plan.n_trials, plan.profile.name,
+                         plan.manifest()["plant"]["name"])
         return 0
     if args.command == "subjects":
         from .subjects import make_subjects, write_subjects
@@ -426,16 +494,18 @@ def _run_command(args, argv) -> int:
               file=sys.stderr)
         return 0
     if args.command == "report":
+        from .generate import Progress
         from .report import make_report
+        run, recordings = _report_inputs(args.run, args.recordings, manager)
+        args.run = run
         _check_report(args, manager)
-        res = make_report(args.out, args.run, recordings=args.recordings, trials=args.trials,
+        res = make_report(args.out, run, recordings=recordings, trials=args.trials,
                           seed=args.seed, tasks=args.task, rate=args.rate, fmt=args.format,
                           reader=args.reader, scale=args.scale, fig_trials=args.fig_trials,
-                          force=args.force, manager=manager, command=command)
-        s = res.get("summary")
-        verdict = ("every characteristic passes" if s["population_pass"] else
-                   "fails " + ", ".join(s["failed"])) if s else "recorded trials only"
-        print(f"dnapgen: report in {args.out}: {verdict}", file=sys.stderr)
+                          force=args.force, manager=manager, command=command,
+                          run_unit=args.unit,
+                          progress=Progress("report", what="steps", enabled=not args.quiet))
+        print(f"dnapgen: report in {args.out}: {' '.join(res['verdict'])}", file=sys.stderr)
         return 0
     return 2
 
@@ -488,6 +558,7 @@ def _check_report(args, manager):
         check_resources(fig, chunk_trials=args.fig_trials, what="--fig-trials",
                         accept_long=args.accept_long_run, memory_hint="lower --fig-trials")
 
+
 def _options(pairs, flag="--exporter-option"):
     """NAME=VALUE pairs of ``flag`` as a dict; a name given twice is an error."""
     from .interfaces import SOURCE_KEYWORDS
@@ -499,6 +570,50 @@ def _options(pairs, flag="--exporter-option"):
             raise DnapgenError(f"option {k!r} is given twice; give it once with {flag}")
         out[k] = v
     return out
+
+
+def _check_fit_stalls(profile, manager, trials=40):
+    """Simulate the fitted profile on its calibrated tasks (seed 0) and warn when it stalls
+    often through its plant."""
+    import warnings as _w
+    from .generate import Plan, warn_if_stalling
+    with _w.catch_warnings():
+        _w.simplefilter("ignore")  # the plant's own warnings were shown by the fit
+        plan = Plan(profile, trials=trials, seed=0, manager=manager)
+        status = np.concatenate([c.trials["status"] for c in plan.iter_chunks(2000)])
+    from .engine import STATUS
+    warn_if_stalling(int(np.sum(status == STATUS.index("stalled"))), status.size, profile.name,
+                     profile.plant["name"], advice=f"; {trials} trials per calibrated task, seed 0")
+
+
+def _report_inputs(run, recordings, manager):
+    """RUN and the recordings of `dnapgen report`, when RUN was written after
+    --recordings (which takes every following word): the one word that is no recording
+    (a directory, a profile .json, a file with an exporter's suffix) is RUN."""
+    from pathlib import Path
+    if run is not None or not recordings:
+        return run, recordings
+    out_suffixes = {sfx for c in manager.components["exporter"].values() for sfx in c.suffixes}
+    rec_suffixes = {sfx for c in manager.components["reader"].values() for sfx in c.suffixes}
+
+    def is_run(word):
+        p = Path(word)
+        suffix = p.suffix.lower()
+        return (p.is_dir() or suffix == ".json" or suffix in out_suffixes - rec_suffixes)
+    runs = [w for w in recordings if is_run(w)]
+    if len(runs) > 1:
+        raise DnapgenError(f"more than one population among --recordings ({', '.join(runs)}); "
+                           "give one RUN, before --recordings")
+    if runs:
+        return runs[0], [w for w in recordings if w != runs[0]]
+    return run, recordings
+
+
+def _print_written(args, plan, name, counts):
+    if not args.quiet:
+        print(f"dnapgen: wrote {plan.n_trials} trials ({name}) to {args.out}", file=sys.stderr)
+        print("dnapgen: trials by status: " + ", ".join(f"{k} {v}" for k, v in counts.items()),
+              file=sys.stderr)
 
 
 def _count_status(chunks, counts):
@@ -561,7 +676,8 @@ def _print_fit(p, manager):
 
     d = p.diagnostics
     c = d.get("corrector", {})
-    print(f"profile {p.name!r}: {d['trials_used']} trials used, {d['trials_skipped']} skipped")
+    print(f"profile {p.name!r}: {d['trials_used']} trials used, {d['trials_skipped']} skipped; "
+          f"displacements in {p.unit!r}")
     print(f"  alpha_hat = {p.alpha_model.a:.4g} D^{p.alpha_model.b:.4g} + {p.alpha_model.c:.4g} ID"
           f"   r2 even {d['alpha_model']['r2_even']:.3f} odd {d['alpha_model']['r2_odd']:.3f}")
     print(f"  lam_hat   = {p.lam_model.d:.4g} ID^{p.lam_model.e:.4g} + {p.lam_model.f:.4g} D"

@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import DnapgenError, PluginError, ProfileError
+import warnings
+
+from .errors import DnapgenError, PluginError, ProfileError, option
 from .interfaces import check_component, resolve_options, unwrap
 from .plugins import Component, Manager
 
@@ -25,7 +27,8 @@ def _build(comp: Component, kwargs: dict, what: str):
     try:
         return comp.obj(**kwargs)
     except (TypeError, ValueError) as exc:
-        raise DnapgenError(f"{comp.kind} {comp.name!r}: bad {what}: {exc}") from None
+        hint = _valid_names(comp.obj, kwargs, "a setting" if what == "settings" else what)
+        raise DnapgenError(f"{comp.kind} {comp.name!r}: bad {what}: {exc}{hint}") from None
     except Exception as exc:
         raise PluginError(f"{_who(comp)}: its factory raised {type(exc).__name__}: {exc}") from None
 
@@ -53,7 +56,32 @@ def check_plant(plant, name: str, plugin: str):
         if arr.shape != x.shape or not np.all(np.isfinite(arr)):
             raise PluginError(f"{who}: {what}() must return a finite array of the shape of its "
                               f"inputs, got {arr!r}")
+    with np.errstate(all="ignore"):
+        a0 = float(np.asarray(plant.forward(np.zeros(1), np.zeros(1), np.zeros(1)), float)[0])
+        a1 = float(np.asarray(plant.forward(np.zeros(1), np.zeros(1), np.ones(1)), float)[0])
+    if np.isfinite(a0) and abs(a0) > 1e-9 * max(abs(a1), 1e-300):
+        warnings.warn(f"{who} is not at rest at theta = 0 with zero torque (acceleration "
+                      f"{a0:.3g} there, {params}): every movement starts at theta = 0 from rest, "
+                      "so trials may start backwards or stall; see docs/plant-contract.md",
+                      stacklevel=4)
     return guarded
+
+
+def _valid_names(factory, given: dict, what: str) -> str:
+    """``; valid names: J, beta`` when ``given`` has a name ``factory`` does not take."""
+    import inspect
+    try:
+        ps = inspect.signature(factory).parameters.values()
+    except (TypeError, ValueError):
+        return ""
+    if any(p.kind is p.VAR_KEYWORD for p in ps):
+        return ""
+    names = [p.name for p in ps if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    bad = [k for k in given if k not in names]
+    if not bad:
+        return ""
+    return (f" ({', '.join(map(repr, bad))} is not one; valid names for {what}: "
+            f"{', '.join(names) or 'none'})")
 
 
 def make_plant(manager: Manager, name: str | None, params: dict):
@@ -62,7 +90,8 @@ def make_plant(manager: Manager, name: str | None, params: dict):
     try:
         plant = comp.obj(**params)
     except (TypeError, ValueError) as exc:
-        raise DnapgenError(f"plant {comp.name!r}: bad parameters {params}: {exc}") from None
+        raise DnapgenError(f"plant {comp.name!r}: bad parameters {params}: {exc}"
+                           f"{_valid_names(comp.obj, params, option('--plant-param', 'plant_params'))}") from None
     except Exception as exc:
         raise PluginError(f"{_who(comp)}: its factory raised {type(exc).__name__}: {exc}") from None
     return check_plant(plant, comp.name, comp.plugin)

@@ -89,6 +89,7 @@ def plan_spec(plan) -> dict:
                 allow_plant_mismatch=bool(allow))
     if plan.n_subjects > 1 or plan.subject_profiles[0] is not plan.profile:
         spec["subject_profiles"] = list(plan.subject_profiles)
+    spec["first_subject"] = plan.first_subject
     return spec
 
 

@@ -8,8 +8,8 @@ import os
 import warnings
 from pathlib import Path
 
-from .errors import DnapgenError, PluginError
-from .outputs import Output, signals_held, write_file_atomic, write_json_atomic  # noqa: F401
+from .errors import DnapgenError, PluginError, option
+from .outputs import COMMITTED, Output, signals_held, write_file_atomic, write_json_atomic  # noqa: F401
 from .plugins import Manager, get_manager
 
 
@@ -64,7 +64,8 @@ def choose_exporter(path, fmt: str | None, manager: Manager):
         if suffix and suffix in c.suffixes:
             return c
     known = ", ".join(f"{c.name} ({' '.join(c.suffixes)})" for c in table.values())
-    raise DnapgenError(f"cannot tell the output format of {s!r}; pass --format (known: {known})")
+    raise DnapgenError(f"cannot tell the output format of {s!r}; pass "
+                      f"{option('--format', 'format=NAME')} (known: {known})")
 
 
 def declare_exporter_outputs(manager) -> None:

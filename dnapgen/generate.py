@@ -11,14 +11,38 @@ import numpy as np
 from . import __version__
 from .components import check_plant, check_stiffness, make_corrector, make_plant  # noqa: F401
 from .engine import simulate
-from .errors import DnapgenError, ProfileError
-from .plugins import get_manager
+from .errors import DnapgenError, PluginError, ProfileError, option  # noqa: F401
+from .plugins import Manager, get_manager  # noqa: F401
 from .population import Chunk, Population
 from .profile import Profile, load_profile
 from .validate import whole
 from .rng import subject_key, truncnorm_from_uniform, uniforms
 
 N_OWN_UNIFORMS = 2  # eps_alpha, eps_lambda; the corrector's come after
+
+
+STALL_WARN_SHARE = 0.05
+"""Share of stalled trials above which generate and fit warn (the report's hand-over check
+holds a population to fewer than 5 %)."""
+
+
+def _unlikely_at_share(k: int, n: int, p: float = STALL_WARN_SHARE) -> bool:
+    """Whether ``k`` or more stalls in ``n`` trials would be unlikely (< 1 %) if the true
+    share were ``p``: one stall in a handful of trials is no evidence of a stalling plant."""
+    from scipy.special import bdtrc
+    return bool(k >= 1 and bdtrc(k - 1, n, p) < 0.01)
+
+
+def warn_if_stalling(n_stalled: int, n: int, profile_name: str, plant_name: str,
+                     advice: str = "; refit through the plant you generate with") -> None:
+    """Warn when the profile stalls often with its plant: the ballistic phase stops before
+    alpha, so the corrector, not the DNAP, makes the movement."""
+    if n and n_stalled / n > STALL_WARN_SHARE and _unlikely_at_share(n_stalled, n):
+        warnings.warn(f"{n_stalled} of {n} trials ({n_stalled / n:.0%}) stalled: with plant "
+                      f"{plant_name!r} the DNAP of profile {profile_name!r} often stops before "
+                      "alpha (check the plant against docs/plant-contract.md: at rest at "
+                      f"theta = 0 with zero torque, no force pulling back{advice})",
+                      stacklevel=3)
 
 
 def resolve_plant(manager, profile: Profile, plant=None, plant_params=None,
@@ -37,7 +61,7 @@ def resolve_plant(manager, profile: Profile, plant=None, plant_params=None,
             f"profile {profile.name!r} was fitted through plant {profile.plant['name']} "
             f"{profile.plant.get('params', {})}, not {name} {obj.params()}; its DNAP is "
             "plant-specific: refit with `dnapgen fit --plant ...` or pass "
-            "--allow-plant-mismatch to use it anyway")
+            f"{option('--allow-plant-mismatch', 'allow_plant_mismatch=True')} to use it anyway")
     return obj
 
 
@@ -50,7 +74,8 @@ def parse_tasks(tasks, profile: Profile) -> list[tuple[float, float]]:
     if tasks is None or len(tasks) == 0:
         tasks = profile.calibrated_tasks
         if not tasks:
-            raise DnapgenError(f"profile {profile.name!r} has no calibrated tasks; give --task D,W")
+            raise DnapgenError(f"profile {profile.name!r} has no calibrated tasks; give "
+                                 f"{option('--task D,W', 'tasks=[(D, W)]')}")
     out = []
     for t in tasks:
         try:
@@ -71,14 +96,47 @@ def parse_tasks(tasks, profile: Profile) -> list[tuple[float, float]]:
     for D, W in out:
         ID = np.log2(2 * D / W)
         msgs = []
-        if "D_range" in rng and not rng["D_range"][0] * 0.999 <= D <= rng["D_range"][1] * 1.001:
-            msgs.append(f"D outside calibrated range {rng['D_range']}")
-        if "ID_range" in rng and not rng["ID_range"][0] - 1e-6 <= ID <= rng["ID_range"][1] + 1e-6:
-            msgs.append(f"ID {ID:.2f} outside calibrated range {rng['ID_range']}")
+        if "D_range" in rng:
+            lo, hi = rng["D_range"]
+            if not lo / RANGE_D_FACTOR <= D <= hi * RANGE_D_FACTOR:
+                from .units import unit_hint
+                raise DnapgenError(
+                    f"task D={D:g} W={W:g}: D is outside the range this profile generates, "
+                    f"{lo / RANGE_D_FACTOR:.3g}..{hi * RANGE_D_FACTOR:.3g} {profile.unit} "
+                    f"({RANGE_D_FACTOR:g}x beyond its calibrated {lo:g}..{hi:g})"
+                    f"{unit_hint(profile, D)}")
+            if not lo * 0.999 <= D <= hi * 1.001:
+                msgs.append(f"D outside calibrated range {lo:g}..{hi:g} {profile.unit}")
+        if "ID_range" in rng:
+            lo, hi = rng["ID_range"]
+            if not lo - 1e-6 <= ID <= hi + 1e-6:
+                msgs.append(f"ID {ID:.2f} outside calibrated range {lo:.2f}..{hi:.2f} bits")
         if msgs:
-            warnings.warn(f"task D={D:g} W={W:g}: " + "; ".join(msgs) + " (extrapolating)",
-                          stacklevel=3)
+            warnings.warn(f"task D={D:g} W={W:g}: " + "; ".join(msgs) + " (extrapolating: "
+                          "the difficulty model is held at its value on the calibrated range's "
+                          "edge, the amplitude and timing laws are extended)", stacklevel=3)
     return out
+
+
+RANGE_D_FACTOR = 4.0
+"""Tasks are generated for D up to this factor beyond the calibrated distances (either
+side), with a warning outside the calibrated range; further out is an error (most often
+a task in another unit)."""
+
+
+def lam_inputs(profile: Profile, D, ID):
+    """D and ID at which the difficulty model is evaluated: the task's own inside the
+    calibrated range, its nearest edge outside it. The fitted law ``d ID^e + f D`` is a
+    local fit (with f < 0 it turns negative a little beyond the calibrated distances), so
+    outside the range the factor is held at the edge value instead of extrapolated."""
+    rng = profile.tasks
+    D = np.asarray(D, float)
+    ID = np.asarray(ID, float)
+    if "D_range" in rng:
+        D = np.clip(D, *rng["D_range"])
+    if "ID_range" in rng:
+        ID = np.clip(ID, *rng["ID_range"])
+    return D, ID
 
 
 MAX_ACCEL_PER_ALPHA = 1e12  # 1 / s^2: a ballistic time scale of 1 microsecond
@@ -108,13 +166,24 @@ def _check_range(prof, plant, alpha, lam, rate):
 
 
 class Plan:
-    """Everything fixed for a run: profile(s), plant, corrector, tasks, seed, rate."""
+    """Everything fixed for a run: profile(s), plant, corrector, tasks, seed, rate.
+
+    ``subjects=N`` draws N synthetic subjects from the profile's knot statistics (through
+    the subject ``source``, with ``spread``), as ``dnapgen generate --subjects N``;
+    ``subject=K`` generates subject K of that population alone, with exactly the trials it
+    has among N (trial ids, seeds and values). ``subject_profiles`` gives the subject
+    profiles directly. A single profile written by ``dnapgen subjects`` keeps its subject
+    index, so its trials with the population's seed are the ones it has in the population.
+    Stream with :meth:`iter_chunks` and :func:`dnapgen.write_chunks`.
+    """
 
     def __init__(self, profile="default", tasks=None, trials=10, seed=0, rate=500.0,
                  plant=None, plant_params=None, corrector=None, allow_plant_mismatch=False,
-                 manager=None, subjects=None, subject_profiles=None):
+                 manager=None, subjects=None, subject_profiles=None, *, subject=None,
+                 source="spline8", spread=1.0, first_subject=None, unit=None):
+        from .units import in_unit
         self.manager = manager or get_manager()
-        self.profile = load_profile(profile)
+        self.profile = in_unit(load_profile(profile), unit)
         self.trials_per_task = whole(trials, "trials")
         try:
             self.seed = int(seed)
@@ -129,7 +198,28 @@ class Plan:
         if not (np.isfinite(self.rate) and 1.0 <= self.rate <= 100_000):
             raise DnapgenError(f"rate must be between 1 and 100000 Hz, got {rate}")
         self.tasks = parse_tasks(tasks, self.profile)
-        self.subject_profiles = list(subject_profiles) if subject_profiles else [self.profile]
+        self.first_subject = 0
+        if subjects is not None or subject is not None:
+            if subject_profiles:
+                raise DnapgenError("give subjects/subject or subject_profiles, not both")
+            from .subjects import make_subjects
+            if subject is not None:
+                k = whole(subject, "subject index", minimum=0)
+                if subjects is not None and k >= whole(subjects, "number of subjects"):
+                    raise DnapgenError(f"subject {k} is not among {subjects} subjects (0..{subjects - 1})")
+                subject_profiles = make_subjects(self.profile, 1, self.seed, source=source,
+                                                 manager=self.manager, spread=spread, first=k)
+                self.first_subject = k
+            else:
+                subject_profiles = make_subjects(self.profile, whole(subjects, "number of subjects"),
+                                                 self.seed, source=source, manager=self.manager,
+                                                 spread=spread)
+        elif not subject_profiles and isinstance((self.profile.subject or {}).get("index"), int):
+            self.first_subject = int(self.profile.subject["index"])
+        if first_subject is not None:  # the index of subject_profiles[0] in its population
+            self.first_subject = whole(first_subject, "first subject", minimum=0)
+        self.subject_profiles = ([in_unit(p, unit) for p in subject_profiles] if subject_profiles
+                                 else [self.profile])
         self.plant_override = (plant, plant_params, allow_plant_mismatch)
         self.corrector_name = corrector
         self._built = [self._build(p) for p in self.subject_profiles]
@@ -171,17 +261,20 @@ class Plan:
             "rate": self.rate,
             "unit": prof.unit,
             "command": command,
+            **({"first_subject": self.first_subject} if self.first_subject else {}),
         }
 
     def chunk(self, start: int, stop: int) -> Chunk:
-        """Trials ``start..stop-1`` (global trial index); depends on nothing else."""
+        """Trials ``start..stop-1`` of this plan (0 .. n_trials - 1); depends on nothing
+        else. Their ``trial`` ids count from ``first_subject * trials_per_subject``."""
         gid = np.arange(start, stop, dtype=np.int64)
         per = self.trials_per_subject
         subj = gid // per
+        off = self.first_subject * per
         parts = []
         for s in np.unique(subj):
             sel = gid[subj == s]
-            parts.append(self._chunk_subject(int(s), sel - s * per, sel))
+            parts.append(self._chunk_subject(int(s), sel - s * per, sel + off))
         if len(parts) == 1:
             return parts[0]
         return Chunk({k: np.concatenate([p.trials[k] for p in parts]) for k in parts[0].trials},
@@ -189,6 +282,7 @@ class Plan:
 
     def _chunk_subject(self, subject, local, gid) -> Chunk:
         prof, plant, corr = self._built[subject]
+        subject += self.first_subject
         key = subject_key(self.seed, subject)
         n_u = N_OWN_UNIFORMS + int(corr.n_uniforms)
         u = uniforms(key, local, n_u)
@@ -198,7 +292,8 @@ class Plan:
         D, W = Dt[task], Wt[task]
         ID = np.log2(2 * Dt / Wt)[task]
         alpha_hat = prof.alpha_hat(Dt, Wt)[task]
-        lam_hat = prof.lam_hat(Dt, Wt)[task]
+        lam_hat = np.asarray(prof.lam_model(*lam_inputs(prof, Dt, np.log2(2 * Dt / Wt))),
+                             float)[task]
         if np.any(~np.isfinite(alpha_hat)) or np.any(alpha_hat <= 0):
             raise ProfileError(f"profile {prof.name!r}: alpha model gives a non-positive ballistic "
                                "limit for some task; use tasks inside the calibrated range")
@@ -225,6 +320,14 @@ class Plan:
         return Chunk(trials, samples)
 
     def iter_chunks(self, chunk_size=2000, progress=None):
+        """Yield the plan's trials as :class:`~dnapgen.population.Chunk` objects of
+        ``chunk_size`` consecutive trials (the last one shorter), in trial order.
+
+        Memory is bounded by one chunk; the chunk size never changes the values. Pass the
+        iterator to :func:`dnapgen.write_chunks` with :meth:`manifest` to stream a
+        population larger than memory to disk. ``progress``: an object with
+        ``update(done, total)`` (e.g. :class:`Progress`), called after each chunk.
+        """
         chunk_size = whole(chunk_size, "chunk size")
         n = self.n_trials
         for a in range(0, n, chunk_size):
@@ -235,16 +338,32 @@ class Plan:
             yield c
 
 
+_OPEN_LINE = [None]  # the stream a progress line was left unfinished on, if any
+
+
+def end_progress_line() -> None:
+    """End an unfinished progress line, so that a message printed after an interrupt or an
+    error starts on its own line."""
+    stream, _OPEN_LINE[0] = _OPEN_LINE[0], None
+    if stream is not None:
+        stream.write("\n")
+        stream.flush()
+
+
 class Progress:
     """A progress line on stderr, shown only once a run has taken more than ``after`` s."""
 
-    def __init__(self, label="generating", after=2.0, stream=None, enabled=True):
-        self.label, self.after, self.enabled = label, after, enabled
+    def __init__(self, label="generating", after=2.0, stream=None, enabled=True, what="trials"):
+        self.label, self.after, self.enabled, self.what = label, after, enabled, what
+        self.note = ""
         self.stream = stream or sys.stderr
         self.t0 = time.monotonic()
         self.shown = False
 
-    def update(self, done, total):
+    def update(self, done, total, note=None):
+        """``done`` of ``total`` units of work; ``note`` names the current stage."""
+        if note is not None:
+            self.note = f" {note}"
         if not self.enabled:
             return
         el = time.monotonic() - self.t0
@@ -256,16 +375,18 @@ class Progress:
         frac = done / total if total else 1.0
         bar = "#" * int(30 * frac)
         eta = el / frac - el if frac > 0 else 0
-        self.stream.write(f"\r{self.label} [{bar:<30}] {done}/{total} trials "
-                          f"{el:5.1f}s eta {eta:5.1f}s")
+        self.stream.write(f"\r{self.label} [{bar:<30}] {done}/{total} {self.what} "
+                          f"{el:5.1f}s eta {eta:5.1f}s{self.note}\x1b[K")
         if done >= total:
             self.stream.write("\n")
+        _OPEN_LINE[0] = None if done >= total else self.stream
         self.stream.flush()
 
 
 def generate(profile="default", tasks=None, trials=10, seed=0, rate=500.0, plant=None,
-             corrector=None, *, plant_params=None, allow_plant_mismatch=False, chunk_size=2000,
-             manager=None) -> Population:
+             corrector=None, *, plant_params=None, allow_plant_mismatch=False, chunk_size=None,
+             manager=None, subjects=None, subject=None, source="spline8",
+             spread=1.0, unit=None) -> Population:
     """Generate a population in memory.
 
     Parameters
@@ -273,7 +394,11 @@ def generate(profile="default", tasks=None, trials=10, seed=0, rate=500.0, plant
     profile : str, path or Profile
         Shipped profile name or path to a profile JSON.
     tasks : list of (D, W), optional
-        Target distance and width (profile unit); default: the profile's calibrated tasks.
+        Target distance and width (in ``unit``); default: the profile's calibrated tasks.
+    unit : str, optional
+        Displacement unit of tasks and output (D, W, alpha, theta, ...): the profile's own
+        by default; another converts exactly (:mod:`dnapgen.units`: ``deg``, ``recording``
+        = the unit the profile was fitted from, ...).
     trials : int
         Trials per task.
     seed : int
@@ -284,7 +409,33 @@ def generate(profile="default", tasks=None, trials=10, seed=0, rate=500.0, plant
         Plant override; a plant other than the profile's needs ``allow_plant_mismatch``.
     corrector : str, optional
         Corrector override (uses that corrector's default settings).
+    subjects : int, optional
+        Draw this many synthetic subjects from the profile's knot statistics (``source``,
+        ``spread``, as ``dnapgen generate --subjects``); ``trials`` is then per subject per
+        task and the trials table's ``subject`` column says whose trial it is.
+    subject : int, optional
+        Subject ``subject`` of that population alone, with exactly its trials there.
+    chunk_size : int, optional
+        Trials per engine batch; never changes the values. Default: all trials in one
+        batch up to ``IN_MEMORY_BATCH`` trials (the result is in memory anyway, and one
+        batch needs no concatenation: the DataFrames are built over the engine's own arrays
+        without a copy), larger populations in batches of that size.
+
+    For a population larger than memory, stream instead:
+    ``plan = dnapgen.Plan(...)`` and
+    ``dnapgen.write_chunks(plan.iter_chunks(2000), "run.parquet", plan.manifest())``.
     """
     plan = Plan(profile, tasks, trials, seed, rate, plant, plant_params, corrector,
-                allow_plant_mismatch, manager)
-    return Population.from_chunks(plan.iter_chunks(chunk_size), plan.manifest())
+                allow_plant_mismatch, manager, subjects=subjects, subject=subject,
+                source=source, spread=spread, unit=unit)
+    if chunk_size is None:
+        chunk_size = max(1, min(plan.n_trials, IN_MEMORY_BATCH))
+    pop = Population.from_chunks(plan.iter_chunks(chunk_size), plan.manifest())
+    warn_if_stalling(int((pop.trials["status"] == "stalled").sum()), len(pop.trials),
+                     plan.profile.name, plan.manifest()["plant"]["name"])
+    return pop
+
+
+IN_MEMORY_BATCH = 10_000
+"""Trials per engine batch of :func:`generate` by default (~450 MB of samples at 500 Hz for
+the default profile): bounds the engine's temporaries beside the in-memory result."""

@@ -46,7 +46,7 @@ import stat
 import threading
 from pathlib import Path
 
-from .errors import DnapgenError
+from .errors import DnapgenError, option
 
 LOCK_MAGIC = b"dnapgen-lock"
 _RENAME_NOREPLACE = 1
@@ -65,6 +65,11 @@ def exporter_recognisers(fns) -> None:
         if callable(fn) and fn not in _exporter_outputs:
             _exporter_outputs.append(fn)
 _inputs_lock = threading.Lock()
+
+
+COMMITTED: list[Path] = []
+"""Outputs made final (renamed into place) in this process, in order: the CLI tells a
+signal that arrives after its output was complete from one that interrupted it."""
 
 
 # -- renameat2 ----------------------------------------------------------------------------------
@@ -430,7 +435,8 @@ class Output:
         if not os.path.lexists(self.final):
             return
         if not self.force:
-            raise DnapgenError(f"output {str(self.final)!r} already exists; remove it or pass --force")
+            raise DnapgenError(f"output {str(self.final)!r} already exists; remove it or pass "
+                               f"{option('--force', 'force=True')}")
         why = self._refusal()
         if why:
             raise DnapgenError(why)
@@ -511,6 +517,7 @@ class Output:
             fsync_tree(src)
             with signals_held():
                 self._swap(src)
+                COMMITTED.append(self.final)
             _fsync(self.final.parent, os.O_RDONLY | os.O_DIRECTORY)
         except BaseException:
             if src == self.tmp:

@@ -19,6 +19,7 @@ import json
 import numpy as np
 
 import dnapgen
+from dnapgen.errors import option
 from dnapgen.export import AtomicPath, label_codes
 from dnapgen.layout import PHASES, SAMPLE_COLUMNS, STATUS, TRIAL_COLUMNS
 from dnapgen.outputs import only_files, read_consistent, read_json_marker
@@ -122,6 +123,13 @@ class CSVExporter:
     owns = staticmethod(owns)
 
     def open(self, path, manifest, force=False):
+        from pathlib import Path
+        p = Path(path)
+        if p.suffix.lower() == ".csv":  # a user naming one file would get a folder x.csv/
+            raise dnapgen.DnapgenError(
+                f"the csv exporter writes a directory (samples.csv, trials.csv, manifest.json), "
+                f"not one file {str(path)!r}; give a directory, e.g. "
+                f"{option('--out ', 'path ')}{str(p.with_suffix(''))}/")
         return CSVWriter(path, manifest, force)
 
 
