@@ -441,16 +441,13 @@ def _run_command(args, argv) -> int:
     if args.command == "generate":
         from .export import write_chunks
         from .generate import Plan, Progress
-        subs = None
         if args.subjects:
-            from .subjects import make_subjects
             _check_subject_count(args.subjects, None)
-            subs = make_subjects(args.profile, args.subjects, args.seed, source=args.source,
-                                 manager=manager, spread=args.spread,
-                                 **_options(args.source_option, "--source-option"))
         plan = Plan(args.profile, args.task, args.trials, args.seed, args.rate, args.plant,
                     dict(args.plant_param), args.corrector, args.allow_plant_mismatch, manager,
-                    subject_profiles=subs, subject=args.subject, unit=args.unit)
+                    subjects=args.subjects, subject=args.subject, source=args.source,
+                    spread=args.spread, unit=args.unit,
+                    source_options=_options(args.source_option, "--source-option"))
         _check_generate(args, plan, manager)
         if args.workers or args.scheduler or args.resume:
             return _generate_distributed(args, plan, command, manager)
@@ -543,8 +540,10 @@ def _check_report(args, manager):
     from .generate import Plan
     from .validate import check_resources
     run = args.run
-    is_profile = run is not None and not (Path(run).exists() and not (
-        Path(run).is_file() and Path(run).suffix.lower() == ".json"))
+    from .profile import shipped_profiles
+    is_profile = run is not None and (
+        (Path(run).is_file() and Path(run).suffix.lower() == ".json")
+        or (not Path(run).exists() and str(run) in shipped_profiles()))
     prof = run if is_profile else "default"
     if is_profile:
         plan = Plan(prof, args.task, args.trials, args.seed, args.rate, manager=manager)

@@ -180,7 +180,8 @@ class Plan:
     def __init__(self, profile="default", tasks=None, trials=10, seed=0, rate=500.0,
                  plant=None, plant_params=None, corrector=None, allow_plant_mismatch=False,
                  manager=None, subjects=None, subject_profiles=None, *, subject=None,
-                 source="spline8", spread=1.0, first_subject=None, unit=None):
+                 source=None, spread=1.0, first_subject=None, unit=None,
+                 source_options=None):
         from .units import in_unit
         self.manager = manager or get_manager()
         self.profile = in_unit(load_profile(profile), unit)
@@ -208,12 +209,13 @@ class Plan:
                 if subjects is not None and k >= whole(subjects, "number of subjects"):
                     raise DnapgenError(f"subject {k} is not among {subjects} subjects (0..{subjects - 1})")
                 subject_profiles = make_subjects(self.profile, 1, self.seed, source=source,
-                                                 manager=self.manager, spread=spread, first=k)
+                                                 manager=self.manager, spread=spread, first=k,
+                                                 **(source_options or {}))
                 self.first_subject = k
             else:
                 subject_profiles = make_subjects(self.profile, whole(subjects, "number of subjects"),
                                                  self.seed, source=source, manager=self.manager,
-                                                 spread=spread)
+                                                 spread=spread, **(source_options or {}))
         elif not subject_profiles and isinstance((self.profile.subject or {}).get("index"), int):
             self.first_subject = int(self.profile.subject["index"])
         if first_subject is not None:  # the index of subject_profiles[0] in its population
@@ -385,7 +387,7 @@ class Progress:
 
 def generate(profile="default", tasks=None, trials=10, seed=0, rate=500.0, plant=None,
              corrector=None, *, plant_params=None, allow_plant_mismatch=False, chunk_size=None,
-             manager=None, subjects=None, subject=None, source="spline8",
+             manager=None, subjects=None, subject=None, source=None,
              spread=1.0, unit=None) -> Population:
     """Generate a population in memory.
 

@@ -60,7 +60,9 @@ def blocks(text: str):
             body.append(lines[i][len(m["indent"]):] if lines[i].startswith(m["indent"]) else lines[i])
             i += 1
         i += 1
-        if prev != NO_RUN:
+        # blocks marked ``<!-- test: ... -->`` belong to the plugin guide's own test
+        # (tests/test_plugin_guide.py), which runs them with the plugin file in place
+        if prev != NO_RUN and not prev.startswith("<!-- test:"):
             out.append((lang, "\n".join(body)))
     return out
 
