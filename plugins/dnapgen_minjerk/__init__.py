@@ -28,23 +28,13 @@ import math
 import attrs
 import numpy as np
 
+from dnapgen.submovement import finite_setting as _finite, quintic  # noqa: F401
+
 import dnapgen
 
 __version__ = dnapgen.__version__
 
 
-def quintic(x0, v0, a0, xf, T):
-    """Coefficients c0..c5 (x(s) = sum c_i s^i, s in [0, T]) from (x0, v0, a0) to (xf, 0, 0)."""
-    d = xf - x0
-    c3 = (20 * d - 12 * v0 * T - 3 * a0 * T**2) / (2 * T**3)
-    c4 = (-30 * d + 16 * v0 * T + 3 * a0 * T**2) / (2 * T**4)
-    c5 = (12 * d - 6 * v0 * T - a0 * T**2) / (2 * T**5)
-    return np.stack([x0, v0, 0.5 * a0, c3, c4, c5])
-
-
-def _finite(inst, attribute, value):
-    if not np.isfinite(value):
-        raise ValueError(f"setting {attribute.name} must be finite, got {value}")
 
 
 def _bounds(value):
