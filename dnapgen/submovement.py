@@ -20,6 +20,16 @@ def quintic(x0, v0, a0, xf, T):
     return np.stack([x0, v0, 0.5 * a0, c3, c4, c5])
 
 
+def quintic_eval(c, s):
+    """Position, velocity and acceleration of quintic(s) with coefficients ``c`` (rows c0..c5)
+    at ``s`` (s since its start), by Horner's rule; the compiled references of the
+    correctors do the same operations in the same order."""
+    th = c[0] + s * (c[1] + s * (c[2] + s * (c[3] + s * (c[4] + s * c[5]))))
+    om = c[1] + s * (2 * c[2] + s * (3 * c[3] + s * (4 * c[4] + s * 5 * c[5])))
+    ac = 2 * c[2] + s * (6 * c[3] + s * (12 * c[4] + s * 20 * c[5]))
+    return th, om, ac
+
+
 def finite_setting(inst, attribute, value):
     """attrs validator: a corrector setting must be a finite number."""
     if not np.isfinite(value):

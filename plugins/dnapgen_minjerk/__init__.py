@@ -28,7 +28,7 @@ import math
 import attrs
 import numpy as np
 
-from dnapgen.submovement import finite_setting as _finite, quintic  # noqa: F401
+from dnapgen.submovement import finite_setting as _finite, quintic, quintic_eval  # noqa: F401
 
 import dnapgen
 
@@ -175,9 +175,7 @@ def _reference_numpy(plan, trial, t):
     ac = np.zeros(t.shape)
     sm = np.maximum(s[moving], 0.0)
     c = plan["coef"][:, trial[moving]]
-    th[moving] = c[0] + sm * (c[1] + sm * (c[2] + sm * (c[3] + sm * (c[4] + sm * c[5]))))
-    om[moving] = c[1] + sm * (2 * c[2] + sm * (3 * c[3] + sm * (4 * c[4] + sm * 5 * c[5])))
-    ac[moving] = 2 * c[2] + sm * (6 * c[3] + sm * (12 * c[4] + sm * 20 * c[5]))
+    th[moving], om[moving], ac[moving] = quintic_eval(c, sm)
     return th, om, ac
 
 
