@@ -188,7 +188,7 @@ def test_recovery_from_a_cursor_log_of_a_known_profile(tmp_path):
       hand-over to the corrector is not an acceleration zero crossing after filtering;
     - lam_hat within a factor 1.7 at every task (it absorbs that later k_f as a longer
       ballistic time), and its median over tasks within 35 %;
-    - the DNAP within 0.25 RMS of the truth (issue 3's split-half RMS of this recording is
+    - the DNAP within 0.25 RMS of the truth (the split-half RMS of this recording is
       0.2-0.3)."""
     true = dnapgen.load_profile("default")
     tasks = [tuple(t) for t in true.tasks["calibrated"]]

@@ -413,55 +413,8 @@ def test_below_cap_is_the_truncated_lognormal():
 
 # -- plants that stall -------------------------------------------------------------------
 
-class _Spring:
-    """A rotary link with a spring toward the rest angle ``rest`` (rad): at theta = 0 with
-    zero torque it accelerates toward ``rest``, against the plant contract."""
-    name = "spring"
-    linear = False
-
-    def __init__(self, J=0.32, beta=0.2, k=2.0, rest=-0.3):
-        self.J, self.beta, self.k, self.rest = float(J), float(beta), float(k), float(rest)
-
-    def forward(self, theta, omega, tau):
-        return (tau - self.beta * omega - self.k * (theta - self.rest)) / self.J
-
-    def inverse(self, theta, omega, accel):
-        return self.J * accel + self.beta * omega + self.k * (theta - self.rest)
-
-    def params(self):
-        return {"J": self.J, "beta": self.beta, "k": self.k, "rest": self.rest}
-
-
-def _spring_manager():
-    import types
-    from dnapgen.plugins import Manager
-    m = types.ModuleType("spring_plugin")
-
-    @dnapgen.hookimpl
-    def dnapgen_register_plants(register):
-        register.plant("spring", _Spring)
-    m.dnapgen_register_plants = dnapgen_register_plants
-    return Manager(extra=[("spring_test", m)])
-
-
-def test_a_plant_not_at_rest_at_zero_and_a_stalling_profile_are_warned_about():
-    man = _spring_manager()
-    with pytest.warns(UserWarning) as rec:
-        pop = dnapgen.generate("default", tasks=[(0.5, 0.1), (1.0, 0.05)], trials=100, seed=1,
-                               plant="spring", allow_plant_mismatch=True, manager=man)
-    msgs = [str(w.message) for w in rec]
-    stalled = (pop.trials.status == "stalled").mean()
-    assert any("not at rest at theta = 0 with zero torque" in m for m in msgs)
-    assert stalled > 0.05  # the spring pulls back: many ballistic phases stop short
-    assert any(f"({stalled:.0%}) stalled" in m and "plant-contract" in m for m in msgs)
-    # the contract's own plant stays silent
-    import warnings as w
-    with w.catch_warnings():
-        w.simplefilter("error")
-        ok = dnapgen.generate("default", tasks=[(0.5, 0.1)], trials=100, seed=1)
-    assert (ok.trials.status == "stalled").mean() <= 0.05
-
-
+# A rotary link with a spring toward the rest angle ``rest`` (rad): at theta = 0 with zero
+# torque it accelerates toward ``rest``, against the plant contract.
 SPRING_FILE = """
 import dnapgen
 
@@ -485,6 +438,35 @@ class Spring:
 def dnapgen_register_plants(register):
     register.plant("spring", Spring)
 """
+
+
+def _spring_manager():
+    """A manager with the spring plant of SPRING_FILE (below) registered in-process."""
+    import types
+    from dnapgen.plugins import Manager
+    m = types.ModuleType("spring_plugin")
+    exec(SPRING_FILE, m.__dict__)
+    return Manager(extra=[("spring_test", m)])
+
+
+def test_a_plant_not_at_rest_at_zero_and_a_stalling_profile_are_warned_about():
+    man = _spring_manager()
+    with pytest.warns(UserWarning) as rec:
+        pop = dnapgen.generate("default", tasks=[(0.5, 0.1), (1.0, 0.05)], trials=100, seed=1,
+                               plant="spring", allow_plant_mismatch=True, manager=man)
+    msgs = [str(w.message) for w in rec]
+    stalled = (pop.trials.status == "stalled").mean()
+    assert any("not at rest at theta = 0 with zero torque" in m for m in msgs)
+    assert stalled > 0.05  # the spring pulls back: many ballistic phases stop short
+    assert any(f"({stalled:.0%}) stalled" in m and "plant-contract" in m for m in msgs)
+    # the contract's own plant stays silent
+    import warnings as w
+    with w.catch_warnings():
+        w.simplefilter("error")
+        ok = dnapgen.generate("default", tasks=[(0.5, 0.1)], trials=100, seed=1)
+    assert (ok.trials.status == "stalled").mean() <= 0.05
+
+
 
 
 @pytest.mark.slow
