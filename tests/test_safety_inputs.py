@@ -161,8 +161,10 @@ def test_exporter_calling_sys_exit_is_an_error(tmp_path, capsys):
     assert "sys.exit(0)" in _line(capsys)
 
 
+# pandas is not among them: it loads lazily, for some runs only after the output is written,
+# so a signal sent when it appears does not fall inside start-up
 @pytest.mark.parametrize("sig,lib", [(signal.SIGINT, "numpy"), (signal.SIGTERM, "numpy"),
-                                     (signal.SIGTERM, "pandas"), (signal.SIGINT, "pyarrow")])
+                                     (signal.SIGINT, "pyarrow")])
 def test_interrupt_while_libraries_load(tmp_path, sig, lib):
     """The signal is sent once the process has mapped ``lib`` (its imports are running):
     one line, exit 128 + signal, no traceback, nothing written."""
