@@ -195,12 +195,12 @@ def test_resume_reuses_written_partitions(client, plan, exporter, reference, tmp
     raw[len(raw) // 2] ^= 0xFF
     bad_file.write_bytes(bytes(raw))
 
-    # a partition written by other code (here: another engine.py) is recomputed too
+    # a partition written by other code (here: another engine/batch.py) is recomputed too
     stale = written[1]
     side = dd.partial_dir(out) / "done" / dd.sidecar_name(stale)
     rec = json.loads(side.read_text())
-    assert "dnapgen/engine.py" in rec["code"] and "dnapgen/cli.py" not in rec["code"]
-    rec["code"]["dnapgen/engine.py"] = "0" * 64
+    assert "dnapgen/engine/batch.py" in rec["code"] and "dnapgen/cli.py" not in rec["code"]
+    rec["code"]["dnapgen/engine/batch.py"] = "0" * 64
     side.write_text(json.dumps(rec))
 
     # what a worker killed mid-write leaves: a temporary part file no partition lists

@@ -468,7 +468,7 @@ def test_an_unwritten_ballistic_sample_shows_as_nan(inputs, monkeypatch):
     monkeypatch.setattr(engine._NodeSamples, "write", lambda self, *a, **k: None)
     seen = {}
     real = engine._check_finite
-    monkeypatch.setattr(engine, "_check_finite", lambda s: (seen.update(s), real(s)))
+    monkeypatch.setattr(engine.batch, "_check_finite", lambda s: (seen.update(s), real(s)))
     with pytest.raises(engine.DnapgenError, match="non-finite theta"):
         engine.simulate(**inputs)
     ball = seen["phase"] == engine.PHASE_BALLISTIC
