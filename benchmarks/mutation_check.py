@@ -1,19 +1,22 @@
 """Mutation check of the engine's RK4 stages (run by hand, not a test).
 
-Every RK4 stage line of ``dnapgen/engine.py`` (the zeta-grid kernel, the time-domain kernel
-and its refined crossing step, the numpy RK4 of generic plants) is mutated one token at a
-time: each binary ``+ - * /`` is swapped (``+`` <-> ``-``, ``*`` <-> ``/``) and each number
-``c`` becomes ``c + 1``. For each mutant the repository is copied to a temporary directory
-with the mutated engine, and the engine and physics tests run against it (a fresh numba
-cache per mutant, so the mutated kernels are compiled). A mutant is *killed* when a test
-fails (or the run times out); a *surviving* mutant is a change of the arithmetic that no
-test notices.
+Every RK4 stage line of ``dnapgen/engine/kernels.py`` (the one RK4 step that the
+time-domain kernel, its refined crossing step, the numpy path of generic plants and the
+feedback path share; the linear acceleration; the zeta-grid kernel) and every coefficient
+line of the correctors' minimum-jerk quintic (``dnapgen/submovement.py`` and the compiled
+reference loop of ``plugins/dnapgen_minjerk``) is mutated one token at a time: each binary
+``+ - * /`` is swapped (``+`` <-> ``-``, ``*`` <-> ``/``) and each number ``c`` becomes
+``c + 1``. For each mutant the repository is copied to a temporary directory with the
+mutated file, and the tests of that file's target run against it (a fresh numba cache per
+mutant, so the mutated kernels are compiled). A mutant is *killed* when a test fails (or the
+run times out); a *surviving* mutant is a change of the arithmetic that no test notices.
 
 Usage::
 
     python benchmarks/mutation_check.py --list          # the mutants, without running them
     python benchmarks/mutation_check.py                 # all mutants (~1 min each)
     python benchmarks/mutation_check.py --only 0-9 --json mutants.json
+    python benchmarks/mutation_check.py --target quintic   # one target's mutants
 """
 
 from __future__ import annotations
@@ -32,22 +35,33 @@ import tokenize
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-ENGINE = "dnapgen/engine.py"
-STAGE = re.compile(r"^\s*(hdz|dz6|v[1-4]|k[1-4]|k[1-4][va]|hh|h6|th1|om1|ths|oms|tn|e\[i\])\s*=")
 # fastest-failing first: a killed mutant stops at its first failing test (-x)
-TESTS = ["tests/test_physics.py", "tests/test_engine_reference.py",
-         "tests/test_engine_perf_invariants.py", "tests/test_human.py",
-         "tests/test_hardening_engine.py"]
+ENGINE_TESTS = ["tests/test_physics.py", "tests/test_engine_reference.py",
+                "tests/test_engine_perf_invariants.py", "tests/test_feedback.py",
+                "tests/test_human.py", "tests/test_hardening_engine.py"]
+CORRECTOR_TESTS = ["tests/test_submovement.py", "tests/test_engine_perf_invariants.py",
+                   "tests/test_human.py"]
+# target name -> (file, the lines to mutate, the tests that must catch a mutant)
+TARGETS = {
+    "rk4": ("dnapgen/engine/kernels.py",
+            re.compile(r"^\s*(hdz|dz6|v[1-4]|k[1-4]|k[1-4][va]|hh|h6|th1|om1|ths|oms|tn|acc"
+                       r"|e\[i\])\s*="), ENGINE_TESTS),
+    "quintic": ("dnapgen/submovement.py", re.compile(r"^\s*(c[345]|th|om|ac)\s*="),
+                CORRECTOR_TESTS),
+    "minjerk-loop": ("plugins/dnapgen_minjerk/__init__.py",
+                     re.compile(r"^\s*(th|om|ac)\[i\]\s*=\s*(?=c|2)"), CORRECTOR_TESTS),
+}
 SWAP = {"+": "-", "-": "+", "*": "/", "/": "*"}
 COPY = ("dnapgen", "plugins", "tests", "benchmarks", "profiles", "pyproject.toml")
 
 
-def mutants(source: str):
-    """(line number, column, old token, new token, line text) of every single-token mutant."""
+def mutants(source: str, stage):
+    """(line number, column, old token, new token, line text) of every single-token mutant
+    of the lines that ``stage`` matches."""
     out = []
     lines = source.splitlines(keepends=True)
     for no, line in enumerate(lines, 1):
-        if not STAGE.match(line) or line.lstrip().startswith("#"):
+        if not stage.match(line) or line.lstrip().startswith("#"):
             continue
         eq = line.index("=")
         toks = list(tokenize.generate_tokens(io.StringIO(line.strip() + "\n").readline))
@@ -78,14 +92,14 @@ def apply(source: str, m) -> str:
     return "".join(lines)
 
 
-def run_mutant(base: Path, source: str, m, timeout: float):
-    engine = base / ENGINE
-    engine.write_text(apply(source, m))
+def run_mutant(base: Path, path: str, source: str, m, tests, timeout: float):
+    target = base / path
+    target.write_text(apply(source, m))
     cache = Path(tempfile.mkdtemp(prefix="numba-", dir=base))
     env = {**os.environ, "NUMBA_CACHE_DIR": str(cache),
            "PYTHONPATH": os.pathsep.join([str(base), str(base / "plugins")]),
            "PYTHONDONTWRITEBYTECODE": "1"}
-    cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *TESTS]
+    cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *tests]
     t0 = time.monotonic()
     try:
         proc = subprocess.run(cmd, cwd=base, env=env, capture_output=True, text=True,
@@ -99,6 +113,7 @@ def run_mutant(base: Path, source: str, m, timeout: float):
         verdict, failed = "killed (timeout)", []
     finally:
         shutil.rmtree(cache, ignore_errors=True)
+        target.write_text(source)
     return verdict, failed[:1], time.monotonic() - t0
 
 
@@ -118,13 +133,18 @@ def main(argv=None):
     ap.add_argument("--only", help="mutant indices, e.g. 0-9,14")
     ap.add_argument("--timeout", type=float, default=600.0, help="seconds per mutant")
     ap.add_argument("--json", metavar="FILE", help="write the results (updated after each mutant)")
+    ap.add_argument("--target", choices=sorted(TARGETS), action="append",
+                    help="mutate only these targets (repeatable; default: all)")
     a = ap.parse_args(argv)
-    source = (ROOT / ENGINE).read_text()
-    ms = mutants(source)
+    ms = []  # (target, path, source, mutant, tests), numbered across the targets
+    for name in a.target or list(TARGETS):
+        path, stage, tests = TARGETS[name]
+        source = (ROOT / path).read_text()
+        ms += [(name, path, source, m, tests) for m in mutants(source, stage)]
     if a.list:
-        for i, (no, col, old, new, text) in enumerate(ms):
-            print(f"{i:4d} {ENGINE}:{no}:{col} {old!r} -> {new!r}   {text.strip()}")
-        print(f"{len(ms)} mutants on {len({m[0] for m in ms})} RK4 stage lines")
+        for i, (name, path, _, (no, col, old, new, text), _) in enumerate(ms):
+            print(f"{i:4d} {path}:{no}:{col} {old!r} -> {new!r}   {text.strip()}")
+        print(f"{len(ms)} mutants on {len({(m[1], m[3][0]) for m in ms})} lines")
         return 0
     with tempfile.TemporaryDirectory(prefix="dnapgen-mutants-") as tmp:
         base = Path(tmp)
@@ -136,20 +156,20 @@ def main(argv=None):
                 shutil.copy2(src, base / name)
         results = []
         for i in _select(a.only, len(ms)):
-            m = ms[i]
-            verdict, failed, secs = run_mutant(base, source, m, a.timeout)
+            name, path, source, m, tests = ms[i]
+            verdict, failed, secs = run_mutant(base, path, source, m, tests, a.timeout)
             no, col, old, new, text = m
-            results.append({"index": i, "line": no, "column": col, "from": old, "to": new,
-                            "code": text.strip(), "verdict": verdict, "failed": failed,
-                            "seconds": round(secs, 1)})
-            print(f"{i:4d} {ENGINE}:{no} {old!r}->{new!r} {verdict:17s} {secs:6.1f}s "
+            results.append({"index": i, "target": name, "file": path, "line": no,
+                            "column": col, "from": old, "to": new, "code": text.strip(),
+                            "verdict": verdict, "failed": failed, "seconds": round(secs, 1)})
+            print(f"{i:4d} {path}:{no} {old!r}->{new!r} {verdict:17s} {secs:6.1f}s "
                   f"{failed[0] if failed else ''}", flush=True)
             if a.json:
                 Path(a.json).write_text(json.dumps(results, indent=1))
     alive = [r for r in results if r["verdict"] == "survived"]
     print(f"{len(results)} mutants: {len(results) - len(alive)} killed, {len(alive)} survived")
     for r in alive:
-        print(f"  survived: line {r['line']} {r['from']!r}->{r['to']!r}: {r['code']}")
+        print(f"  survived: {r['file']}:{r['line']} {r['from']!r}->{r['to']!r}: {r['code']}")
     return 1 if alive else 0
 
 
