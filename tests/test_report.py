@@ -218,7 +218,8 @@ def test_blocked_metrics_and_trial_cap_agree_with_direct(monkeypatch):
     pop = dnapgen.generate("default", tasks=[(0.5, 0.1), (1.0, 0.2)], trials=30, seed=9)
     full = R.from_population(pop.trials, pop.samples, pop.manifest)
     ref1, ref4 = R.c1_per_trial(full), R.c4_per_trial(full)
-    monkeypatch.setattr(R, "BLOCK", 7)
+    from dnapgen.validation import metrics
+    monkeypatch.setattr(metrics, "BLOCK", 7)  # the per-trial metrics block their trials
     b1, b4 = R.c1_per_trial(full), R.c4_per_trial(full)
     for k in ref1:
         np.testing.assert_allclose(b1[k], ref1[k], rtol=1e-12, atol=1e-15)

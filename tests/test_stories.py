@@ -272,15 +272,16 @@ def test_report_missing_run_says_it_does_not_exist(tmp_path, capsys):
 def test_report_figures_have_no_empty_panels_without_recordings(tmp_path, monkeypatch):
     pytest.importorskip("matplotlib")
     from dnapgen import report as R
+    from dnapgen.validation import figures
     seen = {}
-    real = R._save
+    real = figures._save
 
     def capture(fig, path):
         seen[path.name] = ([a for a in fig.axes], fig._suptitle.get_text() if fig._suptitle else "")
         for a in fig.axes:  # every panel shows data
             assert a.lines or a.collections or a.patches, (path.name, a.get_title())
         real(fig, path)
-    monkeypatch.setattr(R, "_save", capture)
+    monkeypatch.setattr(figures, "_save", capture)  # every figure is saved through it
     ticks = _Ticks()
     R.make_report(tmp_path / "r", "default", trials=15, seed=1, fig_trials=40, progress=ticks)
     assert len(seen["velocity.png"][0]) == 1
