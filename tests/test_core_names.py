@@ -24,7 +24,7 @@ COINCIDENCES = {
     ("motion.py", "recorded"): "the label of recorded trials beside generated ones",
     ("report2d.py", "recorded"): "the label of recorded trials beside generated ones",
     ("multidof.py", "arm"): "the manifest block that describes the articulated body",
-    ("pointing_cli.py", "arm"): "the manifest block that describes the articulated body",
+    ("point.py", "arm"): "the manifest block that describes the articulated body",
     ("multidof.py", "bvh"): "the manifest block of the BVH take's options",
     **{(f, v): "a local variable (ratio, correlation, moment), not the link parameter"
        for f in ("fit.py", "report.py", "knots.py", "lateral.py") for v in ("r1", "r2", "m1", "m2")},

@@ -170,7 +170,7 @@ def test_progress_stage_line(tmp_path):
 
 
 def test_all_stalled_heldout_is_not_printed_as_inf():
-    from dnapgen.cli import _err
+    from dnapgen.cli.fit import _err
     assert _err({"median_abs_rel_error_t_ballistic": None, "stalled_share": 1.0}) == \
         "none (100% of held-out trials stall)"
     assert _err({"median_abs_rel_error_t_ballistic": 0.25}) == "0.250"

@@ -5,7 +5,7 @@ Kept apart from :mod:`dnapgen.pointing` so that building the parser imports noth
 
 from __future__ import annotations
 
-from .errors import DnapgenError
+from ..errors import DnapgenError
 
 
 def add_point_parser(sub, task_type, posint, nonneg, rate_type):
@@ -51,8 +51,8 @@ def add_point_parser(sub, task_type, posint, nonneg, rate_type):
 def run_point(args, manager, command) -> int:
     import sys
 
-    from .export import write_chunks
-    from .pointing import (SAMPLE_COLUMNS_2D, TRIAL_COLUMNS_2D, Plan2D, _point, ring,
+    from ..export import write_chunks
+    from ..pointing import (SAMPLE_COLUMNS_2D, TRIAL_COLUMNS_2D, Plan2D, _point, ring,
                            tasks_2d)
 
     if args.ring:
@@ -68,7 +68,7 @@ def run_point(args, manager, command) -> int:
     plan = Plan2D(args.profile, tasks, args.trials, args.seed, args.rate, args.scale,
                   manager=manager)
     if args.arm:
-        from .multidof import ArmPlan
+        from ..multidof import ArmPlan
         params = {}
         for text in args.arm_param:
             name, _, value = text.partition("=")
@@ -99,7 +99,7 @@ def _check_exporter(args, manager, arm: bool):
     """The chosen exporter must carry the 2-D output: extra columns (``extra_columns``), the
     2-D paths (``paths_2d``) or, with an arm, the arm itself (``arm_output``); otherwise an
     error naming those that do."""
-    from .export import choose_exporter
+    from ..export import choose_exporter
     comp = choose_exporter(args.out, args.format, manager)
 
     def fits(c):
