@@ -1,0 +1,33 @@
+"""Building a subject profile from recordings (method note, section 3).
+
+Per trial: resample to a uniform grid (``fs`` Hz), zero-phase Butterworth low-pass
+(``order``, ``cutoff``), velocity (fused with integrated acceleration when recorded),
+movement onset and end of the ballistic phase ``k_f``, torque through the plant's inverse
+dynamics (eq. 2), normalized actuation (eq. 3) against normalized displacement (eq. 4) on a
+uniform zeta grid (eq. 5). Across trials: mean, peak rescaled to 1 -> the DNAP.
+
+Detection rules: :mod:`dnapgen.method.signal`, the signal chain the report shares.
+
+Per-trial factors: ``alpha_j = theta(k_f) - theta(onset)``; ``lam_j`` duration-matched (the
+DNAP-driven simulation of trial j reaches ``alpha_j`` after exactly the trial's onset-to-k_f
+time; monotone in lam, vectorised bisection). The alternative ``lam_j = max tau_j / alpha_j``
+is computed and its held-out error reported. Nominal models are fitted on even trials and
+validated on odd ones.
+
+Modules: ``recordings`` (reading through the reader components), ``recipes`` (the DNAP),
+``timing`` (lam and the timing models), ``pipeline`` (:func:`fit_profile` and its warnings);
+the per-trial signal chain is :mod:`dnapgen.method.signal`.
+"""
+
+from ..method.signal import (MAX_TRIAL_SECONDS, ONSET_SPEED_LIMIT, _settle,  # noqa: F401
+                             check_trial, preprocess)
+from ..rng import sigma_for_stall_share  # noqa: F401  (part of fit's public names)
+from .pipeline import (DEFAULTS, HANDOVER_SLACK, SKIPPED_WARN, STALL_WARN,  # noqa: F401
+                       _check_options, _handover, _Stages, calibrate_corrector, fit_profile,
+                       fit_warnings)
+from .recipes import (BALANCE_STEPS, DNAP_RECIPES, KNOTS_SOURCE, _one_braking_lobe,  # noqa: F401
+                      balance_braking, build_dnap, fit_knots, handover_ratio, heldout_rms,
+                      knot_dnap, mean_dnap, scale_braking, smooth_pass)
+from .recordings import read_recordings  # noqa: F401
+from .timing import (ALPHA_FLOOR, ballistic_time, match_lambda, stall_lambda,  # noqa: F401
+                     stall_share_for_sigma)

@@ -1,0 +1,95 @@
+"""Per-trial lam and the timing models: the DNAP-driven ballistic time, the lam that matches
+a trial's onset-to-k_f time or stalls, the stall share of a noise level, and the nominal
+models' least squares."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..engine import ballistic
+
+def ballistic_time(plant, psi, alpha, lam, t_max):
+    b = ballistic(plant, psi, alpha, lam, rate=1000.0, t_max=t_max, record=False)
+    T = b["t_switch"].copy()
+    T[b["stalled"] | b["timeout"]] = np.inf
+    return T, b
+
+
+def stall_lambda(plant, psi, alpha, iters=40):
+    """Smallest lam for which the ballistic phase reaches alpha (per alpha), by bisection."""
+    alpha = np.asarray(alpha, float)
+    lo = np.full(alpha.size, math.log(1e-4))
+    hi = np.full(alpha.size, math.log(1e5))
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        T, _ = ballistic_time(plant, psi, alpha, np.exp(mid), 20.0)
+        ok = np.isfinite(T)
+        hi = np.where(ok, mid, hi)
+        lo = np.where(ok, lo, mid)
+    return np.exp(hi)
+
+
+ALPHA_FLOOR = 0.2  # smallest alpha / alpha_hat a draw may give
+
+
+def stall_share_for_sigma(ratio, lo, hi, sigma):
+    """Share of ballistic phases that stall when lam_hat = ``ratio`` x lam_stall and
+    eps_lambda is a normal of SD ``sigma`` truncated to [lo, hi] sigma: the probability that
+    eps falls below ``1 / ratio - 1``."""
+    from scipy import special
+    if ratio <= 0:
+        return 1.0
+    e_s = 1.0 / ratio - 1.0
+    if not sigma > 0:
+        return float(e_s >= 0)
+    a, b = special.ndtr(lo), special.ndtr(hi)
+    z = min(max(e_s / sigma, lo), hi)
+    return float((special.ndtr(z) - a) / (b - a))
+
+
+def match_lambda(plant, psi, alpha, t_b, iters=40):
+    """Duration-matched lam_j: the simulated ballistic phase lasts t_b (vectorised bisection
+    in log lam; the duration decreases monotonically with lam)."""
+    alpha = np.asarray(alpha, float)
+    t_b = np.asarray(t_b, float)
+    t_max = 1.05 * float(t_b.max()) + 0.01
+    lo = np.full(alpha.size, math.log(1e-4))
+    hi = np.full(alpha.size, math.log(1e5))
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        T, _ = ballistic_time(plant, psi, alpha, np.exp(mid), t_max)
+        slow = T > t_b
+        lo = np.where(slow, mid, lo)
+        hi = np.where(slow, hi, mid)
+    return np.exp(0.5 * (lo + hi))
+
+
+def _fit_model(kind, D, ID, y):
+    """Least squares of relative residuals (soft-L1) for alpha or lam models."""
+    if kind == "alpha":
+        f = lambda p: p[0] * np.power(D, p[1]) + p[2] * ID
+        x0 = [np.median(y / D), 1.0, 0.0]
+        bounds = ([1e-12, 0.2, -np.inf], [np.inf, 2.0, np.inf])
+    else:
+        f = lambda p: p[0] * np.power(ID, p[1]) + p[2] * D
+        x0 = [np.median(y), -0.5, 0.0]
+        bounds = ([1e-12, -6.0, -np.inf], [np.inf, 3.0, np.inf])
+    def resid(p):  # log residuals: symmetric, robust to the few very small factors
+        m = f(p)
+        return np.where(m > 0, np.log(np.maximum(m, 1e-300) / y), 10.0 + np.abs(m))
+
+    from scipy import optimize  # here: importing it costs every command's start-up
+    res = optimize.least_squares(resid, x0, bounds=bounds, loss="soft_l1", f_scale=0.3)
+    return res.x, f
+
+
+def _r2(y, pred):
+    ss = np.sum((y - y.mean()) ** 2)
+    return float(1 - np.sum((y - pred) ** 2) / ss) if ss > 0 else float("nan")
+
+
+def _robust_sd(x):
+    x = np.asarray(x, float)
+    return float(1.4826 * np.median(np.abs(x - np.median(x))))
