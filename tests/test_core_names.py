@@ -19,21 +19,23 @@ CORE = Path(dnapgen.__file__).parent
 # (file, string or identifier) pairs that coincide with a built-in's name but mean
 # something else
 COINCIDENCES = {
-    ("report.py", "recorded"): "the report's label of recorded trials, not the source",
-    ("fit.py", "stall_share"): "the fit's own expected share of stalled trials",
+    **{(f, "recorded"): "the report's label of recorded trials, not the source"
+       for f in ("report.py", "figures.py", "markdown.py", "traces.py")},
+    ("pipeline.py", "stall_share"): "the fit's own expected share of stalled trials",
     ("motion.py", "recorded"): "the label of recorded trials beside generated ones",
     ("report2d.py", "recorded"): "the label of recorded trials beside generated ones",
     ("multidof.py", "arm"): "the manifest block that describes the articulated body",
     ("point.py", "arm"): "the manifest block that describes the articulated body",
     ("multidof.py", "bvh"): "the manifest block of the BVH take's options",
     **{(f, v): "a local variable (ratio, correlation, moment), not the link parameter"
-       for f in ("fit.py", "report.py", "knots.py", "lateral.py") for v in ("r1", "r2", "m1", "m2")},
+       for f in ("pipeline.py", "recipes.py", "metrics.py", "figures.py", "markdown.py",
+                 "traces.py", "knots.py", "lateral.py") for v in ("r1", "r2", "m1", "m2")},
 }
 
 # Namings the core still has, each with the seam that removes it. The test fails on any
 # naming not listed here, and on a listed one that no longer occurs (then delete the entry).
 KNOWN = {
-    **{("dnapgen/fit.py", f"names {k!r}"):
+    **{("dnapgen/fit/pipeline.py", f"names {k!r}"):
        "fit's plausibility warning on negative timing intercepts reads these two settings; "
        "it belongs in the corrector's calibrate() diagnostics"
        for k in ("mt_a", "sub_a")},
