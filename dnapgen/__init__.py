@@ -41,12 +41,13 @@ _startup_signals()
 import sys  # noqa: E402
 import types  # noqa: E402
 
+from ._moved import install as _install_moved  # noqa: E402
+
+_install_moved()  # dnapgen.generate, dnapgen.report, ...: the public names of the folders' modules
+
 from .hookspecs import hookimpl, hookspec  # noqa: E402
 from .errors import DnapgenError, PluginError, ProfileError, RecordingError  # noqa: E402
 from . import examples  # noqa: E402  (paths only: no import cost)
-from ._moved import install as _install_moved  # noqa: E402
-
-_install_moved()  # dnapgen.report and the other public names of modules in the folders
 
 # The heavy parts (numpy, scipy, pandas, numba) load on first use, so that the CLI and
 # plugin modules start fast: ``dnapgen --help`` imports none of them.

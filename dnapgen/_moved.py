@@ -14,7 +14,33 @@ PACKAGE = __name__.rpartition(".")[0]
 
 # public name (dnapgen.NAME) -> the module's place in the folders
 MOVED = {
+    # the method: the DNAP, the profile, the building blocks of correctors, the lateral model
+    "dnap": "method.dnap",
+    "profile": "method.profile",
+    "submovement": "method.submovement",
+    "lateral": "method.lateral",
+    # the pipeline: plan, seeds, population, subjects, distributed runs, 2-D and the arm
+    "generate": "pipeline.generate",
+    "population": "pipeline.population",
+    "subjects": "pipeline.subjects",
+    "distributed": "pipeline.distributed",
+    "pointing": "pipeline.pointing",
+    "multidof": "pipeline.multidof",
+    "rng": "pipeline.rng",
+    # I/O: atomic outputs, the exporters' common parts, recorded trials
+    "outputs": "io.outputs",
+    "export": "io.export",
+    "recording": "io.recording",
+    # the plugin side: hookspecs, the manager, the contracts, construction, conformance kit
+    "hookspecs": "registry.hookspecs",
+    "plugins": "registry.manager",
+    "interfaces": "registry.interfaces",
+    "components": "registry.components",
+    "testing": "registry.testing",
+    # validation
     "report": "validation.report",
+    "motion": "validation.motion",
+    "report2d": "validation.report2d",
 }
 
 

@@ -199,7 +199,7 @@ def test_resume_reuses_written_partitions(client, plan, exporter, reference, tmp
     stale = written[1]
     side = dd.partial_dir(out) / "done" / dd.sidecar_name(stale)
     rec = json.loads(side.read_text())
-    assert "dnapgen/engine/batch.py" in rec["code"] and "dnapgen/cli.py" not in rec["code"]
+    assert "dnapgen/engine/batch.py" in rec["code"] and "dnapgen/cli/app.py" not in rec["code"]
     rec["code"]["dnapgen/engine/batch.py"] = "0" * 64
     side.write_text(json.dumps(rec))
 

@@ -130,7 +130,7 @@ def _main(argv) -> int:
 
 
 def _end_progress_line():
-    gen = sys.modules.get("dnapgen.generate")  # a bar exists only if generate was imported
+    gen = sys.modules.get("dnapgen.pipeline.generate")  # a bar exists only if it was imported
     if gen is not None:
         gen.end_progress_line()
 

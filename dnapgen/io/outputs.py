@@ -46,7 +46,7 @@ import stat
 import threading
 from pathlib import Path
 
-from .errors import DnapgenError, option
+from ..errors import DnapgenError, option
 
 LOCK_MAGIC = b"dnapgen-lock"
 _RENAME_NOREPLACE = 1

@@ -25,7 +25,7 @@ from typing import Any, Callable, Mapping, Protocol, runtime_checkable
 import attrs
 import numpy as np
 
-from .errors import DnapgenError, PluginError
+from ..errors import DnapgenError, PluginError
 
 
 # --------------------------------------------------------------------------------------------

@@ -8,9 +8,9 @@ import os
 import warnings
 from pathlib import Path
 
-from .errors import DnapgenError, PluginError, option
-from .outputs import COMMITTED, Output, signals_held, write_file_atomic, write_json_atomic  # noqa: F401
-from .plugins import Manager, get_manager
+from ..errors import DnapgenError, PluginError, option
+from ..outputs import COMMITTED, Output, signals_held, write_file_atomic, write_json_atomic  # noqa: F401
+from ..plugins import Manager, get_manager
 
 
 # The output seam lives in dnapgen.outputs; exporters import these names from here.
@@ -71,14 +71,14 @@ def choose_exporter(path, fmt: str | None, manager: Manager):
 def declare_exporter_outputs(manager) -> None:
     """Tell the output seam how every registered exporter recognises its outputs (their
     optional ``owns(path)``), so that --force may replace one format's output with another's."""
-    from .outputs import exporter_recognisers
+    from ..outputs import exporter_recognisers
     exporter_recognisers(getattr(c.obj, "owns", None) for c in manager.components["exporter"].values())
 
 
 def write_chunks(chunks, path, manifest, *, fmt=None, force=False, manager=None, options=None):
     """Stream ``chunks`` to ``path`` through the chosen exporter; returns the exporter name.
     ``options`` are the exporter's options (name -> value, checked against what it declares)."""
-    from .components import check_exporter_obj, check_writer, exporter_options
+    from ..components import check_exporter_obj, check_writer, exporter_options
 
     manager = manager or get_manager()
     comp = choose_exporter(path, fmt, manager)

@@ -14,9 +14,9 @@ import numpy as np
 
 import warnings
 
-from .errors import DnapgenError, PluginError, ProfileError, option
-from .interfaces import check_component, resolve_options, unwrap
-from .plugins import Component, Manager
+from ..errors import DnapgenError, PluginError, ProfileError, option
+from ..interfaces import check_component, resolve_options, unwrap
+from ..plugins import Component, Manager
 
 
 def _who(comp: Component) -> str:
@@ -140,7 +140,7 @@ def check_stiffness(plant, rate):
     """The plant's own time scale must be resolved by the engine's fixed RK4 step at this
     output rate (a stiff plant, e.g. a damping time constant far below the step, diverges
     to NaN)."""
-    from .engine import substeps
+    from ..engine import substeps
 
     h = 1.0 / (rate * substeps(rate))
     with np.errstate(all="ignore"):

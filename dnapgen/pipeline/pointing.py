@@ -19,13 +19,13 @@ import attrs
 import numpy as np
 import pandas as pd
 
-from . import lateral
-from .errors import DnapgenError, ProfileError
-from .generate import Plan
-from .population import Chunk, Population, PHASES, SAMPLE_COLUMNS, TRIAL_COLUMNS
-from .engine import STATUS
-from .profile import load_profile
-from .rng import subject_key
+from .. import lateral
+from ..errors import DnapgenError, ProfileError
+from ..generate import Plan
+from ..population import Chunk, Population, PHASES, SAMPLE_COLUMNS, TRIAL_COLUMNS
+from ..engine import STATUS
+from ..profile import load_profile
+from ..rng import subject_key
 
 MIN_BLEND_S = 0.05  # s: the shortest perpendicular correction (a trial with no corrective phase)
 SAMPLE_COLUMNS_2D = ("x", "y", "along", "perp")

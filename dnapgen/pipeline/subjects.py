@@ -13,14 +13,14 @@ from pathlib import Path
 
 import attrs
 
-from . import __version__
-from . import knots as knotlib
-from .validate import whole
-from .errors import DnapgenError
-from .components import get_source
-from .outputs import Output, only_files
-from .plugins import get_manager
-from .profile import Profile, load_profile
+from .. import __version__
+from .. import knots as knotlib
+from ..validate import whole
+from ..errors import DnapgenError
+from ..components import get_source
+from ..outputs import Output, only_files
+from ..plugins import get_manager
+from ..profile import Profile, load_profile
 
 
 def make_subjects(profile, n, seed, *, source=None, manager=None, **options) -> list[Profile]:
@@ -43,7 +43,7 @@ def owns_subjects(path) -> bool:
     """Whether directory ``path`` holds nothing but ``subject-K.json`` profile files (what
     :func:`write_subjects` writes)."""
     import re
-    from .profile import owns_profile_file
+    from ..profile import owns_profile_file
     try:
         names = [e.name for e in Path(path).iterdir()]
     except OSError:

@@ -21,8 +21,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .lateral import recorded_frame
-from .pointing import Task2D, generate_2d
+from ..lateral import recorded_frame
+from ..pointing import Task2D, generate_2d
 
 TOLERANCES = {
     "ratio": [0.67, 1.5],

@@ -11,7 +11,7 @@ from __future__ import annotations
 import attrs
 import numpy as np
 
-from .errors import ProfileError
+from ..errors import ProfileError
 
 INTERPOLATIONS = ("linear",)
 

@@ -29,8 +29,8 @@ from typing import Any
 
 import pluggy
 
-from . import hookspecs
-from .errors import PluginError
+from .. import hookspecs
+from ..errors import PluginError
 
 KINDS = ("plant", "source", "reader", "corrector", "exporter")
 ENV_PLUGINS_DIR = "DNAPGEN_PLUGINS_DIR"
@@ -72,7 +72,7 @@ class Register:
                 f"plugin {self._plugin!r} registers {kind} {name!r}, already registered by "
                 f"plugin {other!r}; rename one of them or disable one with {ENV_ALLOW}"
             )
-        from .interfaces import check_options_spec
+        from ..interfaces import check_options_spec
         spec = check_options_spec(options, f"plugin {self._plugin!r}, {kind} {name!r}")
         if default:
             for other in table.values():

@@ -43,8 +43,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import DnapgenError
-from .interfaces import check_component, resolve_options
+from ..errors import DnapgenError
+from ..interfaces import check_component, resolve_options
 
 __all__ = ["ConformanceError", "check_plant", "check_corrector", "check_exporter",
            "check_source", "check_reader", "sample_population"]
@@ -151,8 +151,8 @@ def check_plant(factory, params=None, *, seed=0, theta_range=1.0, omega_range=5.
 # --------------------------------------------------------------------------------------------
 
 def _default_plant():
-    from .components import make_plant
-    from .plugins import get_manager
+    from ..components import make_plant
+    from ..plugins import get_manager
 
     return make_plant(get_manager(), None, {})
 
@@ -273,7 +273,7 @@ def check_corrector(factory, settings=None, *, plant=None, D=0.5, W=0.05, trials
 
 def sample_population(trials=3, seed=5, profile="default"):
     """A small population (two tasks of ``profile``, built-in components) for exporter checks."""
-    from .generate import generate
+    from ..generate import generate
 
     return generate(profile, tasks=[(0.4, 0.08), (0.8, 0.05)], trials=trials, seed=seed)
 
@@ -378,7 +378,7 @@ def check_exporter(factory, *, suffix="", options=None, spec=None, population=No
 
 def check_source(source, profile="default", *, n=3, seed=11, manager=None, **options) -> list[str]:
     """Check a subject source on ``n`` subjects of ``profile``."""
-    from .profile import Profile, load_profile
+    from ..profile import Profile, load_profile
 
     done = []
     check_component("source", source, f"source {type(source).__name__}", produced_by="it is")
@@ -406,8 +406,8 @@ def check_source(source, profile="default", *, n=3, seed=11, manager=None, **opt
 def check_reader(read, recording, *, directory=None) -> list[str]:
     """Check the reader ``read`` on the recording file ``recording`` (and on damaged copies
     of it written to ``directory``, a new temporary directory when None)."""
-    from .errors import RecordingError
-    from .recording import RecordedTrial
+    from ..errors import RecordingError
+    from ..recording import RecordedTrial
 
     done = []
     trials = read(recording)

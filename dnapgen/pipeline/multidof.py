@@ -20,8 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import DnapgenError, PluginError
-from .plugins import get_manager
+from ..errors import DnapgenError, PluginError
+from ..plugins import get_manager
 
 MULTIDOF_METHODS = ("follow", "fk", "inverse", "kinetic_energy", "dissipation", "params")
 DEFAULT_ORIGIN_M = (0.0, 0.40)  # hand in front of the shoulder, elbow about 90 degrees

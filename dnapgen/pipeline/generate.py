@@ -8,15 +8,15 @@ import warnings
 
 import numpy as np
 
-from . import __version__
-from .components import check_plant, check_stiffness, make_corrector, make_plant  # noqa: F401
-from .engine import simulate
-from .errors import DnapgenError, PluginError, ProfileError, option  # noqa: F401
-from .plugins import Manager, get_manager  # noqa: F401
-from .population import Chunk, Population
-from .profile import Profile, load_profile
-from .validate import whole
-from .rng import subject_key, truncnorm_from_uniform, uniforms
+from .. import __version__
+from ..components import check_plant, check_stiffness, make_corrector, make_plant  # noqa: F401
+from ..engine import simulate
+from ..errors import DnapgenError, PluginError, ProfileError, option  # noqa: F401
+from ..plugins import Manager, get_manager  # noqa: F401
+from ..population import Chunk, Population
+from ..profile import Profile, load_profile
+from ..validate import whole
+from ..rng import subject_key, truncnorm_from_uniform, uniforms
 
 N_OWN_UNIFORMS = 2  # eps_alpha, eps_lambda; the corrector's come after
 
@@ -99,7 +99,7 @@ def parse_tasks(tasks, profile: Profile) -> list[tuple[float, float]]:
         if "D_range" in rng:
             lo, hi = rng["D_range"]
             if not lo / RANGE_D_FACTOR <= D <= hi * RANGE_D_FACTOR:
-                from .units import unit_hint
+                from ..units import unit_hint
                 raise DnapgenError(
                     f"task D={D:g} W={W:g}: D is outside the range this profile generates, "
                     f"{lo / RANGE_D_FACTOR:.3g}..{hi * RANGE_D_FACTOR:.3g} {profile.unit} "
@@ -182,7 +182,7 @@ class Plan:
                  manager=None, subjects=None, subject_profiles=None, *, subject=None,
                  source=None, spread=1.0, first_subject=None, unit=None,
                  source_options=None):
-        from .units import in_unit
+        from ..units import in_unit
         self.manager = manager or get_manager()
         self.profile = in_unit(load_profile(profile), unit)
         self.trials_per_task = whole(trials, "trials")
@@ -203,7 +203,7 @@ class Plan:
         if subjects is not None or subject is not None:
             if subject_profiles:
                 raise DnapgenError("give subjects/subject or subject_profiles, not both")
-            from .subjects import make_subjects
+            from ..subjects import make_subjects
             if subject is not None:
                 k = whole(subject, "subject index", minimum=0)
                 if subjects is not None and k >= whole(subjects, "number of subjects"):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import attrs
 import numpy as np
 
-from .layout import PHASES, SAMPLE_COLUMNS, STATUS, TRIAL_COLUMNS  # noqa: F401
+from ..layout import PHASES, SAMPLE_COLUMNS, STATUS, TRIAL_COLUMNS  # noqa: F401
 
 
 @attrs.define

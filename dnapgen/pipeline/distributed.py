@@ -58,10 +58,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import DnapgenError
-from .export import sha256_file, write_json_atomic
-from .outputs import Output
-from .validate import whole
+from ..errors import DnapgenError
+from ..export import sha256_file, write_json_atomic
+from ..outputs import Output
+from ..validate import whole
 
 DEFAULT_TIMEOUT = 5.0  # s, to connect to a scheduler
 DEFAULT_RETRIES = 3
@@ -127,7 +127,7 @@ def _hash_file(path: Path) -> str:
         return "unreadable"
 
 
-_CORE_FILES = _package_files(Path(__file__).with_name("__init__.py"), "dnapgen")
+_CORE_FILES = _package_files(Path(__file__).parents[1] / "__init__.py", "dnapgen")
 _CODE: dict[str, str] = {rel: _hash_file(p) for rel, p in _CORE_FILES.items()}
 """Hashes taken when this module is imported (on a worker: with dnapgen, at its first task)."""
 
@@ -167,7 +167,7 @@ def code_table(manager, manifest: dict, exporter: str) -> dict[str, str]:
 def loaded_code(manager, manifest: dict, exporter: str) -> dict[str, str]:
     """sha256 of the source files of the dnapgen and plugin modules loaded in this process,
     and the numpy and scipy versions."""
-    roots = {"dnapgen": Path(__file__).parent}
+    roots = {"dnapgen": Path(__file__).parents[1]}
     for plugin, f in _component_plugins(manager, manifest, exporter).items():
         roots[plugin] = f.parent if f.name == "__init__.py" else f
     out = {}
@@ -254,7 +254,7 @@ def _check_code(where, code, client_code):
 
 def _worker_plan(spec, plugins_dir, key, chunk_size, exporter, client_code, options=None):
     """(plan, code) for this run, rebuilt once per worker process."""
-    from . import __version__
+    from .. import __version__
     where = f"worker {socket.gethostname()} (pid {os.getpid()}, dnapgen {__version__})"
     with _PLANS_LOCK:
         cached = _PLANS.get(key)
@@ -268,8 +268,8 @@ def _worker_plan(spec, plugins_dir, key, chunk_size, exporter, client_code, opti
 
 
 def _build_worker_plan(where, spec, plugins_dir, key, chunk_size, exporter, options=None):
-    from .generate import Plan
-    from .plugins import get_manager
+    from ..generate import Plan
+    from ..plugins import get_manager
     manager = get_manager(plugins_dir)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # already shown once by the client
@@ -289,7 +289,7 @@ def compute_partition(spec, plugins_dir, key, chunk_size, exporter, client_code,
                       start, stop, data_dir, done_dir, options=None) -> dict:
     """Dask task: compute trials ``start..stop-1``, write partition ``index`` and its sidecar
     (``options``: the exporter options the user gave, passed to ``write_partition``)."""
-    from .plugins import get_manager
+    from ..plugins import get_manager
     t0, c0 = time.perf_counter(), time.process_time()
     plan, code = _worker_plan(spec, plugins_dir, key, chunk_size, exporter, client_code, options)
     data_dir, done_dir = Path(data_dir), Path(done_dir)
@@ -299,7 +299,7 @@ def compute_partition(spec, plugins_dir, key, chunk_size, exporter, client_code,
     writer = get_manager(plugins_dir).get("exporter", exporter).obj()
     info = writer.write_partition(data_dir, index, chunk, **(options or {}))
     t3 = time.perf_counter()
-    from .engine import STATUS
+    from ..engine import STATUS
     tally = np.bincount(np.asarray(chunk.trials["status"], np.int64), minlength=len(STATUS))
     record = {"run_key": key, "index": index, "start": start, "stop": stop,
               "status": dict(zip(STATUS, (int(x) for x in tally[:len(STATUS)]))),
@@ -314,7 +314,7 @@ def compute_partition(spec, plugins_dir, key, chunk_size, exporter, client_code,
 
 
 def _worker_probe(path):
-    from . import __version__
+    from .. import __version__
     return {"version": __version__, "sees_output": Path(path).exists(),
             "host": socket.gethostname()}
 
@@ -518,9 +518,9 @@ def generate_distributed(plan, out, *, workers=None, scheduler=None, client=None
     ``options`` are exporter options (checked against its declaration), passed to its
     ``write_partition``; options not given take the partition writer's own defaults.
     """
-    from .export import choose_exporter
-    from .generate import Progress
-    from .plugins import get_manager
+    from ..export import choose_exporter
+    from ..generate import Progress
+    from ..plugins import get_manager
 
     t0 = time.monotonic()
     stream = stream or sys.stderr
@@ -542,7 +542,7 @@ def generate_distributed(plan, out, *, workers=None, scheduler=None, client=None
             f"exporter {comp.name!r} cannot write partitions, which distributed runs need; "
             f"use a partitioned format: {', '.join(parts) or 'none is installed'}")
     # checks, ownership of an existing output and the lock on the name, for the whole run
-    from .export import declare_exporter_outputs
+    from ..export import declare_exporter_outputs
     declare_exporter_outputs(manager)
     output = Output(out, is_dir=True, force=force, owned=getattr(cls, "owns", None),
                     make_tmp=False)
@@ -558,12 +558,12 @@ def generate_distributed(plan, out, *, workers=None, scheduler=None, client=None
 def _generate(plan, out, output, comp, cls, manager, workers, scheduler, client, chunk_size,
               force, resume, retries, plugins_dir, command, quiet, timeout, stream, t0,
               options=None):
-    from .generate import Progress
+    from ..generate import Progress
 
     manifest = plan.manifest(command)
     n = plan.n_trials
     code = code_table(manager, manifest, comp.name)
-    from .components import exporter_options
+    from ..components import exporter_options
     resolved = exporter_options(comp, options) or {}  # unknown or invalid: a one-line error
     options = {k: resolved[k] for k in (options or {})}
     key = run_key(manifest, n, chunk_size, comp.name, _exporter_version(manager, comp), options)
@@ -687,7 +687,7 @@ def _run_tasks(distributed, client, plan, plugins_dir, key, code, chunk_size, ex
     except Exception as exc:  # e.g. ModuleNotFoundError on a worker without dnapgen
         raise DnapgenError(f"Dask workers cannot run dnapgen ({type(exc).__name__}: {exc}); "
                            "install the same dnapgen and plugins on every worker") from None
-    from . import __version__
+    from .. import __version__
     bad = [f"{w} (dnapgen {p['version']})" for w, p in probes.items() if p["version"] != __version__]
     if bad:
         raise DnapgenError(f"workers run another dnapgen version than this client "

@@ -36,8 +36,8 @@ import numpy as np
 from numpy.polynomial import legendre as npleg
 from numpy.polynomial import polynomial as nppoly
 
-from .errors import ProfileError, RecordingError
-from .rng import _GOLDEN, _STREAM, _mix, truncnorm_from_uniform
+from ..errors import ProfileError, RecordingError
+from ..rng import _GOLDEN, _STREAM, _mix, truncnorm_from_uniform
 
 K_SHAPE = 6  # shape basis functions: enough for one or two bends and an end hook
 Z_GRID = np.linspace(0.0, 1.0, 101)

@@ -16,8 +16,8 @@ from typing import Any
 import attrs
 import numpy as np
 
-from .dnap import DNAP
-from .errors import ProfileError
+from ..dnap import DNAP
+from ..errors import ProfileError
 
 FORMAT = "dnapgen-profile"
 VERSION = 1
@@ -257,7 +257,7 @@ class Profile:
         if "D_range" in tasks:
             tasks["D_range"] = [x * k for x in tasks["D_range"]]
         corr = json.loads(json.dumps(self.corrector))
-        from .lateral import rescaled as lateral_rescaled
+        from ..lateral import rescaled as lateral_rescaled
         return attrs.evolve(self, unit=unit, lateral=lateral_rescaled(self.lateral, k),
                             alpha_model=self.alpha_model.rescaled(k),
                             lam_model=self.lam_model.rescaled(k), tasks=tasks, corrector=corr)
@@ -434,13 +434,13 @@ class Profile:
             if not isinstance(d.get(key, {}), dict):
                 raise ProfileError(f"{where}: field {key} must be an object")
         if d.get("knots") is not None:
-            from .knots import check_knots_field
+            from ..knots import check_knots_field
             try:
                 check_knots_field(d["knots"])
             except ProfileError as exc:
                 raise ProfileError(f"{where}: {exc}") from None
         if d.get("lateral") is not None:
-            from .lateral import check_lateral_field
+            from ..lateral import check_lateral_field
             check_lateral_field(d["lateral"])
         return cls(
             name=d["name"], unit=d["unit"], description=str(d.get("description", "")),
@@ -482,7 +482,7 @@ class Profile:
 def owns_profile_file(path) -> bool:
     """Whether ``path`` is a profile JSON file (its ``format`` field names this format):
     how ``fit --force`` / ``pool-knots --force`` recognise a file dnapgen wrote."""
-    from .outputs import read_json_marker
+    from ..outputs import read_json_marker
     m = read_json_marker(path)
     return m is not None and m.get("format") == FORMAT
 
@@ -492,7 +492,7 @@ def profiles_dir() -> Path:
     installed = Path(str(resources.files("dnapgen"))) / "_profiles"
     if installed.is_dir():
         return installed
-    return Path(__file__).resolve().parent.parent / "profiles"
+    return Path(__file__).resolve().parents[2] / "profiles"  # the source tree's profiles/
 
 
 def shipped_profiles() -> dict[str, Path]:
