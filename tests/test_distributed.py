@@ -227,8 +227,9 @@ def test_resume_reuses_written_partitions(client, plan, exporter, reference, tmp
 def test_worker_on_other_code_is_refused(client, plan, monkeypatch, tmp_path):
     """A worker whose loaded code (here: numpy version) differs from the client's computes
     nothing: the error names what differs."""
-    real = dd._libraries()
-    monkeypatch.setattr(dd, "_libraries", lambda: {**real, "lib/numpy": "0.0.0"})
+    from dnapgen.pipeline import run_identity
+    real = run_identity._libraries()
+    monkeypatch.setattr(run_identity, "_libraries", lambda: {**real, "lib/numpy": "0.0.0"})
     out = tmp_path / "other.parquet"
     with pytest.raises(DnapgenError, match="lib/numpy differ"):
         dd.generate_distributed(plan, out, client=client, chunk_size=100, retries=0,

@@ -37,31 +37,32 @@ retried ``retries`` times. Partition files are written atomically by the exporte
 sidecar after them, so a half-written partition is never reused.
 
 Dask is optional (``pip install 'dnapgen[dask]'``); this module imports it only when used.
+This module is the client; the task a worker runs is in :mod:`.dask_worker`, and what
+identifies a run (its key, the code table) in :mod:`.run_identity`.
 """
 
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import json
 import logging
 import os
 import shutil
 import signal
-import socket
 import sys
 import threading
 import time
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 from ..errors import DnapgenError
-from ..export import sha256_file, write_json_atomic
+from ..export import sha256_file
 from ..outputs import Output
 from ..validate import whole
+from .dask_worker import (_exporter_version, _worker_probe, _write_json_atomic,  # noqa: F401
+                          compute_partition, sidecar_name)
+from .run_identity import (_libraries, code_differences, code_table, loaded_code,  # noqa: F401
+                           plan_spec, run_key)
 
 DEFAULT_TIMEOUT = 5.0  # s, to connect to a scheduler
 DEFAULT_RETRIES = 3
@@ -76,247 +77,6 @@ def _import_distributed():
         raise DnapgenError("--workers/--scheduler need Dask: pip install 'dnapgen[dask]' "
                            "(or pip install 'dask[distributed]')") from None
     return distributed
-
-
-# -- the plan, shipped as its parameters -----------------------------------------------------
-
-def plan_spec(plan) -> dict:
-    """Keyword arguments that rebuild ``plan`` (profiles as objects, tasks parsed)."""
-    plant, plant_params, allow = plan.plant_override
-    spec = dict(profile=plan.profile, tasks=[list(t) for t in plan.tasks],
-                trials=plan.trials_per_task, seed=plan.seed, rate=plan.rate, plant=plant,
-                plant_params=dict(plant_params or {}), corrector=plan.corrector_name,
-                allow_plant_mismatch=bool(allow))
-    if plan.n_subjects > 1 or plan.subject_profiles[0] is not plan.profile:
-        spec["subject_profiles"] = list(plan.subject_profiles)
-    spec["first_subject"] = plan.first_subject
-    return spec
-
-
-def run_key(manifest: dict, n_trials: int, chunk_size: int, exporter: str,
-            exporter_version: str, options: dict | None = None) -> str:
-    """Hash of everything that determines the partitions (not the command line); the
-    exporter options the user gave count only when there are some."""
-    m = {k: v for k, v in manifest.items() if k != "command"}
-    what = {"manifest": m, "n_trials": n_trials, "chunk_size": chunk_size,
-            "exporter": exporter, "exporter_version": exporter_version}
-    if options:
-        what["exporter_options"] = options
-    blob = json.dumps(what, sort_keys=True, allow_nan=False, default=str)
-    return hashlib.sha256(blob.encode()).hexdigest()
-
-
-# -- the code that computes the numbers -------------------------------------------------------
-# Same parameters on other code (another build, or an editable install edited since a worker
-# started) would give other numbers. Sources are hashed per file: ``dnapgen/engine.py`` or
-# ``<plugin>/<file>.py`` -> sha256. A worker compares the files of the modules it has loaded
-# with the client's table and refuses to compute on a difference; each sidecar records them,
-# and --resume reuses a partition only if they still match the code on disk.
-
-def _package_files(init: Path, prefix: str) -> dict[str, Path]:
-    if init.name == "__init__.py":
-        base = init.parent
-        return {f"{prefix}/{q.relative_to(base).as_posix()}": q for q in sorted(base.rglob("*.py"))}
-    return {f"{prefix}/{init.name}": init}
-
-
-def _hash_file(path: Path) -> str:
-    try:
-        return hashlib.sha256(path.read_bytes()).hexdigest()
-    except OSError:
-        return "unreadable"
-
-
-_CORE_FILES = _package_files(Path(__file__).parents[1] / "__init__.py", "dnapgen")
-_CODE: dict[str, str] = {rel: _hash_file(p) for rel, p in _CORE_FILES.items()}
-"""Hashes taken when this module is imported (on a worker: with dnapgen, at its first task)."""
-
-
-def _libraries() -> dict[str, str]:
-    """Versions of the numerical libraries the engine computes with (``lib/numpy`` ...)."""
-    import numpy
-    import scipy
-    return {"lib/numpy": numpy.__version__, "lib/scipy": scipy.__version__}
-
-
-def _component_plugins(manager, manifest: dict, exporter: str) -> dict[str, Path]:
-    """name -> module file of the plugins providing the run's plant, corrector, exporter."""
-    out = {}
-    for kind, name in (("plant", manifest["plant"]["name"]),
-                       ("corrector", manifest["corrector"]["name"]), ("exporter", exporter)):
-        comp = manager.components[kind].get(name)
-        module = manager.pm.get_plugin(comp.plugin) if comp is not None else None
-        f = getattr(module, "__file__", None)
-        if f:
-            out[comp.plugin] = Path(f)
-    return out
-
-
-def code_table(manager, manifest: dict, exporter: str) -> dict[str, str]:
-    """sha256 per source file of dnapgen and of the plugins the run uses, and the numpy and
-    scipy versions (client side)."""
-    table = dict(_CODE)
-    table.update(_libraries())
-    for plugin, f in _component_plugins(manager, manifest, exporter).items():
-        for rel, p in _package_files(f, plugin).items():
-            table.setdefault(rel, _hash_file(p))
-            _CODE.setdefault(rel, table[rel])
-    return table
-
-
-def loaded_code(manager, manifest: dict, exporter: str) -> dict[str, str]:
-    """sha256 of the source files of the dnapgen and plugin modules loaded in this process,
-    and the numpy and scipy versions."""
-    roots = {"dnapgen": Path(__file__).parents[1]}
-    for plugin, f in _component_plugins(manager, manifest, exporter).items():
-        roots[plugin] = f.parent if f.name == "__init__.py" else f
-    out = {}
-    for mod in list(sys.modules.values()):
-        f = getattr(mod, "__file__", None)
-        if not f:
-            continue
-        f = Path(f)
-        for prefix, root in roots.items():
-            if f == root:
-                rel = f"{prefix}/{f.name}"
-            elif root.is_dir() and root in f.parents:
-                rel = f"{prefix}/{f.relative_to(root).as_posix()}"
-            else:
-                continue
-            if rel not in _CODE:
-                _CODE[rel] = _hash_file(f)
-            out[rel] = _CODE[rel]
-    out.update(_libraries())
-    return out
-
-
-def code_differences(recorded: dict, current: dict) -> list[str]:
-    return sorted(rel for rel, h in recorded.items() if current.get(rel) != h)
-
-
-def _exporter_version(manager, comp) -> str:
-    info = manager.infos.get(comp.plugin)
-    return info.version if info is not None else ""
-
-
-def _write_json_atomic(path: Path, obj) -> None:
-    # no fsync: after a crash a bad sidecar or part only costs a recompute
-    write_json_atomic(path, obj, sort_keys=True, default=str)
-
-
-def _rel_files(data_dir: Path, files) -> list[str]:
-    if isinstance(files, dict):  # e.g. {"samples": "samples/part-00003.parquet", ...}
-        files = list(files.values())
-    elif isinstance(files, (str, os.PathLike)):
-        files = [files]
-    out = []
-    for f in files:
-        p = Path(f)
-        if p.is_absolute():
-            try:
-                p = p.relative_to(data_dir)
-            except ValueError:
-                raise DnapgenError(f"exporter wrote partition file {str(f)!r} outside the "
-                                   f"dataset directory {str(data_dir)!r}") from None
-        out.append(p.as_posix())
-    return out
-
-
-def _file_hashes(data_dir: Path, info: dict) -> dict[str, str]:
-    """sha256 per partition file: the exporter's when it gives one per file under the same
-    keys as ``files`` (as the parquet exporter does), else computed here."""
-    files, sums = info.get("files"), info.get("sha256")
-    if (isinstance(files, dict) and isinstance(sums, dict) and set(files) == set(sums)
-            and all(isinstance(v, str) and len(v) == 64 for v in sums.values())):
-        return dict(zip(_rel_files(data_dir, list(files.values())),
-                        (sums[k] for k in files)))
-    return {f: sha256_file(data_dir / f) for f in _rel_files(data_dir, files)}
-
-
-def sidecar_name(index: int) -> str:
-    return f"part-{index:06d}.json"
-
-
-# -- on the worker ----------------------------------------------------------------------------
-
-_PLANS: dict = {}  # run key -> (Plan, code), per worker process
-_PLANS_LOCK = threading.Lock()  # workers started with --nthreads > 1 run tasks in threads
-
-
-def _check_code(where, code, client_code):
-    diff = code_differences(code, client_code)
-    if diff:
-        raise DnapgenError(
-            f"{where} runs other code than the client ({', '.join(diff[:5])} differ); install "
-            "the same dnapgen build, plugins, numpy and scipy on every worker (with an "
-            "editable install, restart the workers after editing the code)")
-
-
-def _worker_plan(spec, plugins_dir, key, chunk_size, exporter, client_code, options=None):
-    """(plan, code) for this run, rebuilt once per worker process."""
-    from .. import __version__
-    where = f"worker {socket.gethostname()} (pid {os.getpid()}, dnapgen {__version__})"
-    with _PLANS_LOCK:
-        cached = _PLANS.get(key)
-        if cached is None:
-            cached = _build_worker_plan(where, spec, plugins_dir, key, chunk_size, exporter,
-                                        options)
-            _PLANS.clear()
-            _PLANS[key] = cached
-    _check_code(where, cached[1], client_code)
-    return cached
-
-
-def _build_worker_plan(where, spec, plugins_dir, key, chunk_size, exporter, options=None):
-    from ..generate import Plan
-    from ..plugins import get_manager
-    manager = get_manager(plugins_dir)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # already shown once by the client
-        plan = Plan(**spec, manager=manager)
-    comp = manager.get("exporter", exporter)
-    manifest = plan.manifest()
-    mine = run_key(manifest, plan.n_trials, chunk_size, exporter, _exporter_version(manager, comp),
-                   options)
-    if mine != key:
-        raise DnapgenError(f"{where} rebuilds a different plan from the same parameters; "
-                           "install the same dnapgen and plugins on every worker")
-    plan.chunk(0, 1)  # load every module that computing a chunk needs
-    return plan, loaded_code(manager, manifest, exporter)
-
-
-def compute_partition(spec, plugins_dir, key, chunk_size, exporter, client_code, index,
-                      start, stop, data_dir, done_dir, options=None) -> dict:
-    """Dask task: compute trials ``start..stop-1``, write partition ``index`` and its sidecar
-    (``options``: the exporter options the user gave, passed to ``write_partition``)."""
-    from ..plugins import get_manager
-    t0, c0 = time.perf_counter(), time.process_time()
-    plan, code = _worker_plan(spec, plugins_dir, key, chunk_size, exporter, client_code, options)
-    data_dir, done_dir = Path(data_dir), Path(done_dir)
-    t1 = time.perf_counter()
-    chunk = plan.chunk(start, stop)
-    t2 = time.perf_counter()
-    writer = get_manager(plugins_dir).get("exporter", exporter).obj()
-    info = writer.write_partition(data_dir, index, chunk, **(options or {}))
-    t3 = time.perf_counter()
-    from ..engine import STATUS
-    tally = np.bincount(np.asarray(chunk.trials["status"], np.int64), minlength=len(STATUS))
-    record = {"run_key": key, "index": index, "start": start, "stop": stop,
-              "status": dict(zip(STATUS, (int(x) for x in tally[:len(STATUS)]))),
-              "partition": json.loads(json.dumps(info, default=str)),
-              "sha256": _file_hashes(data_dir, info), "code": code,
-              "host": socket.gethostname(), "pid": os.getpid()}
-    record["bytes"] = {f: (data_dir / f).stat().st_size for f in record["sha256"]}
-    record["seconds"] = {"setup": t1 - t0, "compute": t2 - t1, "write": t3 - t2,
-                         "total": time.perf_counter() - t0, "cpu": time.process_time() - c0}
-    _write_json_atomic(done_dir / sidecar_name(index), record)
-    return record
-
-
-def _worker_probe(path):
-    from .. import __version__
-    return {"version": __version__, "sees_output": Path(path).exists(),
-            "host": socket.gethostname()}
 
 
 # -- on the client ----------------------------------------------------------------------------
