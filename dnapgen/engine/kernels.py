@@ -20,9 +20,13 @@ sums ordered for its vectorised inner loop, so it keeps its own stages.
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 
 _JIT = {}
+_REGISTERED = []
+_HELPERS_LOCK = threading.Lock()
 
 
 def kernel(fn):
@@ -34,9 +38,11 @@ def kernel(fn):
         import numba
         from numba.extending import register_jitable
 
-        if not _JIT:  # the helpers the kernels call, callable from compiled code
-            for helper in HELPERS:
-                register_jitable(helper)
+        with _HELPERS_LOCK:  # once per process, also with tasks in threads (Dask)
+            if not _REGISTERED:  # the helpers the kernels call, callable from compiled code
+                for helper in HELPERS:
+                    register_jitable(helper)
+                _REGISTERED.append(True)
         k = _JIT[fn.__name__] = numba.njit(cache=True, error_model="numpy", nogil=True)(fn)
     return k
 
