@@ -67,9 +67,10 @@ Modules (one concept each):
 * :mod:`.batch`: :func:`simulate` and :func:`ballistic`, both phases of a batch.
 """
 
+from ..dnap import lookup  # noqa: F401  (the table lookup the engine uses)
 from ..errors import DnapgenError
 from ..layout import STATUS  # trial outcomes; the index is the status code
-from .batch import _check_finite, ballistic, simulate
+from .batch import _check_finite, _moving_counts, ballistic, simulate  # noqa: F401
 from .grid import (BLOCK, BLOCK_FWD, BLOCK_REF, DT_NODE_MAX, DZ_MAX, DZ_START, H_MAX, H_SLOW,
                    PHASE_BALLISTIC, PHASE_CORRECTIVE, ZETA_START, count_before, substeps)
 from .kernels import k_tlin as _k_tlin, k_zeta as _k_zeta, kernel as _kernel
