@@ -3,7 +3,7 @@
 Every RK4 stage line of ``dnapgen/engine/kernels.py`` (the one RK4 step that the
 time-domain kernel, its refined crossing step, the numpy path of generic plants and the
 feedback path share; the linear acceleration; the zeta-grid kernel) and every coefficient
-line of the correctors' minimum-jerk quintic (``dnapgen/submovement.py`` and the compiled
+line of the correctors' minimum-jerk quintic (``dnapgen/method/submovement.py`` and the compiled
 reference loop of ``plugins/dnapgen_minjerk``) is mutated one token at a time: each binary
 ``+ - * /`` is swapped (``+`` <-> ``-``, ``*`` <-> ``/``) and each number ``c`` becomes
 ``c + 1``. For each mutant the repository is copied to a temporary directory with the
@@ -46,7 +46,7 @@ TARGETS = {
     "rk4": ("dnapgen/engine/kernels.py",
             re.compile(r"^\s*(hdz|dz6|v[1-4]|k[1-4]|k[1-4][va]|hh|h6|th1|om1|ths|oms|tn|acc"
                        r"|e\[i\])\s*="), ENGINE_TESTS),
-    "quintic": ("dnapgen/submovement.py", re.compile(r"^\s*(c[345]|th|om|ac)\s*="),
+    "quintic": ("dnapgen/method/submovement.py", re.compile(r"^\s*(c[345]|th|om|ac)\s*="),
                 CORRECTOR_TESTS),
     "minjerk-loop": ("plugins/dnapgen_minjerk/__init__.py",
                      re.compile(r"^\s*(th|om|ac)\[i\]\s*=\s*(?=c|2)"), CORRECTOR_TESTS),
