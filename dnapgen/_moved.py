@@ -14,8 +14,9 @@ PACKAGE = __name__.rpartition(".")[0]
 
 # public name (dnapgen.NAME) -> the module's place in the folders
 MOVED = {
-    # the method: the DNAP, the profile, the building blocks of correctors, the lateral model
+    # the method: the DNAP and its knots, the profile, the building blocks of correctors, the lateral model
     "dnap": "method.dnap",
+    "knots": "method.knots",
     "profile": "method.profile",
     "submovement": "method.submovement",
     "lateral": "method.lateral",

@@ -67,7 +67,7 @@ import math
 
 import numpy as np
 
-from .errors import DnapgenError, ProfileError
+from ..errors import DnapgenError, ProfileError
 
 NAMES = ("start", "rise", "peak", "fall", "zero", "brake", "min", "end")
 N_KNOTS = 8
