@@ -42,7 +42,7 @@ def run_key(manifest: dict, n_trials: int, chunk_size: int, exporter: str,
 
 
 # Same parameters on other code (another build, or an editable install edited since a worker
-# started) would give other numbers. Sources are hashed per file: ``dnapgen/engine.py`` or
+# started) would give other numbers. Sources are hashed per file: ``dnapgen/engine/batch.py`` or
 # ``<plugin>/<file>.py`` -> sha256. A worker compares the files of the modules it has loaded
 # with the client's table and refuses to compute on a difference; each sidecar records them,
 # and --resume reuses a partition only if they still match the code on disk.
