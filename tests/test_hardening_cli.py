@@ -154,6 +154,7 @@ def test_signal_inside_c_code_is_still_an_interrupt(monkeypatch, capsys, wrap):
     import signal
 
     from dnapgen import cli
+    from dnapgen.cli import app
     from dnapgen.errors import PluginError
 
     def run(args, argv):
@@ -167,7 +168,7 @@ def test_signal_inside_c_code_is_still_an_interrupt(monkeypatch, capsys, wrap):
                 raise PluginError("corrector 'minjerk': reference() raised SystemError") from se
             raise
 
-    monkeypatch.setattr(cli, "_run", run)
+    monkeypatch.setattr(app, "_run", run)  # the entry point's call of the command
     assert cli.main(["generate", "--trials", "1", "--out", "x/"]) == 128 + signal.SIGTERM
     err = capsys.readouterr().err
     assert "interrupted" in err and "Traceback" not in err and "error" not in err

@@ -331,11 +331,11 @@ def test_signal_after_the_output_is_complete_says_so(tmp_path, monkeypatch, caps
     summary is printed) is no "no partial output" interruption: the message says the output
     is complete, the exit status still says a signal ended the run."""
     import signal
-    from dnapgen import cli
+    from dnapgen.cli import generate as generate_command
 
     def late_signal(*a, **k):
         raise KeyboardInterrupt(signal.SIGTERM)
-    monkeypatch.setattr(cli, "_print_written", late_signal)
+    monkeypatch.setattr(generate_command, "_print_written", late_signal)
     out = tmp_path / "run.parquet"
     assert main(["generate", "--task", "0.5,0.1", "--trials", "3", "--out", str(out)]) == 143
     err = capsys.readouterr().err
