@@ -384,10 +384,7 @@ def balance_braking(plant, psi, dnap, alpha, t_b, iqr, progress=None):
     return q, float(lo), info
 
 
-def heldout_rms(P, even, smooth):
-    """Split-half check of the DNAP recipes: RMS (over zeta) between the DNAP built from one
-    half of the trials and the plain mean (peak 1) of the other half, averaged over both
-    directions; ``{"mean": ..., "knots": ...}`` (``None`` where a half gives no landmarks)."""
+def _split_rms(P, even, smooth):
     out = {}
     halves = [(even, ~even), (~even, even)]
     for recipe in DNAP_RECIPES:
@@ -404,6 +401,37 @@ def heldout_rms(P, even, smooth):
                 continue
             errs.append(float(np.sqrt(np.mean((psi - ref) ** 2))))
         out[recipe] = float(np.mean(errs)) if len(errs) == 2 else None
+    return out
+
+
+HELDOUT_SPLITS = 40
+HELDOUT_SEED = 20142
+
+
+def heldout_rms(P, even, smooth):
+    """Split-half check of the DNAP recipes: RMS (over zeta) between the DNAP built from one
+    half of the trials and the plain mean (peak 1) of the other half, averaged over both
+    directions; ``{"mean": ..., "knots": ...}`` (``None`` where a half gives no landmarks)
+    for the even/odd split, and under ``random_splits`` the averages over
+    :data:`HELDOUT_SPLITS` random halvings (fixed seed) with the SD of the per-split
+    difference knots - mean: a single split decides the comparison by chance when the
+    difference is smaller than that SD."""
+    out = _split_rms(P, even, smooth)
+    n = P.shape[0]
+    rng = np.random.default_rng(HELDOUT_SEED)
+    rows = []
+    for _ in range(HELDOUT_SPLITS):
+        a = np.zeros(n, bool)
+        a[rng.permutation(n)[: n // 2]] = True
+        r = _split_rms(P, a, smooth)
+        if r["knots"] is not None and r["mean"] is not None:
+            rows.append((r["knots"], r["mean"]))
+    if len(rows) >= 2:
+        k, m = np.array(rows).T
+        out["random_splits"] = {"n": len(rows), "seed": HELDOUT_SEED, "knots": float(k.mean()),
+                                "mean": float(m.mean()),
+                                "knots_minus_mean_sd": float(np.std(k - m, ddof=1)),
+                                "knots_better_share": float(np.mean(k < m))}
     return out
 
 

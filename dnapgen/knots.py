@@ -12,32 +12,43 @@ lobe larger than the negative one) has these eight points, in this order of ``ze
  1    ``rise``   half rise: first ``zeta`` with ``psi = (psi(0) + 1) / 2``
  2    ``peak``   the maximum ``(zeta_peak, 1)`` (first maximal grid point)
  3    ``fall``   half peak on the falling flank: first ``zeta > zeta_peak`` with ``psi = 1/2``
- 4    ``zero``   zero crossing ``(zeta_0, 0)``: the first sign change to negative after the
-                 peak, located linearly between the two grid points around it
- 5    ``brake``  onset of the terminal braking: first ``zeta > zeta_0`` with
-                 ``psi = 0.9 psi_min``
- 6    ``min``    the negative minimum ``(zeta_min, psi_min)`` (grid points after the zero
-                 crossing, the last grid point excluded so that it differs from ``end``)
+ 4    ``zero``   zero crossing ``(zeta_0, 0)``: the sign change to negative that opens the
+                 minimum's lobe (on a valid DNAP the only one), located linearly between
+                 the two grid points around it
+ 5    ``brake``  the braking flank: ``zeta_0 + (2/3) (zeta_min - zeta_0)``, ``psi`` there
+ 6    ``min``    the negative minimum ``(zeta_min, psi_min)`` (grid points after the peak,
+                 the last grid point excluded so that it differs from ``end``)
  7    ``end``    final amplitude ``(1, psi(1))``
 ====  =========  ==================================================================
 
-The paper names initial and final amplitude, peak value and zero crossing; the three
-level points (half rise, half peak, 90 % of the minimum) exist in every valid DNAP (by the
-intermediate value theorem each lies strictly between its neighbours) and were chosen
-among level fractions 0.1..0.95 because they reproduce the recorded subject's smoothed
-mean DNAP best with round fractions (max abs error 0.103; the best any eight-knot PCHIP
-achieves on it, with all 14 knot coordinates optimised freely, is 0.087; its remaining
-wiggles are noise, see ``dnapgen.fit.build_dnap``). The shipped DNAP is the spline through
-these knots (``fit --dnap knots``), so its own spline error is 0.020. Level points are
-robust: a small change of ``psi`` moves them a little, unlike argmax-type points.
+The paper names initial and final amplitude, peak value and zero crossing; the two level
+points (half rise, half peak) exist in every valid DNAP (by the intermediate value theorem
+each lies strictly between its neighbours) and are robust: a small change of ``psi`` moves
+them a little, unlike argmax-type points.
+
+The ``brake`` knot is placed by ``zeta``, not by a level: a level point of the braking lobe
+(such as 90 % of the minimum) sits wherever the lobe happens to pass that level, which for a
+deep, late minimum reached by a steep final descent is a fraction of a grid cell before the
+minimum; two knots that close leave the spline between zero crossing and brake to span
+almost the whole lobe, and the knot moves by whole cells between resampled trials. At
+:data:`BRAKE_FRACTION` of the way from the zero crossing to the minimum the knot is always
+separated from both by a fixed share of the lobe's width (1/3 and 2/3 of
+``zeta_min - zeta_0``), and it depends continuously on the zero crossing, the minimum's
+location and ``psi``, whatever the lobe's depth or timing. Its ``psi`` (between ``psi_min``
+and 0, since the lobe is negative from its opening crossing to the minimum) is a free
+coordinate. On the
+recorded P50 subject the split-half held-out RMS of the spline (``dnap_heldout_rms``, see
+``dnapgen.fit.heldout_rms``) is 0.24 with fractions 0.6-0.8 (0.25 at 0.5, 0.31 with the
+level point); 2/3 is a round value inside that flat range, not a fit to one recording.
 
 Coordinates
 -----------
 A knot vector has 16 coordinates ``(zeta_0 .. zeta_7, psi_0 .. psi_7)``. Five are fixed by
 the definitions (``zeta_start = 0``, ``zeta_end = 1``, ``psi_peak = 1``, ``psi_fall = 1/2``,
 ``psi_zero = 0``) and two follow from others (``psi_rise = (1 + psi_start) / 2``,
-``psi_brake = 0.9 psi_min``), so 9 are free (:data:`FREE`): the zeta of the six inner
-knots and psi of start, min and end. Statistics are a mean vector (16) and a covariance
+``zeta_brake = zeta_zero + BRAKE_FRACTION (zeta_min - zeta_zero)``), so 9 are free
+(:data:`FREE`): the zeta of rise, peak, fall, zero and min and psi of start, brake, min
+and end. Statistics are a mean vector (16) and a covariance
 (16 x 16) of the form ``A C A^T`` (:data:`MAP_A`) whose 9 x 9 block ``C`` of the free
 coordinates must be positive definite; sampling draws the free coordinates and maps them.
 
@@ -75,13 +86,14 @@ N_COORDS = 16
 COORD_NAMES = tuple([f"zeta_{n}" for n in NAMES] + [f"psi_{n}" for n in NAMES])
 RISE_LEVEL = 0.5   # fraction of the rise from psi(0) to 1
 FALL_LEVEL = 0.5   # psi level on the falling flank
-BRAKE_LEVEL = 0.9  # fraction of psi_min
+BRAKE_FRACTION = 2.0 / 3.0  # brake knot's share of the way from zero crossing to minimum
 FIXED = {0: 0.0, 7: 1.0, 8 + 2: 1.0, 8 + 3: FALL_LEVEL, 8 + 4: 0.0}
 """Index -> value of the coordinates fixed by the landmark definitions."""
-FREE = np.array([1, 2, 3, 4, 5, 6, 8, 14, 15])
-"""The 9 free coordinates: zeta of rise .. min, psi of start, min and end. The psi of the
-rise and brake knots follow from them (``psi_rise = RISE_LEVEL + (1 - RISE_LEVEL) psi_start``,
-``psi_brake = BRAKE_LEVEL psi_min``)."""
+FREE = np.array([1, 2, 3, 4, 6, 8, 13, 14, 15])
+"""The 9 free coordinates: zeta of rise, peak, fall, zero and min, psi of start, brake, min
+and end. The psi of the rise knot and the zeta of the brake knot follow from them
+(``psi_rise = RISE_LEVEL + (1 - RISE_LEVEL) psi_start``,
+``zeta_brake = (1 - BRAKE_FRACTION) zeta_zero + BRAKE_FRACTION zeta_min``)."""
 
 
 def _affine_map():
@@ -94,7 +106,8 @@ def _affine_map():
         b[i] = v
     b[8 + 1] = RISE_LEVEL
     A[8 + 1, list(FREE).index(8)] = 1.0 - RISE_LEVEL
-    A[8 + 5, list(FREE).index(14)] = BRAKE_LEVEL
+    A[5, list(FREE).index(4)] = 1.0 - BRAKE_FRACTION
+    A[5, list(FREE).index(6)] = BRAKE_FRACTION
     return A, b
 
 
@@ -148,27 +161,38 @@ def extract(psi, *, strict=True):
     problems = {}
     problems["peak"] = ip == 0
     problems["start"] = psi[:, 0] <= 0
-    neg = (idx > ip[:, None]) & (psi < 0)
-    j = np.argmax(neg, 1)
-    problems["zero"] = ~neg.any(1)
+    # the minimum first, then the zero crossing that opens its lobe: on a valid DNAP that is
+    # the only crossing; on a per-trial profile with a brief dip below zero before a second
+    # push it is the last one before the minimum, so that the braking lobe between zero and
+    # min stays negative
+    neg = (idx > ip[:, None]) & (idx <= L - 1) & (psi < 0)
+    problems["min"] = ~neg.any(1)
+    im = np.argmin(np.where(neg, psi, np.inf), 1)
+    im = np.where(problems["min"], L - 1, im)
+    prev = np.concatenate([psi[:, :1], psi[:, :-1]], 1)
+    opens = (idx > ip[:, None]) & (idx <= im[:, None]) & (psi < 0) & (prev >= 0)
+    problems["zero"] = ~opens.any(1)
+    j = n - 1 - np.argmax(opens[:, ::-1], 1)
     j = np.where(problems["zero"], L, j)
     pa, pb = psi[r, j - 1], psi[r, j]
     zc = z[j - 1] + np.where(pa > 0, pa / (pa - pb), 0.0) / L
-    mm = (idx >= j[:, None]) & (idx <= L - 1)
-    problems["min"] = ~mm.any(1)
-    im = np.argmin(np.where(mm, psi, np.inf), 1)
     pmin = psi[r, im]
     p0 = psi[:, 0]
     zr, ok_r = _first_level(psi, z, np.zeros(M, int), ip, p0 + RISE_LEVEL * (1 - p0), True)
     zf, ok_f = _first_level(psi, z, ip, j, np.full(M, FALL_LEVEL), False)
-    zb, ok_b = _first_level(psi, z, j - 1, im, BRAKE_LEVEL * pmin, False)
+    zb = (1.0 - BRAKE_FRACTION) * zc + BRAKE_FRACTION * z[im]
+    kb = np.clip(np.floor(zb * L).astype(int), 0, L - 1)
+    fb = np.clip(zb * L - kb, 0.0, 1.0)
+    pbk = psi[r, kb] + fb * (psi[r, np.minimum(kb + 1, L)] - psi[r, kb])
     problems["rise"] = ~ok_r
     problems["fall"] = ~ok_f
-    problems["brake"] = ~ok_b
+    # the lobe is negative from its opening crossing to the minimum, so the brake knot lies
+    # strictly between zero and the minimum unless the lobe is flat there
+    problems["brake"] = ~((pbk < 0) & (pbk > pmin))
     X = np.empty((M, N_COORDS))
     X[:, 0:8] = np.stack([np.zeros(M), zr, z[ip], zf, zc, zb, z[im], np.ones(M)], 1)
     X[:, 8:16] = np.stack([p0, p0 + RISE_LEVEL * (1 - p0), np.ones(M), np.full(M, FALL_LEVEL),
-                           np.zeros(M), BRAKE_LEVEL * pmin, pmin, psi[:, -1]], 1)
+                           np.zeros(M), pbk, pmin, psi[:, -1]], 1)
     bad = np.zeros(M, bool)
     for v in problems.values():
         bad |= v
@@ -341,7 +365,7 @@ def check_stats(mean, cov, field="knots"):
         i = int(np.flatnonzero(badc.any(1))[0])
         raise ProfileError(f"field {field}.cov: row {COORD_NAMES[i]} does not follow the "
                            "landmark definitions (fixed coordinates have zero variance; "
-                           "psi_rise and psi_brake follow psi_start and psi_min)")
+                           "psi_rise follows psi_start, zeta_brake zeta_zero and zeta_min)")
     try:
         np.linalg.cholesky(cf)
     except np.linalg.LinAlgError:
@@ -520,7 +544,7 @@ def knot_statistics(psi, boot_psi, *, n_trials, source, trial_psi=None):
         "n_boot_valid": int(Xb.shape[0]),
         "ridge": ridge,
         "spline_max_abs_error": spline_error(psi),
-        "levels": {"rise": RISE_LEVEL, "fall": FALL_LEVEL, "brake": BRAKE_LEVEL},
+        "levels": {"rise": RISE_LEVEL, "fall": FALL_LEVEL, "brake_zeta_fraction": BRAKE_FRACTION},
         **({"trial_to_trial": _trial_sds(trial_psi)} if trial_psi is not None else {}),
     }
 
@@ -652,5 +676,5 @@ def pool(profiles_knots, names=None):
                   "knot means + mean within-subject covariance)",
         "n": len(Ms),
         "subjects": list(names) if names else None,
-        "levels": {"rise": RISE_LEVEL, "fall": FALL_LEVEL, "brake": BRAKE_LEVEL},
+        "levels": {"rise": RISE_LEVEL, "fall": FALL_LEVEL, "brake_zeta_fraction": BRAKE_FRACTION},
     }

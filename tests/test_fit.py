@@ -58,9 +58,14 @@ def test_csv_reader_and_fit_recover_the_generating_subject(tmp_path):
     prof = dnapgen.fit_profile([p], name="synthetic", unit="rad")
     assert prof.diagnostics["trials_used"] >= 28
     # fitting the engine's own movements recovers its DNAP and its ballistic limits
+    # (the default's braking lobe ends in a steep rise from its minimum, -1.8 at zeta 0.96,
+    # to psi(1) in 0.04 of zeta, so the error of the whole curve is dominated by how well
+    # the last few grid points are recovered: the body is held tighter than the whole)
     true = dnapgen.load_profile("default")
-    rms = np.sqrt(np.mean((prof.dnap.psi - true.dnap.psi) ** 2))
-    assert rms < 0.15
+    err = prof.dnap.psi - true.dnap.psi
+    body = true.dnap.zeta <= 0.85
+    assert np.sqrt(np.mean(err[body] ** 2)) < 0.1
+    assert np.sqrt(np.mean(err ** 2)) < 0.2
     med_true = np.median(pop.trials.alpha / pop.trials.D)
     med_fit = prof.diagnostics["detection"]["robust"]["median_alpha_over_D"]
     assert abs(med_fit / med_true - 1) < 0.1

@@ -165,6 +165,7 @@ def test_cli_subjects_generate_and_pool(tmp_path, prof):
     other = json.loads(prof.to_json())
     m = np.array(other["knots"]["mean"])
     m[4] += 0.02
+    m[5] += 0.02 / 3   # the brake knot sits 2/3 of the way from the zero crossing to the min
     other["knots"]["mean"] = m.tolist()
     op = tmp_path / "other.json"
     op.write_text(json.dumps(other))
