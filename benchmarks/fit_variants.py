@@ -97,6 +97,10 @@ def main(argv=None):
                   f"sigma_lambda {prof.noise.sigma_lambda:.3f} (raw {dg['sigma_raw']['lambda']:.3f}); "
                   f"hand-over rec {h['recorded_median']:.2f} sim {h['simulated_median']:.2f}; "
                   f"braking scale {dg['braking_balance']['scale']:.2f}")
+            hr = dg["dnap_heldout_rms"]
+            rs = hr.get("random_splits") or {}
+            print(f"   DNAP held-out RMS even/odd knots {hr['knots']} mean {hr['mean']}; "
+                  f"40 random splits knots {rs.get('knots')} mean {rs.get('mean')}")
             for w in dg["warnings"]:
                 print(f"   warning: {w}")
             rows = compare(prof, recorded_by_task(path, SCALE), a.trials, a.seed)

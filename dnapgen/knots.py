@@ -36,10 +36,10 @@ separated from both by a fixed share of the lobe's width (1/3 and 2/3 of
 ``zeta_min - zeta_0``), and it depends continuously on the zero crossing, the minimum's
 location and ``psi``, whatever the lobe's depth or timing. Its ``psi`` (between ``psi_min``
 and 0, since the lobe is negative from its opening crossing to the minimum) is a free
-coordinate. On the
-recorded P50 subject the split-half held-out RMS of the spline (``dnap_heldout_rms``, see
-``dnapgen.fit.heldout_rms``) is 0.24 with fractions 0.6-0.8 (0.25 at 0.5, 0.31 with the
-level point); 2/3 is a round value inside that flat range, not a fit to one recording.
+coordinate. On the recorded P50 subject the even/odd held-out RMS of the spline
+(``dnap_heldout_rms``, see ``dnapgen.fit.heldout_rms``) is 0.21 with fractions 0.6-0.8
+(0.22 at 0.5; 0.31 with the level point at 0.9 psi_min; 0.22 for the smoothed mean
+itself); 2/3 is a round value inside that flat range, not a fit to one recording.
 
 Coordinates
 -----------
