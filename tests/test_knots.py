@@ -288,3 +288,78 @@ def test_knots_of_a_synthetic_dnap_are_its_drawn_knots(stats):
     assert ok.all()
     assert np.max(np.abs(Y[:, :8] - X[:, :8])) <= 1 / 100
     assert np.max(np.abs(Y[:, 8:] - X[:, 8:])) <= 0.05
+
+
+def _two_lobe(zp, z0, zm, A, p, e, psi0=0.15, L=100):
+    """Analytic DNAP with known landmarks: rise to the peak 1 at ``zp``, a cosine fall
+    crossing zero at ``z0``, the braking lobe ``-A u^p`` (``u`` from 0 at ``z0`` to 1 at
+    the minimum ``zm``), then a cosine return to ``e`` at zeta = 1. Returns the grid DNAP,
+    the analytic function and its second derivative on the lobe (for the interpolation
+    bound)."""
+    def f(z):
+        z = np.asarray(z, float)
+        rise = psi0 + (1 - psi0) * np.sin(0.5 * np.pi * z / zp)
+        fall = np.cos(0.5 * np.pi * (z - zp) / (z0 - zp))
+        u = np.clip((z - z0) / (zm - z0), 0, 1)
+        lobe = -A * u ** p
+        back = -A + (e + A) * (1 - np.cos(0.5 * np.pi * (z - zm) / (1 - zm)))
+        return np.where(z < zp, rise, np.where(z < z0, fall, np.where(z <= zm, lobe, back)))
+
+    def f2(z):  # second derivative on the lobe
+        u = (np.asarray(z, float) - z0) / (zm - z0)
+        return -A * p * (p - 1) * np.abs(u) ** (p - 2) / (zm - z0) ** 2
+
+    return f(np.linspace(0, 1, L + 1)), f, f2
+
+
+@pytest.mark.parametrize("shape", [
+    dict(zp=0.10, z0=0.45, zm=0.60, A=0.3, p=1.5, e=0.05),   # shallow, early minimum
+    dict(zp=0.14, z0=0.67, zm=0.96, A=1.8, p=6.0, e=0.07),   # deep, late, steep descent
+    dict(zp=0.20, z0=0.55, zm=0.80, A=1.0, p=2.0, e=-0.2),   # negative psi(1)
+    dict(zp=0.30, z0=0.72, zm=0.90, A=0.6, p=3.0, e=0.0),    # late peak, end at rest
+])
+def test_landmarks_of_analytic_dnaps_are_known_and_well_separated(shape):
+    """On analytic DNAPs whose landmarks are known, the extracted knots are those landmarks
+    (zero crossing within the linear interpolation of one cell, minimum on its grid point,
+    brake 2/3 of the way between them, its psi within the linear-interpolation bound
+    h^2/8 max|psi''|), the brake knot is at least 1/3 of the lobe width from both
+    neighbours whatever the lobe's depth or steepness (a level point at 0.9 psi_min
+    lies (1 - 0.9^(1/p)) of the width before the minimum: 0.5 grid cells for the deep
+    shape), and the spline through them is a valid DNAP, within 0.05 RMS of the curve for
+    lobes up to cubic. A lobe as steep as u^6 is beyond three lobe knots (RMS 0.10, max 0.5
+    between brake and minimum): only validity is claimed there."""
+    L = 100
+    g, f, f2 = _two_lobe(**shape, L=L)
+    assert not problems(g)
+    X, ok = knots.extract(g)
+    assert ok
+    z, p = X[:8], X[8:]
+    z0, zm = shape["z0"], shape["zm"]
+    assert abs(z[4] - z0) < 1 / L and z[6] == pytest.approx(zm, abs=1e-12)
+    assert p[6] == pytest.approx(-shape["A"], abs=1e-12)
+    w = z[6] - z[4]
+    assert z[5] == pytest.approx(z[4] + 2 / 3 * w, abs=1e-12)
+    assert z[5] - z[4] >= w / 3 - 1e-12 and z[6] - z[5] >= w / 3 - 1e-12
+    zz = np.linspace(z[5] - 1 / L, z[5] + 1 / L, 201)
+    bound = (1 / L) ** 2 / 8 * np.max(np.abs(f2(zz)))
+    assert abs(p[5] - f(z[5])) <= bound + 1e-12
+    assert p[6] < p[5] < 0 < p[3] and p[6] == p.min()
+    G = knots.grid_dnap(X, L)
+    assert problems(G) == []
+    if shape["p"] <= 3:
+        assert np.sqrt(np.mean((G - g) ** 2)) < 0.05
+
+
+def test_zero_crossing_is_the_one_opening_the_braking_lobe():
+    """A per-trial profile with a brief dip below zero before a second push (piecewise
+    linear with breakpoints on the grid, so its crossings are exact): the zero knot is the
+    crossing into the minimum's lobe and the brake knot lies inside that lobe."""
+    L = 100
+    zk = np.array([0.0, 0.1, 0.38, 0.42, 0.46, 0.5, 0.6, 0.85, 1.0])
+    pk = np.array([0.2, 1.0, 0.1, -0.05, -0.05, 0.2, 0.0, -0.9, 0.0])
+    g = np.interp(np.linspace(0, 1, L + 1), zk, pk)
+    X, ok = knots.extract(g)
+    assert ok
+    assert X[4] == pytest.approx(0.6, abs=1e-9) and X[6] == pytest.approx(0.85, abs=1e-12)
+    assert X[5] == pytest.approx(0.6 + 2 / 3 * 0.25, abs=1e-9)
+    assert X[13] == pytest.approx(-0.9 * 2 / 3, abs=1e-9)   # on the linear lobe
