@@ -283,7 +283,7 @@ def test_sigterm_midway_fit(tmp_path, sd3):
         # fit reports the trials it skipped once every trial is preprocessed, before the
         # models are fitted (the vendored recording has one such trial)
         for line in proc.stderr:
-            if line.startswith("dnapgen fit: skipped"):
+            if "dnapgen fit: skipped" in line:  # may follow a progress line ended by \r
                 break
         else:
             raise AssertionError("fit never reported its skipped trials")
