@@ -136,11 +136,36 @@ def test_arm_mcap_decoded_with_foxglove_schemas_matches_the_bvh(tmp_path):
     assert np.hypot(path_pts[-1, 0] - disk.pose.position.x, path_pts[-1, 1] - disk.pose.position.y) < 2 * disk.size.x
 
 
+def test_parquet_has_the_2d_and_arm_columns_bit_for_bit(tmp_path):
+    from dnapgen_parquet import read
+
+    assert main(ARGS + ["--out", str(tmp_path / "p.parquet")]) == 0
+    t, s, m = read(tmp_path / "p.parquet", verify=True)
+    c = Plan2D("default", tasks_2d([(100, 100), (500, 300)], [(500, 300), (150, 200)], 30),
+               2, 4).chunk(0, 4)
+    assert list(s.columns) == ["trial", "t", "theta", "omega", "accel", "torque", "phase",
+                               "x", "y", "along", "perp"]
+    for k in ("x", "y", "along", "perp", "theta"):
+        np.testing.assert_array_equal(s[k].to_numpy(), c.samples[k])
+    for k in ("start_x", "target_y", "width", "end_x", "end_perp"):
+        np.testing.assert_array_equal(t[k].to_numpy(), c.trials[k])
+    names = [f["name"] for f in m["dataset"]["schemas"]["samples"]]
+    assert names[-4:] == ["x", "y", "along", "perp"]
+    # with an arm: the joint columns too, equal to the arm plan's
+    assert main(ARGS + ["--arm", "arm2", "--out", str(tmp_path / "a.parquet")]) == 0
+    _, sa, ma = read(tmp_path / "a.parquet")
+    ca = _plan().chunk(0, 4)
+    assert set(ma["arm"]["columns"]) <= set(sa.columns)
+    for k in ma["arm"]["columns"]:
+        np.testing.assert_array_equal(sa[k].to_numpy(), ca.samples[k])
+
+
 def test_an_exporter_without_2d_columns_is_refused(tmp_path, capsys):
-    assert main(ARGS + ["--out", str(tmp_path / "p.parquet")]) == 2
+    assert main(ARGS + ["--out", str(tmp_path / "p.bvh")]) == 2
     err = capsys.readouterr().err
-    assert "does not write 2-D paths" in err and "csv" in err and "Traceback" not in err
-    assert not (tmp_path / "p.parquet").exists()
+    assert "does not write 2-D paths" in err and "csv" in err and "parquet" in err
+    assert "Traceback" not in err
+    assert not (tmp_path / "p.bvh").exists()
 
 
 def test_2d_mcap_without_an_arm_has_cursor_path_and_target(tmp_path):

@@ -34,6 +34,11 @@ uncompressed); compression is Snappy by default (option ``compression`` =
 compression=zstd``). Float values are stored as IEEE doubles, so the dataset round-trips
 exactly.
 
+Extra columns: a manifest that lists ``extra_sample_columns`` / ``extra_trial_columns`` (2-D
+pointing: ``x``, ``y``, ``along``, ``perp`` in the output unit and the task geometry per trial;
+with an arm its joint columns) gets them appended to the two schemas, float64 and
+non-null, in the manifest's order; a 1-D run's schemas are exactly the ones above.
+
 ``manifest.json`` holds the population manifest (as the CSV exporter writes it) plus a key
 ``"dataset"``: format name and version, the two schemas, total rows and a list of partitions
 ``{"index", "files", "rows", "sha256"}``. A dataset without ``manifest.json`` is incomplete.
@@ -127,6 +132,28 @@ def __getattr__(name):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
+def _extra(manifest, key) -> tuple:
+    cols = tuple((manifest or {}).get(key, ()))
+    base = SAMPLE_COLUMNS if key == "extra_sample_columns" else TRIAL_COLUMNS
+    clash = [c for c in cols if not isinstance(c, str) or c in base]
+    if clash or len(set(cols)) != len(cols):
+        raise DnapgenError(f"manifest {key} {list(cols)} must be distinct names other than the "
+                           "fixed columns; fix the manifest's column list")
+    return cols
+
+
+def schemas(extra_samples=(), extra_trials=()):
+    """(samples, trials) schemas: the fixed ones with float64 extra columns appended."""
+    a = _arrow()
+    pa = a["pa"]
+    out = []
+    for schema, extra in ((a["SAMPLES_SCHEMA"], extra_samples), (a["TRIALS_SCHEMA"], extra_trials)):
+        for name in extra:
+            schema = schema.append(pa.field(name, pa.float64(), nullable=False))
+        out.append(schema)
+    return tuple(out)
+
+
 def _column(values, typ, name):
     pa = _arrow()["pa"]
     try:
@@ -141,22 +168,35 @@ def _chunk_table(columns, schema, coded, labels, dictionary):
     dictionary column over ``labels``."""
     pa = _arrow()["pa"]
     cols = [_column(columns[f.name], f.type, f.name) for f in schema if f.name != coded]
-    cols.append(pa.DictionaryArray.from_arrays(
+    # the dictionary column keeps its place in the schema (last of the fixed columns)
+    cols.insert(schema.get_field_index(coded), pa.DictionaryArray.from_arrays(
         pa.array(label_codes(columns[coded], labels, coded), pa.int8()), dictionary))
     return pa.Table.from_arrays(cols, schema=schema)
 
 
-def samples_table(chunk):
+def _missing(columns, schema, what):
+    miss = [f.name for f in schema if f.name not in columns]
+    if miss:
+        raise DnapgenError(f"chunk {what} lack the columns {', '.join(miss)} that the manifest "
+                           "lists; write the chunks of the plan that made the manifest")
+
+
+def samples_table(chunk, extra=()):
     """The ``samples`` table (pyarrow) of a :class:`~dnapgen.population.Chunk` (zero-copy
-    for floats)."""
+    for floats), with the float64 ``extra`` columns after the fixed ones."""
     a = _arrow()
-    return _chunk_table(chunk.samples, a["SAMPLES_SCHEMA"], "phase", PHASES, a["PHASE_DICT"])
+    schema = schemas(extra)[0] if extra else a["SAMPLES_SCHEMA"]
+    _missing(chunk.samples, schema, "samples")
+    return _chunk_table(chunk.samples, schema, "phase", PHASES, a["PHASE_DICT"])
 
 
-def trials_table(chunk):
-    """The ``trials`` table (pyarrow) of a :class:`~dnapgen.population.Chunk`."""
+def trials_table(chunk, extra=()):
+    """The ``trials`` table (pyarrow) of a :class:`~dnapgen.population.Chunk`, with the
+    float64 ``extra`` columns after the fixed ones."""
     a = _arrow()
-    return _chunk_table(chunk.trials, a["TRIALS_SCHEMA"], "status", STATUS, a["STATUS_DICT"])
+    schema = schemas((), extra)[1] if extra else a["TRIALS_SCHEMA"]
+    _missing(chunk.trials, schema, "trials")
+    return _chunk_table(chunk.trials, schema, "status", STATUS, a["STATUS_DICT"])
 
 
 def _write_atomic(table, final: Path, compression: str, page_checksum: bool):
@@ -199,6 +239,8 @@ class ParquetWriter:
         self.checksum = opts["checksum"]
         self.atomic = AtomicPath(path, is_dir=True, force=force, owned=owns)
         self.manifest = manifest
+        self.extra = (_extra(manifest, "extra_sample_columns"),
+                      _extra(manifest, "extra_trial_columns"))
         self.partitions = []
         self._buf = []
         self._rows = 0
@@ -217,21 +259,23 @@ class ParquetWriter:
         else:
             from dnapgen.population import Chunk
             b = self._buf
-            chunk = Chunk({k: np.concatenate([c.trials[k] for c in b]) for k in TRIAL_COLUMNS},
-                          {k: np.concatenate([c.samples[k] for c in b]) for k in SAMPLE_COLUMNS})
+            chunk = Chunk({k: np.concatenate([c.trials[k] for c in b])
+                           for k in TRIAL_COLUMNS + self.extra[1]},
+                          {k: np.concatenate([c.samples[k] for c in b])
+                           for k in SAMPLE_COLUMNS + self.extra[0]})
         self._buf, self._rows = [], 0
         self.partitions.append(ParquetExporter.write_partition(
             self.atomic.tmp, len(self.partitions), chunk, compression=self.compression,
-            checksum=self.checksum))
+            checksum=self.checksum, extra_samples=self.extra[0], extra_trials=self.extra[1]))
 
     def close(self):
         self._flush()
         if not self.partitions:  # an empty population still has both tables and schemas
             from dnapgen.population import Chunk
             empty = Chunk({k: np.zeros(0, np.int8 if k == "status" else float)
-                           for k in TRIAL_COLUMNS},
+                           for k in TRIAL_COLUMNS + self.extra[1]},
                           {k: np.zeros(0, np.int8 if k == "phase" else float)
-                           for k in SAMPLE_COLUMNS})
+                           for k in SAMPLE_COLUMNS + self.extra[0]})
             self._buf = [empty]
             self._flush()
         ParquetExporter.finalize(self.atomic.tmp, self.manifest, self.partitions)
@@ -243,6 +287,7 @@ class ParquetWriter:
 
 class ParquetExporter:
     name = "parquet"
+    extra_columns = True  # writes the manifest's extra_sample_columns / extra_trial_columns
     bytes_per_sample = 32  # on disk, for the run's disk estimate (~28 measured, snappy)
     owns = staticmethod(owns)
 
@@ -250,7 +295,8 @@ class ParquetExporter:
         return ParquetWriter(path, manifest, force, options)
 
     @staticmethod
-    def write_partition(directory, index, chunk, *, compression="snappy", checksum="sha256") -> dict:
+    def write_partition(directory, index, chunk, *, compression="snappy", checksum="sha256",
+                        extra_samples=(), extra_trials=()) -> dict:
         """Write ``chunk`` as partition ``index`` of the dataset in ``directory``.
 
         Creates ``samples/part-{index:05d}.parquet`` and ``trials/part-{index:05d}.parquet``,
@@ -259,7 +305,8 @@ class ParquetExporter:
         ``{"index", "files", "rows", "sha256"}`` that :meth:`finalize` expects; ``files`` are
         relative to ``directory``, ``rows`` and ``sha256`` are keyed by table name
         (``sha256`` empty unless ``checksum="sha256"``; ``"pages"`` or ``"sha256"`` also
-        write Parquet page CRC32s).
+        write Parquet page CRC32s). ``extra_samples`` / ``extra_trials``: float64 columns
+        after the fixed ones (the manifest's ``extra_sample_columns`` / ``extra_trial_columns``).
         """
         if checksum not in CHECKSUMS:
             raise DnapgenError(f"checksum must be one of {', '.join(CHECKSUMS)}, got {checksum!r}")
@@ -275,7 +322,8 @@ class ParquetExporter:
         d = Path(directory)
         if not d.is_dir():
             raise DnapgenError(f"dataset directory {str(d)!r} does not exist; create it first")
-        tables = {"samples": samples_table(chunk), "trials": trials_table(chunk)}
+        tables = {"samples": samples_table(chunk, tuple(extra_samples)),
+                  "trials": trials_table(chunk, tuple(extra_trials))}
         rec = {"index": index, "files": {}, "rows": {}, "sha256": {}}
         for name, table in tables.items():
             sub = d / name
@@ -306,12 +354,13 @@ class ParquetExporter:
                     raise DnapgenError(f"partition file {rel!r} is missing from {str(d)!r}; "
                                        "rewrite that partition before finalize")
         out = dict(manifest)
+        sch = schemas(_extra(manifest, "extra_sample_columns"),
+                      _extra(manifest, "extra_trial_columns"))
         out["dataset"] = {
             "format": FORMAT, "format_version": FORMAT_VERSION,
             "layout": "samples/part-NNNNN.parquet and trials/part-NNNNN.parquet, one pair per partition of consecutive trials",
             "row_group_rows": ROW_GROUP_ROWS,
-            "schemas": {"samples": _schema_doc(_arrow()["SAMPLES_SCHEMA"]),
-                        "trials": _schema_doc(_arrow()["TRIALS_SCHEMA"])},
+            "schemas": {"samples": _schema_doc(sch[0]), "trials": _schema_doc(sch[1])},
             "rows": {k: int(sum(p["rows"][k] for p in parts)) for k in ("samples", "trials")},
             "partitions": parts,
         }
@@ -352,8 +401,13 @@ def _read(d, open_member, verify):
         raise DnapgenError(f"{str(mpath)!r} is not a {FORMAT} manifest; point at a directory "
                            "written by the parquet exporter")
     frames = {}
-    for name, schema, cat_col, cats in (("trials", a["TRIALS_SCHEMA"], "status", STATUS),
-                                        ("samples", a["SAMPLES_SCHEMA"], "phase", PHASES)):
+    try:
+        s_schema, t_schema = schemas(_extra(manifest, "extra_sample_columns"),
+                                     _extra(manifest, "extra_trial_columns"))
+    except DnapgenError as exc:
+        raise DnapgenError(f"{str(mpath)!r}: {exc}") from None
+    for name, schema, cat_col, cats in (("trials", t_schema, "status", STATUS),
+                                        ("samples", s_schema, "phase", PHASES)):
         tables = []
         for p in ds["partitions"]:
             rel = p["files"][name]
