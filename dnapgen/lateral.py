@@ -357,6 +357,25 @@ def rescaled(lat: dict | None, k: float) -> dict | None:
     return out
 
 
+def for_subject(lat: dict | None, endpoint_factor: float, shape_factor: float) -> dict | None:
+    """The block of a subject whose endpoint offsets (``e`` and ``f``) scatter
+    ``endpoint_factor`` times and whose path-shape scores scatter ``shape_factor`` times as
+    much as the parent's, at every task (the log-sd intercepts move by the logs; means,
+    components, slopes and the offset correlation are the parent's)."""
+    if lat is None:
+        return None
+    for name, v in (("endpoint_factor", endpoint_factor), ("shape_factor", shape_factor)):
+        if not (math.isfinite(v) and v > 0):
+            raise ProfileError(f"lateral {name} {v} must be a positive number")
+    le, ls = math.log(endpoint_factor), math.log(shape_factor)
+    out = dict(lat)
+    out["component_sd_model"] = [[a + ls, b, c] for a, b, c in lat["component_sd_model"]]
+    for key in ("endpoint_sd_model", "final_sd_model"):
+        a, b, c = lat[key]
+        out[key] = [a + le, b, c]
+    return out
+
+
 def recorded_frame(tr, scale: float = 1.0):
     """A recorded trial that carries a perpendicular trace (attribute ``perp``: deviation
     across the task axis from the trial's first sample, as ``theta`` is along it; optional

@@ -138,6 +138,13 @@ class Plan2D:
         t1d = [(t.distance * self.scale, t.width * self.scale) for t in self.tasks2d]
         self.plan = Plan(prof, t1d, trials, seed, rate, **plan_options)
         self.profile = prof
+        # each subject's own perpendicular channel (a subject source may vary it)
+        self.laterals = [p.lateral for p in self.plan.subject_profiles]
+        if any(lat is None for lat in self.laterals):
+            k = next(i for i, lat in enumerate(self.laterals) if lat is None)
+            raise ProfileError(f"subject {k + self.plan.first_subject} has no perpendicular "
+                               "channel (field lateral); use a subject source that keeps the "
+                               "parent's lateral block")
         st = np.array([t.start for t in self.tasks2d], float)
         tg = np.array([t.target for t in self.tasks2d], float)
         d = tg - st
@@ -162,13 +169,19 @@ class Plan2D:
         gid = tr["trial"]
         subj = tr["subject"]
         per = self.plan.trials_per_subject
-        n_u = lateral.n_uniforms(self.profile.lateral)
-        u = np.empty((gid.size, n_u))
-        for s in np.unique(subj):
+        e, f = np.empty(gid.size), np.empty(gid.size)
+        shp = None
+        for s in np.unique(subj):  # one block of trials per subject: its own channel
             m = subj == s
-            u[m] = lateral.stream_uniforms(subject_key(self.plan.seed, int(s)), gid[m] - s * per,
-                                           lateral.STREAM0, n_u)
-        e, shp, f = lateral.draw(self.profile.lateral, tr["D"], tr["W"], u)
+            lat = self.laterals[int(s) - self.plan.first_subject]
+            u = lateral.stream_uniforms(subject_key(self.plan.seed, int(s)), gid[m] - s * per,
+                                        lateral.STREAM0, lateral.n_uniforms(lat))
+            e[m], sm, f[m] = lateral.draw(lat, tr["D"][m], tr["W"][m], u)
+            if shp is None:
+                shp = np.empty((gid.size, sm.shape[1]))
+            shp[m] = sm
+        if shp is None:
+            shp = np.empty((0, lateral.K_SHAPE))
         first = np.searchsorted(sa["trial"], gid)
         end = np.r_[first[1:], sa["trial"].size]
         last = end - 1

@@ -27,6 +27,16 @@ def add_point_parser(sub, task_type, posint, nonneg, rate_type):
     g.add_argument("--seed", type=nonneg, default=0, help="population seed (default 0)")
     g.add_argument("--rate", type=rate_type, default=500.0, help="output rate, Hz (default 500)")
     g.add_argument("--chunk-size", type=posint, default=2000)
+    g.add_argument("--subjects", type=posint, default=None, metavar="N",
+                   help="N synthetic subjects (subject seeds derive from --seed), each with its "
+                        "own along-axis and perpendicular channels; --trials per subject per task")
+    g.add_argument("--subject", type=nonneg, default=None, metavar="K",
+                   help="subject K alone, with exactly the paths it has in the --subjects "
+                        "population of the same --seed (trial ids included)")
+    g.add_argument("--source", default=None,
+                   help="subject source with --subjects (default: the registry's default source)")
+    g.add_argument("--spread", type=float, default=1.0,
+                   help="with --subjects: factor on the between-subject knot SDs (default 1)")
     g.add_argument("--arm", metavar="PLANT", help="a multi-DOF plant whose hand follows the "
                    "paths (e.g. arm2): adds joint angles and torques, BVH of the arm")
     g.add_argument("--arm-param", action="append", default=[], metavar="NAME=VALUE")
@@ -65,8 +75,15 @@ def run_point(args, manager, command) -> int:
         if not args.width:
             raise DnapgenError("give the target width with --width W")
         tasks = tasks_2d(args.from_, args.to, args.width if len(args.width) > 1 else args.width[0])
+    subjects = {}
+    if args.subjects is not None or args.subject is not None:
+        from .cli import _check_subject_count
+        if args.subjects:
+            _check_subject_count(args.subjects, None)
+        subjects = dict(subjects=args.subjects, subject=args.subject, source=args.source,
+                        spread=args.spread)
     plan = Plan2D(args.profile, tasks, args.trials, args.seed, args.rate, args.scale,
-                  manager=manager)
+                  manager=manager, **subjects)
     if args.arm:
         from .multidof import ArmPlan
         params = {}

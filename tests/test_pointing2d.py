@@ -219,3 +219,71 @@ def test_1d_columns_are_the_engines_bit_for_bit():
         assert c2.samples[k].tobytes() == c1.samples[k].tobytes()
     for k in ("mt", "theta_end", "status"):
         assert c2.trials[k].tobytes() == c1.trials[k].tobytes()
+
+
+def test_subject_alone_has_exactly_its_paths_in_the_population():
+    tasks = ring(5, 400, 40, centre=(960, 540))
+    pop = Plan2D("default", tasks, trials=2, seed=3, subjects=3)
+    whole = pop.chunk(0, pop.n_trials)
+    per = pop.plan.trials_per_subject
+    for k in (0, 2):
+        alone = Plan2D("default", tasks, trials=2, seed=3, subject=k)
+        c = alone.chunk(0, alone.n_trials)
+        m = whole.samples["trial"] // per == k
+        assert np.array_equal(c.samples["trial"], whole.samples["trial"][m])
+        for col in ("t", "x", "y", "along", "perp"):
+            assert c.samples[col].tobytes() == whole.samples[col][m].tobytes()
+        mt = whole.trials["subject"] == k
+        assert c.trials["end_perp"].tobytes() == whole.trials["end_perp"][mt].tobytes()
+    # and chunked differently, the population is the same bit for bit
+    parts = [pop.chunk(a, min(a + 7, pop.n_trials)) for a in range(0, pop.n_trials, 7)]
+    assert np.concatenate([p.samples["x"] for p in parts]).tobytes() == whole.samples["x"].tobytes()
+
+
+def test_subjects_scatter_across_the_axis_by_their_own_factors():
+    """Each subject's final offsets across the axis scatter by its recorded endpoint factor:
+    the SD of end_perp per task, pooled over the tasks, divided by the parent's (same tasks,
+    one subject = the parent itself), matches that factor within 4 standard errors. A large
+    between-subject spread (aim_sd_sd = 1) makes the factors differ clearly."""
+    tasks = ring(9, 400, 40, centre=(960, 540))
+    n = 150
+    parent = Plan2D("default", tasks, trials=n, seed=7)
+    subj = Plan2D("default", tasks, trials=n, seed=7, subjects=3,
+                  source_options={"aim_sd_sd": 1.0})
+
+    def pooled_sd(tr, sel):
+        resid = []
+        for k in range(len(tasks)):
+            v = tr["end_perp"][sel & (tr["task"] == k)]
+            resid.append(v - v.mean())
+        r = np.concatenate(resid)
+        return np.sqrt(np.sum(r ** 2) / (r.size - len(tasks)))
+
+    tp = parent.chunk(0, parent.n_trials).trials
+    sd0 = pooled_sd(tp, np.ones(tp["trial"].size, bool))
+    ts = subj.chunk(0, subj.n_trials).trials
+    factors = [p.subject["lateral_endpoint_factor"] for p in subj.plan.subject_profiles]
+    assert max(factors) / min(factors) > 1.5  # the check below can tell them apart
+    dof = n * len(tasks) - len(tasks)
+    se = np.sqrt(2 / dof)  # relative SE of a ratio of two SDs (normal approximation)
+    for k, fac in enumerate(factors):
+        ratio = pooled_sd(ts, ts["subject"] == k) / sd0
+        assert abs(ratio / fac - 1) < 4 * se, (k, ratio, fac)
+    # the shape spread is the subject's own too, and the 1-D channel still varies by subject
+    lat = subj.laterals
+    assert lat[0]["component_sd_model"] != lat[1]["component_sd_model"]
+    assert lat[0]["shape_mean"] == load_profile("default").lateral["shape_mean"]
+
+
+def test_point_subjects_on_the_command_line(tmp_path):
+    import pandas as pd
+
+    from dnapgen.cli import main
+    base = ["point", "--ring", "5", "--width", "40", "--trials", "2", "--seed", "2", "--quiet"]
+    assert main(base + ["--subjects", "3", "--out", str(tmp_path / "all/")]) == 0
+    assert main(base + ["--subject", "1", "--out", str(tmp_path / "one/")]) == 0
+    a = pd.read_csv(tmp_path / "all" / "samples.csv")
+    b = pd.read_csv(tmp_path / "one" / "samples.csv")
+    a = a[a["trial"].isin(b["trial"].unique())].reset_index(drop=True)
+    pd.testing.assert_frame_equal(a, b)
+    assert set(pd.read_csv(tmp_path / "all" / "trials.csv")["subject"]) == {0, 1, 2}

@@ -35,6 +35,14 @@ Amplitude
     The ballistic-limit law ``alpha_hat = a D^b + c ID`` times ``exp(amplitude_sd z)``
     (``a`` and ``c`` scaled; ``amplitude_sd = 0.05``, assumption: subjects whose primary
     movements cover a few per cent more or less of the distance; the shape ``b`` is kept).
+Perpendicular channel (a parent with a ``lateral`` block, :mod:`dnapgen.lateral`)
+    The endpoint offsets across the axis scatter by the subject's aim factor
+    ``exp(aim_sd_sd z)`` (the same z as the along-axis aim spread, uncapped), so that every
+    subject's endpoint ellipse keeps the parent's elongation along the axis; the path-shape
+    scores' sds are the parent's times ``exp(sigma_sd z)`` (a seventh independent z: the
+    trial-to-trial spread of the path's shape varies between subjects as the other
+    trial-to-trial sigmas do). The mean shape is the parent's (one recorded subject shows
+    no between-subject spread of the systematic curvature).
 
 Seeds: subject ``k`` of population ``seed`` uses ``SeedSequence(subject_key(seed, k))``
 (:func:`dnapgen.rng.subject_key`, the key its trials use too), spawned into one Generator
@@ -62,7 +70,8 @@ __version__ = dnapgen.__version__
 DEFAULTS = dict(spread=1.0, stats="between", speed_sd=0.15, sigma_sd=0.2, aim_sd_sd=0.1,
                 stall_margin=1.05, stall_share=0.02, sigma_alpha_max=0.4, mt_sigma_max=0.3,
                 aim_sd_max=0.255, amplitude_sd=0.05)
-N_SCALARS = 6  # speed, sigma_alpha, sigma_lambda, mt_sigma, aim_sd, amplitude
+N_SCALARS = 7  # speed, sigma_alpha, sigma_lambda, mt_sigma, aim_sd, amplitude, lateral shape
+# (one normal stream per subject: the first six values do not depend on N_SCALARS)
 
 
 def below_cap(value, sd, cap, z):
@@ -237,6 +246,9 @@ class Spline8Source:
         sl_cap = np.array([sigma_for_stall_share(r, *nz.lambda_bounds, o["stall_share"]) for r in ratio])
         sl = below_cap(nz.sigma_lambda, o["sigma_sd"], sl_cap, Zs[:, 2])
         amp = np.exp(o["amplitude_sd"] * Zs[:, 5])
+        from dnapgen import lateral
+        lat_end = np.exp(o["aim_sd_sd"] * Zs[:, 4])
+        lat_shape = np.exp(o["sigma_sd"] * Zs[:, 6])
         settings = dict(profile.corrector.get("settings", {}))
         vary = optional(make_corrector(manager, profile.corrector["name"], settings),
                         "for_subject")
@@ -256,6 +268,9 @@ class Spline8Source:
                 "lam_floored": bool(floor[j]),
                 "sigma_lambda_capped": bool(sl_raw[j] > sl_cap[j]),
                 "knot_draws": int(tries[j]),
+                **({"lateral_endpoint_factor": float(lat_end[j]),
+                    "lateral_shape_factor": float(lat_shape[j])}
+                   if profile.lateral is not None else {}),
                 "distributions": {k2: o[k2] for k2 in ("speed_sd", "sigma_sd", "aim_sd_sd",
                                                         "amplitude_sd", "stall_margin",
                                                         "stall_share")},
@@ -275,7 +290,9 @@ class Spline8Source:
                 corrector={"name": profile.corrector["name"], "settings": st},
                 provenance={"source": "spline8", "dnapgen_version": dnapgen.__version__,
                             "parent_provenance": profile.provenance},
-                diagnostics={}, knots=None, subject=subject))
+                diagnostics={}, knots=None, subject=subject,
+                lateral=lateral.for_subject(profile.lateral, float(lat_end[j]),
+                                            float(lat_shape[j]))))
         return out
 
 
