@@ -165,7 +165,7 @@ def components(inp: dict, repeat: int) -> dict:
     t_end = np.where(b["timeout"], ts, np.maximum(np.minimum(corr.end_time(plan), t_max), ts))
     nb = engine.count_before(ts, RATE)
     nc = np.maximum(np.floor(t_end * RATE + 1e-9).astype(np.int64) + 1 - nb, 0)
-    nc, _ = engine._moving_counts(corr, plan, nb, nc, ts.size, RATE)
+    nc = engine._moving_counts(corr, plan, nb, nc, ts.size, RATE)[0]
     rows = np.repeat(np.arange(ts.size), nc)
     tc = (nb[rows] + np.arange(rows.size) - np.repeat(np.cumsum(nc) - nc, nc)) / RATE
 

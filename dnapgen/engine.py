@@ -951,11 +951,12 @@ def ballistic(plant, psi, alpha, lam, *, rate=500.0, t_max=10.0, record=True):
 
 def _moving_counts(corrector, plan, kc, nc, n, rate):
     """Corrective samples per trial that need the reference (the rest are at rest at
-    ``theta_rest``: the corrector's optional ``rest(plan)``), and ``theta_rest`` (or None).
+    ``theta_rest``: the corrector's optional ``rest(plan)``), ``theta_rest`` (or None) and
+    ``t_rest`` (inf without one).
     ``kc``: the first corrective grid index of each trial, ``nc``: its corrective samples."""
     rest = getattr(corrector, "rest", None)
     if rest is None:
-        return nc, None
+        return nc, None, np.full(n, np.inf)
     t_rest, theta_rest = (np.asarray(x, float) for x in rest(plan))
     if t_rest.shape != (n,) or theta_rest.shape != (n,):
         raise DnapgenError(f"corrector {getattr(corrector, 'name', '?')!r}: rest(plan) must "
@@ -967,7 +968,7 @@ def _moving_counts(corrector, plan, kc, nc, n, rate):
     km = count_before(tr, rate)
     km += km / rate < tr  # first k with k / rate >= t_rest, exactly as the engine's t
     nm = np.clip(km - kc, 0, nc)
-    return nm, theta_rest
+    return nm, theta_rest, np.where(ok, t_rest, np.inf)
 
 
 def simulate(*, plant, psi, corrector, D, W, alpha, lam, uniforms, rate=500.0, t_max=10.0):
@@ -999,7 +1000,7 @@ def simulate(*, plant, psi, corrector, D, W, alpha, lam, uniforms, rate=500.0, t
     kc = nb + (nb / rate <= ts)
     ne = np.floor(t_end * rate + 1e-9).astype(np.int64) + 1  # grid points <= t_end
     nc = np.maximum(ne - kc, 0)
-    nm, theta_rest = _moving_counts(corrector, plan, kc, nc, n, rate)
+    nm, theta_rest, t_rest = _moving_counts(corrector, plan, kc, nc, n, rate)
     counts = nb + 1 + nc
     offsets = np.zeros(n + 1, np.int64)
     np.cumsum(counts, out=offsets[1:])
@@ -1090,7 +1091,8 @@ def simulate(*, plant, psi, corrector, D, W, alpha, lam, uniforms, rate=500.0, t
     latency = _latency(corrector, plan, n)
     trials = dict(t_ballistic=ts, theta_ballistic=ths, omega_ballistic=oms,
                   latency=latency, mt=latency + t_end if latency.any() else t_end,
-                  theta_end=theta_end, hit=hit, status=status, n_samples=counts)
+                  theta_end=theta_end, hit=hit, status=status, n_samples=counts,
+                  t_rest=t_rest)
     samples = dict(trial_local=trial_local, t=t, theta=theta, omega=omega, accel=accel,
                    torque=tau, phase=phase)
     _check_finite(samples)

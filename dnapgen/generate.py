@@ -315,7 +315,10 @@ class Plan:
                       D=D, W=W, ID=ID, alpha=alpha, lam=lam, eps_alpha=eps_a, eps_lambda=eps_l,
                       t_ballistic=tr["t_ballistic"], latency=tr["latency"], mt=tr["mt"],
                       theta_end=tr["theta_end"],
-                      hit=tr["hit"], status=tr["status"])
+                      hit=tr["hit"], status=tr["status"],
+                      # when the motion comes to rest (s; inf: the corrector does not say),
+                      # independent of the output grid (2-D paths end their correction there)
+                      t_rest=tr["t_rest"])
         samples = dict(trial=gid[sa["trial_local"]], t=sa["t"], theta=sa["theta"],
                        omega=sa["omega"], accel=sa["accel"], torque=sa["torque"],
                        phase=sa["phase"])

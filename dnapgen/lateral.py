@@ -260,20 +260,72 @@ def n_uniforms(lat: dict) -> int:
     return 2 + len(lat["components"])
 
 
-def _paths_loop(first, end, t, theta, omega, t_ballistic, D, e, f, P, start, ux, uy, k, min_blend,
-           x, y, along, perp, theta_max, t_a, t_s, delta):
+# quintic Hermite basis on [0, 1] (ascending powers of s) for the end values p0, h v0, h^2 a0,
+# h^2 a1, h v1, p1: the motion between two samples from their displacement, velocity and
+# acceleration (the minimum-jerk quintic exactly)
+HERMITE5 = np.array([
+    [1, 0, 0, -10, 15, -6],
+    [0, 1, 0, -6, 8, -3],
+    [0, 0, 0.5, -1.5, 1.5, -0.5],
+    [0, 0, 0, 0.5, -1, 0.5],
+    [0, 0, 0, -4, 7, -3],
+    [0, 0, 0, 10, -15, 6],
+], float)
+
+
+def _turn_max(i0, t, theta, omega, accel, H):
+    """The largest displacement of the motion between samples i0 and i0 + 1 whose
+    velocities have opposite signs: the quintic through their states at its turn."""
+    h = t[i0 + 1] - t[i0]
+    E = (theta[i0], h * omega[i0], h * h * accel[i0], h * h * accel[i0 + 1], h * omega[i0 + 1],
+         theta[i0 + 1])
+    c = np.zeros(6)
+    for i in range(6):
+        for j in range(6):
+            c[j] += E[i] * H[i, j]
+    w0, w1 = omega[i0], omega[i0 + 1]
+    s = w0 / (w0 - w1)
+    for _ in range(30):  # Newton on the velocity; bracketed, so it cannot leave [0, 1]
+        v = c[1] + s * (2 * c[2] + s * (3 * c[3] + s * (4 * c[4] + s * 5 * c[5])))
+        dv = 2 * c[2] + s * (6 * c[3] + s * (12 * c[4] + s * 20 * c[5]))
+        if dv == 0.0:
+            break
+        step = v / dv
+        s_new = min(max(s - step, 0.0), 1.0)
+        if abs(s_new - s) < 1e-15:
+            s = s_new
+            break
+        s = s_new
+    return c[0] + s * (c[1] + s * (c[2] + s * (c[3] + s * (c[4] + s * c[5]))))
+
+
+def _paths_loop(first, end, t, theta, omega, accel, t_ballistic, t_rest, D, e, f, P, start, ux,
+                uy, k, min_blend, H, x, y, along, perp, theta_max, t_a, t_s, delta):
     for r in range(first.size):
         a0, a1 = first[r], end[r]
         if a1 <= a0:
             theta_max[r], t_a[r], t_s[r], delta[r] = 0.0, 0.0, 0.0, 0.0
             continue
         tm = theta[a0]
+        im = a0
         stop = a0
         for i in range(a0, a1):
             if theta[i] > tm:
                 tm = theta[i]
+                im = i
             if omega[i] != 0.0:
                 stop = i
+        # the furthest point of the motion, not of its samples (the same path at every rate):
+        # at a turn between samples, the maximum of the motion through their states
+        if omega[im] > 0.0 and im + 1 < a1 and omega[im + 1] < 0.0:
+            tm = max(tm, _turn_max(im, t, theta, omega, accel, H))
+        elif omega[im] < 0.0 and im > a0 and omega[im - 1] > 0.0:
+            tm = max(tm, _turn_max(im - 1, t, theta, omega, accel, H))
+        elif omega[im] > 0.0 and im == a1 - 1 and t[im] < t_rest[r] < math.inf:
+            # the samples end before the motion comes to rest at t_rest (zero velocity there):
+            # the cubic through the last sample's state that stops at t_rest
+            tau = t_rest[r] - t[im]
+            tm = theta[im] + tau * (2.0 * omega[im] / 3.0 + tau * accel[im] / 6.0)
         theta_max[r] = tm
         te = tm if tm > 0 else D[r]
         for i in range(a0, a1):
@@ -289,9 +341,11 @@ def _paths_loop(first, end, t, theta, omega, t_ballistic, D, e, f, P, start, ux,
             along[i] = th * k
             perp[i] = (e[r] * z + D[r] * (acc + der * (z - zc))) * k
         # the corrective phase also corrects across the axis: from the curve's offset at the
-        # endpoint to the final offset f, between the hand-over and the last moving sample,
-        # by a minimum-jerk blend (zero velocity and acceleration at both ends)
-        ts = t[stop]
+        # endpoint to the final offset f, between the hand-over and the moment the motion
+        # comes to rest (the corrector's, not a sample's: the same path at every rate; the
+        # last moving sample when the corrector does not say), by a minimum-jerk blend (zero
+        # velocity and acceleration at both ends)
+        ts = t_rest[r] if t_rest[r] < math.inf else t[stop]
         ta = min(t_ballistic[r], ts - min_blend)
         if ta < 0.0:
             ta = 0.0
@@ -316,27 +370,31 @@ def _compiled_paths():
     profile is only read or validated)."""
     if not _COMPILED:
         import numba
+        global _turn_max
+        _turn_max = numba.njit(cache=True, nogil=True)(_turn_max)
         _COMPILED.append(numba.njit(cache=True, nogil=True)(_paths_loop))
     return _COMPILED[0]
 
 
 def paths(first, end, t, theta, omega, t_ballistic, D, e, f, s, start, direction, k,
-          min_blend):
+          min_blend, t_rest=None, accel=None):
     """Sample columns of 2-D paths, trial by trial (rows' samples ``first[r]:end[r]``):
     ``t`` (s), ``theta`` along-axis displacement and ``omega`` its rate from the engine,
     per row the hand-over time, ``D``, the offsets ``e`` at the furthest point and ``f`` at
     the end (profile unit), shape rows ``s``, ``start`` (n, 2) and unit ``direction`` (n, 2)
     in output units, ``k`` output units per profile unit, ``min_blend`` (s) the shortest
-    perpendicular correction. Returns x, y, along, perp (output unit) and per row
+    perpendicular correction, ``t_rest`` (s, inf: unknown) per row when the motion comes
+    to rest, ``accel`` the engine's acceleration (locates a turn between samples). Returns x, y, along, perp (output unit) and per row
     theta_max, blend start and stop (s) and the correction (output unit)."""
     n, m = theta.size, first.size
     x, y, along, perp = (np.empty(n) for _ in range(4))
     theta_max, t_a, t_s, delta = (np.empty(m) for _ in range(4))
     c = np.ascontiguousarray
     _compiled_paths()(c(first, np.int64), c(end, np.int64), c(t, float), c(theta, float), c(omega, float),
-           c(t_ballistic, float), c(D, float), c(e, float), c(f, float),
+           c(np.zeros(n) if accel is None else accel, float), c(t_ballistic, float),
+           c(np.full(m, np.inf) if t_rest is None else t_rest, float), c(D, float), c(e, float), c(f, float),
            c(power_coefficients(s)), c(start, float), c(direction[:, 0], float),
-           c(direction[:, 1], float), float(k), float(min_blend), x, y, along, perp,
+           c(direction[:, 1], float), float(k), float(min_blend), HERMITE5, x, y, along, perp,
            theta_max, t_a, t_s, delta)
     return x, y, along, perp, theta_max, t_a, t_s, delta
 
@@ -416,7 +474,7 @@ def path_derivatives(row, theta, omega, accel, theta_max, D, e, s, direction, k)
     rule through z = theta / theta_max. Returns vx, vy, ax, ay."""
     te = np.where(theta_max > 0, theta_max, D)[row]
     z_raw = theta / te
-    inside = z_raw > 0  # below 0 the curve is its tangent: g'' = 0
+    inside = (z_raw > 0) & (z_raw <= 1)  # outside [0, 1] the curve is its tangent: g'' = 0
     z = np.clip(z_raw, 0.0, 1.0)
     P = power_coefficients(s)
     j = np.arange(1, P.shape[1])
@@ -430,6 +488,24 @@ def path_derivatives(row, theta, omega, accel, theta_max, D, e, s, direction, k)
     ad, add = omega * k, accel * k
     ux, uy = direction[row, 0], direction[row, 1]
     return ad * ux - pd * uy, ad * uy + pd * ux, add * ux - pdd * uy, add * uy + pdd * ux
+
+
+def path_position(row, t, theta, theta_max, D, e, s, t_a, t_s, delta, k):
+    """Along and perp (output unit) of the path of :func:`paths` at any along-axis
+    displacement ``theta`` and time ``t`` (e.g. between samples), for trial rows ``row``
+    with the per-trial values :func:`paths` returned; the same curve, tangents beyond
+    [0, 1] and minimum-jerk correction."""
+    te = np.where(theta_max > 0, theta_max, D)[row]
+    z = theta / te
+    zc = np.clip(z, 0.0, 1.0)
+    P = power_coefficients(s)
+    j = np.arange(1, P.shape[1])
+    g = _horner(P, row, zc) + _horner(P[:, 1:] * j, row, zc) * (z - zc)
+    T = (t_s - t_a)[row]
+    ok = T > 0
+    u = np.clip(np.where(ok, (t - t_a[row]) / np.where(ok, T, 1.0), 1.0), 0.0, 1.0)
+    blend = u ** 3 * (10.0 + u * (-15.0 + 6.0 * u)) * delta[row]
+    return theta * k, (e[row] * z + D[row] * g) * k + blend
 
 
 def _horner(P, row, z):

@@ -7,8 +7,8 @@ that hand path exactly: joint angles by its inverse kinematics, joint rates and
 accelerations from the path's exact velocity and acceleration through its Jacobian, and
 joint torques by its inverse dynamics on every sample. The actuation is thereby split across
 the joints as the arm's dynamics require; the work each joint does is reported
-(:func:`joint_work`), and the balance sum_i tau_i q_i' = d/dt KE + q'^T B q' holds on every
-sample.
+(:func:`joint_work`, integrated over the motion between the samples), and the balance
+sum_i tau_i q_i' = d/dt KE + q'^T B q' holds on every sample.
 
 A multi-DOF plant provides ``dof``, ``joints`` (names), ``limits`` ((dof, 2) rad),
 ``follow(p, v, a) -> (q, qd, qdd)``, ``fk(q) -> (hand, elbow-like inner joint positions)``,
@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import DnapgenError, PluginError
+from .lateral import HERMITE5
 from .plugins import get_manager
 
 MULTIDOF_METHODS = ("follow", "fk", "inverse", "kinetic_energy", "dissipation", "params")
@@ -74,13 +75,8 @@ def joint_trajectories(plant, plan2d, chunk, mapping=None) -> dict:
     """Joint columns of a 2-D chunk (from ``plan2d.chunk``): q, qd, qdd, tau (n, dof), hand
     and inner joint positions (n, 2) m, and the IK error |fk(q) - hand| (m) per sample.
     A path that leaves the joint limits is a DnapgenError naming the fix."""
-    centre, origin, A = mapping if mapping is not None else hand_mapping(plan2d)
-    s = chunk.samples
-    xy = np.column_stack([s["x"], s["y"]]) - centre
-    vx, vy, ax, ay = plan2d.derivatives(chunk)
-    p = origin + xy @ A.T
-    v = np.column_stack([vx, vy]) @ A.T
-    a = np.column_stack([ax, ay]) @ A.T
+    mapping = mapping if mapping is not None else hand_mapping(plan2d)
+    p, v, a = _sample_hand(plan2d, chunk, mapping)
     q, qd, qdd = plant.follow(p, v, a)
     lim = np.asarray(plant.limits, float)
     bad = (q < lim[:, 0] - LIMIT_TOL) | (q > lim[:, 1] + LIMIT_TOL)
@@ -95,24 +91,78 @@ def joint_trajectories(plant, plan2d, chunk, mapping=None) -> dict:
             "target_hand": p, "ik_error": np.hypot(*(hand - p).T)}
 
 
-def joint_work(plant, trial, t, joints) -> dict:
-    """Per trial: the work each joint's torque does (J), the kinetic energy change and the
-    viscous loss, by the trapezoidal rule over the samples ``t`` of each trial."""
-    power = joints["tau"] * joints["qd"]
-    loss = plant.dissipation(joints["qd"])
-    ke = plant.kinetic_energy(joints["q"], joints["qd"])
-    starts = np.flatnonzero(np.r_[True, trial[1:] != trial[:-1]])
-    ends = np.r_[starts[1:], trial.size]
-    same = (trial[1:] == trial[:-1]).astype(float)
-    dt = np.diff(t) * same
+def _hermite_at(s):
+    """Basis values and first and second derivatives (3, 6, len(s)) at ``s`` in [0, 1]."""
+    out = np.empty((3, 6, s.size))
+    for d in range(3):
+        c = HERMITE5
+        for _ in range(d):
+            c = c[:, 1:] * np.arange(1, c.shape[1])
+        out[d] = np.stack([np.polyval(row[::-1], s) for row in c])
+    return out
 
-    def integral(f):
-        seg = 0.5 * (f[1:] + f[:-1]) * (dt if f.ndim == 1 else dt[:, None])
-        seg = np.concatenate([seg, np.zeros((1,) + seg.shape[1:])])
-        return np.add.reduceat(seg, starts, axis=0)
 
-    return {"trial": trial[starts], "joint_work": integral(power),
-            "kinetic_change": ke[ends - 1] - ke[starts], "viscous_loss": integral(loss)}
+def joint_work(plant, plan2d, chunk, mapping=None, nodes: int = 4) -> dict:
+    """Per trial of a 2-D chunk (from ``plan2d.chunk``): the work each joint's torque does
+    (J, (n, dof)), the kinetic energy change, the viscous loss and the gross work
+    (sum over joints of the integral of |tau_i q_i'|).
+
+    The power is integrated over the motion between the samples, not over the samples
+    alone: on each output interval the along-axis displacement is the quintic with the two
+    samples' displacement, velocity and acceleration (the corrector's minimum-jerk quintic
+    exactly, the ballistic phase to the accuracy of the integrator that wrote the samples,
+    which lands a sample on the hand-over), carried through the path, the inverse kinematics
+    and the inverse dynamics as the samples are, at ``nodes`` Gauss-Legendre points. The
+    trapezoid rule on the samples instead errs by O(dt^2) (about 5e-3 of the peak kinetic
+    energy at 500 Hz on 50 ms corrections)."""
+    centre, origin, A = mapping if mapping is not None else hand_mapping(plan2d)
+    tr, sa = chunk.trials, chunk.samples
+    trial, t = sa["trial"], sa["t"]
+    h = np.diff(t)
+    iv = np.flatnonzero((trial[1:] == trial[:-1]) & (h > 0))
+    xg, wg = np.polynomial.legendre.leggauss(int(nodes))
+    sg, wg = 0.5 * (xg + 1.0), 0.5 * wg
+    H = _hermite_at(sg)
+    hk = h[iv][:, None]
+    ends = [sa["theta"][iv], hk[:, 0] * sa["omega"][iv], hk[:, 0] ** 2 * sa["accel"][iv],
+            hk[:, 0] ** 2 * sa["accel"][iv + 1], hk[:, 0] * sa["omega"][iv + 1],
+            sa["theta"][iv + 1]]
+    E = np.stack(ends, axis=1)  # (m, 6)
+    th = (E @ H[0]).ravel()
+    om = (E @ H[1] / hk).ravel()
+    ac = (E @ H[2] / hk ** 2).ravel()
+    tn = (t[iv][:, None] + hk * sg[None, :]).ravel()
+    row = np.repeat(np.searchsorted(tr["trial"], trial[iv]), sg.size)
+    x, y, vx, vy, ax, ay = plan2d.path_state(chunk, row, tn, th, om, ac)
+    p = origin + (np.column_stack([x, y]) - centre) @ A.T
+    q, qd, qdd = plant.follow(p, np.column_stack([vx, vy]) @ A.T, np.column_stack([ax, ay]) @ A.T)
+    tau = plant.inverse(q, qd, qdd)
+    w = (hk * wg[None, :]).ravel()
+    power = tau * qd
+    n = tr["trial"].size
+
+    def per_trial(f):
+        f = f * (w if f.ndim == 1 else w[:, None])
+        out = np.zeros((n,) + f.shape[1:])
+        np.add.at(out, row, f)
+        return out
+
+    ends_q, ends_qd, _ = plant.follow(*_sample_hand(plan2d, chunk, (centre, origin, A)))
+    ke = plant.kinetic_energy(ends_q, ends_qd)
+    first = np.searchsorted(trial, tr["trial"])
+    last = np.r_[first[1:], trial.size] - 1
+    return {"trial": tr["trial"], "joint_work": per_trial(power),
+            "kinetic_change": ke[last] - ke[first],
+            "viscous_loss": per_trial(plant.dissipation(qd)),
+            "gross_work": per_trial(np.abs(power).sum(1))}
+
+
+def _sample_hand(plan2d, chunk, mapping):
+    centre, origin, A = mapping
+    s = chunk.samples
+    vx, vy, ax, ay = plan2d.derivatives(chunk)
+    p = origin + (np.column_stack([s["x"], s["y"]]) - centre) @ A.T
+    return p, np.column_stack([vx, vy]) @ A.T, np.column_stack([ax, ay]) @ A.T
 
 
 JOINT_SAMPLE_COLUMNS = ("hand_x_m", "hand_y_m")  # + q_, qd_, qdd_, tau_<joint>

@@ -189,7 +189,8 @@ class Plan2D:
         k = 1.0 / self.scale
         x, y, along, perp, theta_max, t_a, t_s, delta = lateral.paths(
             first, end, sa["t"], sa["theta"], sa["omega"], tr["t_ballistic"], tr["D"], e, f,
-            shp, self._start[task], self._dir[task], k, MIN_BLEND_S)
+            shp, self._start[task], self._dir[task], k, MIN_BLEND_S,
+            tr.get("t_rest"), sa["accel"])
         sa = dict(sa, x=x, y=y, along=along, perp=perp)
         st, dr = self._start[task], self._dir[task]
         ea, ep = along[last], perp[last]
@@ -206,14 +207,32 @@ class Plan2D:
         :meth:`chunk`: vx, vy, ax, ay per sample."""
         tr, sa = chunk.trials, chunk.samples
         row = np.searchsorted(tr["trial"], sa["trial"])
+        return self._velocity(tr, row, sa["t"], sa["theta"], sa["omega"], sa["accel"])
+
+    def _velocity(self, tr, row, t, theta, omega, accel):
         dr = self._dir[tr["task"]]
-        vx, vy, ax, ay = lateral.path_derivatives(row, sa["theta"], sa["omega"], sa["accel"],
-                                                  tr["theta_max"], tr["D"], tr["lateral_offset"],
+        vx, vy, ax, ay = lateral.path_derivatives(row, theta, omega, accel, tr["theta_max"],
+                                                  tr["D"], tr["lateral_offset"],
                                                   tr["lateral_shape"], dr, 1.0 / self.scale)
-        d1, d2 = lateral.blend_derivatives(row, sa["t"], tr["blend_start"], tr["blend_stop"],
+        d1, d2 = lateral.blend_derivatives(row, t, tr["blend_start"], tr["blend_stop"],
                                            tr["lateral_correction"])
         ux, uy = dr[row, 0], dr[row, 1]
         return vx - d1 * uy, vy + d1 * ux, ax - d2 * uy, ay + d2 * ux
+
+    def path_state(self, chunk: Chunk, row, t, theta, omega, accel):
+        """The 2-D path of the trials of ``chunk`` (rows ``row`` of its trials) at any
+        along-axis state (``theta``, ``omega``, ``accel`` at times ``t``, e.g. between the
+        samples): x, y, vx, vy, ax, ay (output unit, /s, /s^2)."""
+        tr = chunk.trials
+        along, perp = lateral.path_position(row, t, theta, tr["theta_max"], tr["D"],
+                                            tr["lateral_offset"], tr["lateral_shape"],
+                                            tr["blend_start"], tr["blend_stop"],
+                                            tr["lateral_correction"], 1.0 / self.scale)
+        dr = self._dir[tr["task"]][row]
+        st = self._start[tr["task"]][row]
+        x = st[:, 0] + along * dr[:, 0] - perp * dr[:, 1]
+        y = st[:, 1] + along * dr[:, 1] + perp * dr[:, 0]
+        return (x, y) + self._velocity(tr, row, t, theta, omega, accel)
 
     def iter_chunks(self, chunk_size=2000):
         n = self.n_trials

@@ -98,19 +98,76 @@ def test_inverse_dynamics_matches_an_independent_lagrangian(arm, followed):
                                atol=1e-9 * np.abs(j["qdd"]).max())
 
 
-def test_energy_balance_over_each_trial(arm):
-    """Joint work = kinetic energy change + viscous loss, by integrating the sampled power
-    (trapezoidal rule at 8 kHz) over every trial, within 1e-3 of the total work done."""
-    plan = Plan2D("default", ring(9, 400, 40, centre=(960, 540)), trials=1, seed=1, rate=8000)
-    c = plan.chunk(0, 5)
+def _trapezoid_work(arm, rate, tasks, trials, seed):
+    """Each joint's work per trial by the trapezoid rule over the samples of a run at
+    ``rate``, and whether each trial's last sample is at rest."""
+    plan = Plan2D("default", tasks, trials=trials, seed=seed, rate=rate)
+    c = plan.chunk(0, plan.n_trials)
+    s = c.samples
     j = multidof.joint_trajectories(arm, plan, c)
-    w = multidof.joint_work(arm, c.samples["trial"], c.samples["t"], j)
-    total = np.abs(j["tau"] * j["qd"])
-    gross = np.add.reduceat(total[:-1].sum(1) * np.diff(c.samples["t"]), np.flatnonzero(
-        np.r_[True, np.diff(c.samples["trial"]) != 0])[:5])
+    same = s["trial"][1:] == s["trial"][:-1]
+    pw = j["tau"] * j["qd"]
+    seg = np.where(same[:, None], 0.5 * (pw[1:] + pw[:-1]) * np.diff(s["t"])[:, None], 0.0)
+    starts = np.flatnonzero(np.r_[True, ~same])
+    last = np.r_[starts[1:], s["t"].size] - 1
+    return plan, c, np.add.reduceat(seg, starts, axis=0), s["omega"][last] == 0
+
+
+def test_joint_work_at_500_hz_matches_a_fine_grid_reference(arm):
+    """The work each joint does per trial, from the 500 Hz output, equals an independent
+    reference: the trapezoid rule on runs of the same trials at 4 and 8 kHz (the engine's
+    motion does not depend on the output rate), Richardson-extrapolated (error ~6e-7 of the
+    gross work). The trapezoid rule on the 500 Hz samples themselves is off by ~1e-4."""
+    tasks = ring(5, 400, 40, centre=(960, 540))
+    plan, c, trap500, at_rest = _trapezoid_work(arm, 500, tasks, 3, 0)
+    w = multidof.joint_work(arm, plan, c)
+    _, c4, t4, _ = _trapezoid_work(arm, 4000, tasks, 3, 0)
+    _, c8, t8, _ = _trapezoid_work(arm, 8000, tasks, 3, 0)
+    ref = (4 * t8 - t4) / 3
+    gross = w["gross_work"][:, None]
+    # trials whose samples end before the motion rests integrate up to their last sample,
+    # which is earlier at a lower rate: only trials that end at rest compare
+    assert at_rest.sum() >= 5
+    err = np.abs(w["joint_work"] - ref)[at_rest] / gross[at_rest]
+    assert err.max() < 1e-5
+    assert (np.abs(trap500 - ref)[at_rest] / gross[at_rest]).max() > 10 * err.max()
+    # the path is the motion's, not the grid's: the furthest point and the lateral blend agree
+    for key in ("theta_max", "blend_start", "blend_stop"):
+        np.testing.assert_allclose(c.trials[key][at_rest], c8.trials[key][at_rest], atol=1e-8)
+
+
+def test_energy_balance_over_each_trial_at_500_hz(arm):
+    """Joint work = kinetic energy change + viscous loss on every trial at the default
+    500 Hz, within 1e-9 of the gross work; and the damping's share is its own: the same
+    path through an undamped arm needs exactly the viscous loss less work."""
+    plan = Plan2D("default", ring(9, 400, 40, centre=(960, 540)), trials=3, seed=1, rate=500)
+    c = plan.chunk(0, plan.n_trials)
+    w = multidof.joint_work(arm, plan, c)
     bal = w["joint_work"].sum(1) - w["kinetic_change"] - w["viscous_loss"]
-    assert np.all(np.abs(bal) <= 1e-3 * gross)
+    assert np.all(np.abs(bal) <= 1e-9 * w["gross_work"])
     assert np.all(w["viscous_loss"] > 0)
+    free = multidof.make_multidof_plant("arm2", {"b11": 0.0, "b12": 0.0, "b22": 0.0})
+    w0 = multidof.joint_work(free, plan, c)
+    assert np.all(w0["viscous_loss"] == 0)
+    np.testing.assert_allclose(w["joint_work"].sum(1) - w0["joint_work"].sum(1),
+                               w["viscous_loss"], rtol=1e-9)
+
+
+def test_hermite_interpolation_reproduces_a_quintic():
+    """The motion between two samples is the quintic through their states: exact for a
+    quintic (the minimum-jerk corrector's submovement)."""
+    from dnapgen.multidof import _hermite_at
+    rng = np.random.default_rng(3)
+    c = rng.normal(size=6)
+    f = np.polynomial.Polynomial(c)
+    t0, h = 0.3, 0.002
+    ends = np.array([f(t0), h * f.deriv()(t0), h * h * f.deriv(2)(t0), h * h * f.deriv(2)(t0 + h),
+                     h * f.deriv()(t0 + h), f(t0 + h)])
+    s = np.linspace(0, 1, 7)
+    H = _hermite_at(s)
+    np.testing.assert_allclose(ends @ H[0], f(t0 + h * s), rtol=1e-12)
+    np.testing.assert_allclose(ends @ H[1] / h, f.deriv()(t0 + h * s), rtol=1e-9)
+    np.testing.assert_allclose(ends @ H[2] / h ** 2, f.deriv(2)(t0 + h * s), rtol=1e-7)
 
 
 def test_out_of_reach_and_wrong_dof_are_clear_errors(arm):
