@@ -17,7 +17,7 @@ from plants import Gravity as _Gravity, Rotary
 BALLISTIC_KEYS = {"t_switch", "theta_s", "omega_s", "stalled", "timeout", "substeps", "h",
                   "theta_grid", "omega_grid"}
 TRIAL_KEYS = {"t_ballistic", "theta_ballistic", "omega_ballistic", "latency", "mt", "theta_end", "hit",
-              "status", "n_samples"}
+              "status", "n_samples", "t_rest"}
 SAMPLE_KEYS = {"trial_local", "t", "theta", "omega", "accel", "torque", "phase"}
 
 
@@ -93,6 +93,12 @@ def test_public_signatures_and_keys(inputs):
     tr, sa = engine.simulate(**inputs)
     assert set(tr) == TRIAL_KEYS and set(sa) == SAMPLE_KEYS
     assert sa["phase"].dtype == np.int8
+    # t_rest: the corrector's rest time; every sample at or after it is at rest, and it lies
+    # within the trial (after the hand-over, at most at its end)
+    rows = np.repeat(np.arange(tr["t_rest"].size), tr["n_samples"])
+    after = sa["t"] >= tr["t_rest"][rows]
+    assert after.any() and np.all(sa["omega"][after] == 0)
+    assert np.all((tr["t_rest"] > tr["t_ballistic"]) & (tr["t_rest"] <= tr["mt"] - tr["latency"] + 1e-12))
 
 
 @pytest.mark.parametrize("plant", [None, Gravity()], ids=["linear", "generic"])
