@@ -328,18 +328,6 @@ def _paths_loop(first, end, t, theta, omega, accel, t_ballistic, t_rest, D, e, f
             tm = theta[im] + tau * (2.0 * omega[im] / 3.0 + tau * accel[im] / 6.0)
         theta_max[r] = tm
         te = tm if tm > 0 else D[r]
-        for i in range(a0, a1):
-            th = theta[i]
-            z = th / te
-            zc = min(max(z, 0.0), 1.0)
-            acc = 0.0
-            der = 0.0
-            for j in range(P.shape[1] - 1, -1, -1):
-                der = der * zc + acc
-                acc = acc * zc + P[r, j]
-            # below 0 (a start backwards) the curve goes on along its tangent
-            along[i] = th * k
-            perp[i] = (e[r] * z + D[r] * (acc + der * (z - zc))) * k
         # the corrective phase also corrects across the axis: from the curve's offset at the
         # endpoint to the final offset f, between the hand-over and the moment the motion
         # comes to rest (the corrector's, not a sample's: the same path at every rate; the
@@ -349,17 +337,36 @@ def _paths_loop(first, end, t, theta, omega, accel, t_ballistic, t_rest, D, e, f
         ta = min(t_ballistic[r], ts - min_blend)
         if ta < 0.0:
             ta = 0.0
-        dl = f[r] * k - perp[a1 - 1]
+        dl = f[r] * k - _curve(theta[a1 - 1], te, e[r], D[r], P, r) * k
         t_a[r], t_s[r], delta[r] = ta, ts, dl
         T = ts - ta
-        for i in range(a0, a1):
+        sx, sy, cx, cy = start[r, 0], start[r, 1], ux[r], uy[r]
+        for i in range(a0, a1):  # one pass: curve, blend and the point in the plane
+            th = theta[i]
+            a = th * k
+            q = _curve(th, te, e[r], D[r], P, r) * k
             u = (t[i] - ta) / T if T > 0 else 1.0
             if u > 0.0:
                 if u > 1.0:
                     u = 1.0
-                perp[i] += u * u * u * (10.0 + u * (-15.0 + 6.0 * u)) * dl
-            x[i] = start[r, 0] + along[i] * ux[r] - perp[i] * uy[r]
-            y[i] = start[r, 1] + along[i] * uy[r] + perp[i] * ux[r]
+                q += u * u * u * (10.0 + u * (-15.0 + 6.0 * u)) * dl
+            along[i] = a
+            perp[i] = q
+            x[i] = sx + a * cx - q * cy
+            y[i] = sy + a * cy + q * cx
+
+
+def _curve(th, te, e, D, P, r):
+    """The curve's offset e z + D g(z) at displacement ``th`` (profile unit); below 0 (a
+    start backwards) and beyond 1 it goes on along its tangent."""
+    z = th / te
+    zc = min(max(z, 0.0), 1.0)
+    acc = 0.0
+    der = 0.0
+    for j in range(P.shape[1] - 1, -1, -1):
+        der = der * zc + acc
+        acc = acc * zc + P[r, j]
+    return e * z + D * (acc + der * (z - zc))
 
 
 _COMPILED: list = []
@@ -370,8 +377,9 @@ def _compiled_paths():
     profile is only read or validated)."""
     if not _COMPILED:
         import numba
-        global _turn_max
+        global _turn_max, _curve
         _turn_max = numba.njit(cache=True, nogil=True)(_turn_max)
+        _curve = numba.njit(cache=True, nogil=True, inline="always")(_curve)
         _COMPILED.append(numba.njit(cache=True, nogil=True)(_paths_loop))
     return _COMPILED[0]
 
