@@ -142,10 +142,10 @@ def joint_work(plant, plan2d, chunk, mapping=None, nodes: int = 4) -> dict:
     n = tr["trial"].size
 
     def per_trial(f):
-        f = f * (w if f.ndim == 1 else w[:, None])
-        out = np.zeros((n,) + f.shape[1:])
-        np.add.at(out, row, f)
-        return out
+        if f.ndim == 1:
+            return np.bincount(row, f * w, minlength=n)
+        return np.column_stack([np.bincount(row, f[:, i] * w, minlength=n)
+                                for i in range(f.shape[1])])
 
     ends_q, ends_qd, _ = plant.follow(*_sample_hand(plan2d, chunk, (centre, origin, A)))
     ke = plant.kinetic_energy(ends_q, ends_qd)

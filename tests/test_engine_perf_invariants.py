@@ -387,8 +387,9 @@ def test_rest_is_exactly_the_reference(inputs):
     assert callable(getattr(corr, "rest", None))
     tr, sa = engine.simulate(**inputs)
     t2, s2 = engine.simulate(**_with(inputs, corrector=NoRest(corr)))
-    for k in TRIAL_KEYS:
+    for k in TRIAL_KEYS - {"t_rest"}:  # without rest() the rest time is not known: inf
         assert np.array_equal(tr[k], t2[k]), k
+    assert np.all(np.isinf(t2["t_rest"])) and np.all(np.isfinite(tr["t_rest"]))
     for k in SAMPLE_KEYS:
         assert np.array_equal(sa[k], s2[k]), k
     # and the rest actually covers samples (the dwell), right after the submovement
