@@ -121,11 +121,16 @@ class Corrector(Protocol):
     ``calibrate(data: CalibrationData) -> dict`` (classmethod or static)
         The corrector's settings (and diagnostics) from recorded trials, used by ``dnapgen
         fit``; see :class:`CalibrationData`.
-    ``for_subject(*, tempo, timing_factor, aim_factor, timing_max, aim_max)``
+    ``for_subject(*, tempo, timing, aim, timing_max, aim_max)``
         The settings of a synthetic subject derived from this one (used by subject sources):
-        every duration multiplied by ``tempo``, the relative trial-to-trial spread of the
-        timing by ``timing_factor`` (at most ``timing_max``), the spread of the aim point
-        by ``aim_factor`` (at most ``aim_max``). Without it a subject keeps the settings.
+        every duration multiplied by ``tempo``; the trial-to-trial spreads of the timing
+        through ``timing`` and the spread of the aim point through ``aim``, the source's
+        between-subject laws for this subject (callables ``law(value, lo=0, hi=inf) ->
+        float``, e.g. :class:`dnapgen.rng.LognormalSpread`: the parent's value varied and
+        held inside ``[lo, hi]`` by truncation, never clipped onto a bound). A relative
+        timing spread stays below ``timing_max``, an aim spread (target widths) below
+        ``aim_max``; the corrector adds its own limits as ``hi``. Without it a subject keeps
+        the settings.
     ``summary(diagnostics) -> list[str]``
         Lines describing the fitted settings that ``dnapgen fit`` prints (``diagnostics``:
         the corrector's fit diagnostics).

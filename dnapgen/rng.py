@@ -74,3 +74,73 @@ def sigma_for_stall_share(ratio, lo, hi, share):
         mid = 0.5 * (s_lo + s_hi)
         s_lo, s_hi = (mid, s_hi) if p(mid) <= share else (s_lo, mid)
     return s_lo
+
+
+def truncated_normal_ppf(u, a, b):
+    """The inverse CDF at ``u`` in (0, 1) of the standard normal restricted to ``[a, b]``
+    (``a`` may be ``-inf``, ``b`` ``inf``). Computed in log space from the nearer tail, so
+    an interval far in a tail (a parent value far beyond its bound) still spreads its
+    draws through the interval instead of collapsing onto an end. Arrays broadcast."""
+    from scipy import special
+
+    u, a, b = np.broadcast_arrays(*(np.asarray(x, float) for x in (u, a, b)))
+    flip = a > 0  # an interval in the upper tail: mirror it into the lower one
+    lo = np.where(flip, -b, a)
+    hi = np.where(flip, -a, b)
+    w = np.where(flip, 1.0 - u, u)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        lhi = special.log_ndtr(hi)
+        ratio = np.exp(special.log_ndtr(lo) - lhi)  # Phi(lo) / Phi(hi), in [0, 1]
+        z = special.ndtri_exp(lhi + np.log(w + (1.0 - w) * ratio))
+    z = np.clip(z, lo, hi)
+    return np.where(flip, -z, z)
+
+
+def lognormal_within(value, sd, u, lo=0.0, hi=np.inf):
+    """``value exp(sd Z)``, Z standard normal, restricted to ``[lo, hi]`` by the inverse CDF
+    at the uniform ``u`` in (0, 1): the lognormal law around ``value`` truncated to the
+    bounds, not clipped, so no draw sits on a bound with positive probability (a clip puts
+    every draw beyond it there). ``u`` maps monotonically; with ``value`` beyond a bound
+    the draws fill the part of the law inside it, nearest the bound. ``value = 0`` stays 0
+    and ``sd = 0`` gives ``value`` held inside the bounds. Arrays broadcast.
+
+    Between-subject variation of a positive setting with a physical or modelling bound
+    (a spread that must stay below a cap, a ratio that must stay above a floor) is drawn
+    with this, from one uniform per subject and setting."""
+    value, sd, u, lo, hi = np.broadcast_arrays(*(np.asarray(x, float) for x in (value, sd, u, lo, hi)))
+    if np.any(lo > hi) or np.any(lo < 0):
+        raise ValueError("lognormal_within: need 0 <= lo <= hi")
+    pos = (value > 0) & (sd > 0)
+    safe_v = np.where(pos, value, 1.0)
+    safe_s = np.where(pos, sd, 1.0)
+    with np.errstate(divide="ignore"):
+        a = np.log(lo / safe_v) / safe_s
+        b = np.log(hi / safe_v) / safe_s
+    x = safe_v * np.exp(safe_s * truncated_normal_ppf(u, a, b))
+    # strictly inside a finite bound: rounding of exp must not land a draw on it
+    x = np.minimum(x, np.where(np.isfinite(hi), np.nextafter(hi, 0.0), np.inf))
+    x = np.maximum(x, np.where(lo > 0, np.nextafter(lo, np.inf), 0.0))
+    out = np.where(pos, x, np.clip(value, lo, hi))
+    return out if out.ndim else float(out)
+
+
+class LognormalSpread:
+    """One subject's between-subject law for one kind of setting: ``value exp(sd Z)`` with
+    the subject's own ``Z`` (from the uniform ``u``), truncated to ``[lo, hi]``
+    (:func:`lognormal_within`). Sources hand these to a corrector's ``for_subject``; the
+    corrector applies them to its own settings and passes its own bounds, so neither
+    needs to know the other's names."""
+
+    __slots__ = ("sd", "u")
+
+    def __init__(self, sd, u):
+        self.sd = float(sd)
+        self.u = float(u)
+        if not (self.sd >= 0 and 0 < self.u < 1):
+            raise ValueError(f"LognormalSpread needs sd >= 0 and 0 < u < 1, got {sd}, {u}")
+
+    def __call__(self, value, lo=0.0, hi=np.inf) -> float:
+        return float(lognormal_within(float(value), self.sd, self.u, lo, hi))
+
+    def __repr__(self):
+        return f"LognormalSpread(sd={self.sd!r}, u={self.u!r})"

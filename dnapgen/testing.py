@@ -251,12 +251,13 @@ def check_corrector(factory, settings=None, *, plant=None, D=0.5, W=0.05, trials
 
     vary = getattr(corr, "for_subject", None)
     if callable(vary):
-        same = vary(tempo=1.0, timing_factor=1.0, aim_factor=1.0, timing_max=math.inf,
-                    aim_max=math.inf)
+        from .rng import LognormalSpread
+        still = LognormalSpread(0.0, 0.5)  # no between-subject spread
+        same = vary(tempo=1.0, timing=still, aim=still, timing_max=math.inf, aim_max=math.inf)
         _require(same == st, "for_subject at tempo 1 and factors 1 keeps the settings",
                  f"{same} != {st}")
-        factory(**vary(tempo=1.3, timing_factor=1.2, aim_factor=0.8, timing_max=math.inf,
-                       aim_max=math.inf))
+        factory(**vary(tempo=1.3, timing=LognormalSpread(0.2, 0.9),
+                       aim=LognormalSpread(0.1, 0.2), timing_max=math.inf, aim_max=math.inf))
         done.append("for_subject")
     summary = getattr(corr, "summary", None)
     if callable(summary):

@@ -65,9 +65,11 @@ def test_population_of_20_subjects_is_human_like_per_subject(pop20):
         assert (g.status == "stalled").mean() < 0.05, s
         means.append(g.mt.mean())
     means = np.array(means)
-    # subjects differ measurably: spread of the per-subject mean MT far above its sampling error
+    # subjects differ measurably: spread of the per-subject mean MT far above its sampling
+    # error (with no between-subject difference the ratio is about 1; with the source's
+    # spreads about 6, at 20 subjects 4 to 8 from one population seed to the next)
     se = tr.groupby("subject").mt.std().mean() / np.sqrt(tr.groupby("subject").size().mean())
-    assert means.std(ddof=1) > 5 * se
+    assert means.std(ddof=1) > 3 * se
     assert means.std(ddof=1) / means.mean() > 0.08
 
 

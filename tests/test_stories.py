@@ -375,7 +375,6 @@ def test_signal_before_completion_still_says_nothing_was_left(tmp_path, monkeypa
 
 # -- subjects: amplitude and caps --------------------------------------------------------
 
-@pytest.mark.xfail(strict=True, reason="minjerk's for_subject() still clips mt_sigma and aim_sd at their caps (the truncated lognormal reaches sigma_alpha and sigma_lambda only)")
 def test_subjects_vary_the_amplitude_model_and_no_parameter_piles_up_at_a_cap():
     from dnapgen.subjects import make_subjects
     parent = dnapgen.load_profile("default")
@@ -392,23 +391,73 @@ def test_subjects_vary_the_amplitude_model_and_no_parameter_piles_up_at_a_cap():
     vals = {"sigma_alpha": [s.noise.sigma_alpha for s in subs],
             "sigma_lambda": [s.noise.sigma_lambda for s in subs],
             "aim_sd": [s.corrector["settings"]["aim_sd"] for s in subs],
-            "mt_sigma": [s.corrector["settings"]["mt_sigma"] for s in subs]}
+            "mt_sigma": [s.corrector["settings"]["mt_sigma"] for s in subs],
+            "stall_ratio": [s.subject["stall_ratio"] for s in subs]}
     for k, v in vals.items():
         assert len(set(v)) == len(v), f"{k}: subjects share a value (a pile-up)"
         if k in caps:
             assert max(v) < caps[k]
+    # the ballistic phase keeps its margin above the stall threshold without a floor value
+    assert min(vals["stall_ratio"]) > subs[0].subject["distributions"]["stall_margin"]
 
 
-def test_below_cap_is_the_truncated_lognormal():
+def test_lognormal_within_is_the_truncated_lognormal():
+    """The core's bounded law against scipy's truncated normal of log(x / value): a KS test
+    on 20,000 draws for a cap above, at and below the parent value, a floor, and both."""
     from scipy import stats
-    from dnapgen_spline8 import below_cap
-    z = np.random.default_rng(0).standard_normal(20000)
-    for value, cap in ((0.3, 0.4), (0.4, 0.4), (0.5, 0.4)):
-        x = below_cap(value, 0.2, cap, z)
-        assert x.max() < cap and np.unique(x).size == x.size
-        top = stats.norm.cdf(np.log(cap / value) / 0.2)
-        cdf = lambda q: np.clip(stats.norm.cdf(np.log(q / value) / 0.2) / top, 0, 1)  # noqa: E731
-        assert stats.kstest(x, cdf).pvalue > 1e-3
+    from dnapgen.rng import lognormal_within
+    u = np.random.default_rng(0).random(20000)
+    sd = 0.2
+    for value, lo, hi in ((0.3, 0.0, 0.4), (0.4, 0.0, 0.4), (0.5, 0.0, 0.4), (2.0, 0.0, 0.4),
+                          (1.2, 1.05, np.inf), (0.3, 0.25, 0.35)):
+        x = lognormal_within(value, sd, u, lo, hi)
+        assert x.max() < hi and x.min() > lo and np.unique(x).size == x.size
+        a = np.log(lo / value) / sd if lo > 0 else -np.inf
+        b = np.log(hi / value) / sd
+        law = stats.truncnorm(a, b, scale=sd)
+        assert stats.kstest(np.log(x / value), law.cdf).pvalue > 1e-3, (value, lo, hi)
+
+
+def test_subject_spreads_keep_their_parents_scale_far_from_a_bound():
+    """Where a bound is far (1e3 x the parent value), the law is the plain lognormal:
+    the log-ratios of 40 subjects have mean 0 and SD sd within 3 standard errors."""
+    from dnapgen.rng import LognormalSpread
+    u = (np.arange(400) + 0.5) / 400
+    laws = [LognormalSpread(0.2, q) for q in np.random.default_rng(1).permutation(u)[:40]]
+    lr = np.log([law(0.3, hi=300.0) / 0.3 for law in laws])
+    assert abs(lr.mean()) < 3 * 0.2 / np.sqrt(40)
+    assert 0.2 * (1 - 3 / np.sqrt(80)) < lr.std(ddof=1) < 0.2 * (1 + 3 / np.sqrt(80))
+
+
+def test_submove_subjects_vary_and_no_setting_piles_up_at_a_bound():
+    """The same for a population of the submove corrector: every varied setting differs
+    between subjects, the aim spread stays strictly below its cap, and tempo scales every
+    duration of the corrector together."""
+    from dnapgen.subjects import make_subjects
+    parent = dnapgen.load_profile("p50-submove")
+    subs = make_subjects(parent, 30, 5)
+    ps = parent.corrector["settings"]
+    for key in ("dwell_sd", "dur_sd", "delay_sd", "aim_sd", "dwell_median", "dur_a"):
+        v = [s.corrector["settings"][key] for s in subs]
+        assert len(set(v)) == len(v), f"{key}: subjects share a value (a pile-up)"
+    cap = subs[0].subject["distributions"]["aim_max"]
+    assert max(s.corrector["settings"]["aim_sd"] for s in subs) < cap
+    for s in subs:
+        k = s.subject["tempo"]
+        st = s.corrector["settings"]
+        for key in ("dwell_median", "dur_a", "dur_b", "dur_min", "delay_median"):
+            assert st[key] == pytest.approx(ps[key] * k, rel=1e-12)
+        f = st["dwell_sd"] / ps["dwell_sd"]  # one timing factor for all log-SDs
+        for key in ("dur_sd", "delay_sd"):
+            assert st[key] / ps[key] == pytest.approx(f, rel=1e-9)
+
+
+def test_subject_k_alone_is_subject_k_of_the_population():
+    from dnapgen.subjects import make_subjects
+    parent = dnapgen.load_profile("default")
+    pop = make_subjects(parent, 6, 11)
+    alone = make_subjects(parent, 1, 11, first=4)[0]
+    assert alone.to_json() == pop[4].to_json()
 
 
 # -- plants that stall -------------------------------------------------------------------

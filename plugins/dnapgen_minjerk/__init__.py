@@ -99,15 +99,17 @@ class MinJerk:
         return [f"selection time = {self.mt_a:.3f} s + {self.mt_b:.3f} s/bit ID"
                 f"   held-out (even fit on odd) r2 {r2:.3f}"]
 
-    def for_subject(self, *, tempo, timing_factor, aim_factor, timing_max, aim_max):
+    def for_subject(self, *, tempo, timing, aim, timing_max, aim_max):
         """Settings of a synthetic subject: the selection-time law and the submovement
-        durations times ``tempo``; ``mt_sigma`` times ``timing_factor`` (at most
-        ``timing_max``), ``aim_sd`` times ``aim_factor`` (at most ``aim_max``)."""
+        durations times ``tempo``; ``mt_sigma`` (a relative timing spread) through the
+        source's law ``timing`` below ``timing_max``, ``aim_sd`` through ``aim`` below
+        ``aim_max`` and this corrector's own limits (1 and 10): truncated laws
+        (:class:`dnapgen.rng.LognormalSpread`), so no subject sits on a bound."""
         st = self.settings()
         for key in ("mt_a", "mt_b", "sub_a", "sub_b", "sub_min"):
             st[key] = float(st[key] * tempo)
-        st["mt_sigma"] = float(min(st["mt_sigma"] * timing_factor, timing_max))
-        st["aim_sd"] = float(min(st["aim_sd"] * aim_factor, aim_max))
+        st["mt_sigma"] = float(timing(st["mt_sigma"], hi=min(timing_max, 1.0)))
+        st["aim_sd"] = float(aim(st["aim_sd"], hi=min(aim_max, 10.0)))
         return st
 
     def plan(self, *, t_switch, theta, omega, accel, D, W, uniforms, plant=None, t_max=np.inf):

@@ -15,22 +15,28 @@ Speed
     one recorded subject cannot show between-subject spread; 0.15 gives subjects whose mean
     movement times differ by about 15 %, the order of between-participant differences in
     Fitts' law studies). The corrector's durations are multiplied by ``k`` (through its
-    ``for_subject``, see :class:`dnapgen.interfaces.Corrector`); the
-    difficulty factor by ``m = (lam_stall_subject / lam_stall_parent) k^-2`` (the ballistic
-    time scales as ``lam^-1/2``; relative to its own stall threshold, as a DNAP with a weaker
-    positive lobe needs more drive to reach ``zeta = 1``), floored so that
-    ``lam_hat >= stall_margin (1.05) x lam_stall`` at every corner of the calibrated task box.
+    ``for_subject``, see :class:`dnapgen.interfaces.Corrector`). The ballistic phase moves
+    with the same quantile: its stall ratio ``r = lam_hat / lam_stall`` (lowest over the
+    corners of the calibrated task box; ``lam_hat`` scales as ``k^-2``, the ballistic time
+    as ``lam^-1/2``) is the parent's ``r`` times ``exp(-2 speed_sd z)``, the lognormal
+    truncated to ``r >= stall_margin`` (1.05) by its inverse CDF, and the difficulty factor
+    ``m = (lam_stall_subject / lam_stall_parent) (r / r_parent)`` (relative to the subject's
+    own stall threshold, as a DNAP with a weaker positive lobe needs more drive to reach
+    ``zeta = 1``).
 Trial-to-trial sigmas
-    ``sigma_alpha``, ``sigma_lambda`` and the corrector's timing spread are the parent's
-    times ``exp(sigma_sd z)`` (``sigma_sd = 0.2``, assumption), its aim spread times
-    ``exp(aim_sd_sd z)`` (``aim_sd_sd = 0.1``), each z independent standard normal; then
-    held below caps: ``sigma_alpha <= 0.4`` (alpha stays > 0.2 alpha_hat, as in fit),
-    a corrector's timing and aim spreads through its ``for_subject`` (capped there), and
-    ``sigma_lambda`` by :func:`dnapgen.rng.sigma_for_stall_share` so that at most 2 % of
-    the trials of the hardest calibrated task stall. A cap truncates the lognormal
-    (:func:`below_cap`, inverse CDF) rather than clipping it, so no subject sits exactly on
-    a cap; when the parent itself is at a cap (``default``: sigma_alpha 0.4) its subjects
-    spread below it.
+    ``sigma_alpha`` and ``sigma_lambda`` are the parent's times ``exp(sigma_sd z)``
+    (``sigma_sd = 0.2``, assumption); the corrector's timing spread likewise and its aim
+    spread times ``exp(aim_sd_sd z)`` (``aim_sd_sd = 0.1``), applied by its
+    ``for_subject`` through :class:`dnapgen.rng.LognormalSpread`; each z independent.
+    Bounds: ``sigma_alpha <= sigma_alpha_max`` (0.4: alpha stays > 0.2 alpha_hat, as in
+    fit), ``sigma_lambda`` such that at most ``stall_share`` (2 %) of the trials of the
+    hardest calibrated task stall (:func:`dnapgen.rng.sigma_for_stall_share`), the
+    corrector's relative timing spread ``<= timing_max`` (0.3: with bounds of 2 sigmas the
+    selection time stays above 0.4 of its law) and aim spread ``<= aim_max`` (0.255 target
+    widths: at least 95 % of aim points inside the target). Every bound truncates its
+    lognormal by the inverse CDF (:func:`dnapgen.rng.lognormal_within`) instead of
+    clipping it, so no subject sits on a bound; when the parent is beyond a bound
+    (``default``: sigma_alpha 0.457) its subjects fill the part of the law inside it.
 Amplitude
     The ballistic-limit law ``alpha_hat = a D^b + c ID`` times ``exp(amplitude_sd z)``
     (``a`` and ``c`` scaled; ``amplitude_sd = 0.05``, assumption: subjects whose primary
@@ -38,7 +44,8 @@ Amplitude
 
 Seeds: subject ``k`` of population ``seed`` uses ``SeedSequence(subject_key(seed, k))``
 (:func:`dnapgen.rng.subject_key`, the key its trials use too), spawned into one Generator
-for its knots and one for its scalars; so subject ``k`` is identical whether drawn alone
+for its knots and one for its six uniforms (tempo, sigma_alpha, sigma_lambda, timing, aim,
+amplitude); so subject ``k`` is identical whether drawn alone
 (``first=k, n=1``) or among N. Knot candidates of all subjects are transformed and checked
 in one vectorised call per round (:func:`dnapgen.knots.draw_streams`).
 """
@@ -55,29 +62,14 @@ from dnapgen import knots as knotlib
 from dnapgen.dnap import DNAP
 from dnapgen.errors import DnapgenError, ProfileError
 from dnapgen.profile import LamModel, Noise
-from dnapgen.rng import subject_key
+from dnapgen.rng import LognormalSpread, lognormal_within, subject_key
 
 __version__ = dnapgen.__version__
 
 DEFAULTS = dict(spread=1.0, stats="between", speed_sd=0.15, sigma_sd=0.2, aim_sd_sd=0.1,
-                stall_margin=1.05, stall_share=0.02, sigma_alpha_max=0.4, mt_sigma_max=0.3,
-                aim_sd_max=0.255, amplitude_sd=0.05)
+                stall_margin=1.05, stall_share=0.02, sigma_alpha_max=0.4, timing_max=0.3,
+                aim_max=0.255, amplitude_sd=0.05)
 N_SCALARS = 6  # speed, sigma_alpha, sigma_lambda, mt_sigma, aim_sd, amplitude
-
-
-def below_cap(value, sd, cap, z):
-    """``value exp(sd z)`` for a standard normal ``z``, truncated to ``<= cap`` by the
-    inverse CDF instead of clipped: the lognormal around ``value`` restricted to
-    ``(0, cap]``, so no subject sits exactly on the cap (a clip put every draw above it
-    there). ``z`` maps monotonically; with ``value >= cap`` (a parent at its cap) the
-    subjects fill the part of the distribution below it. Arrays broadcast."""
-    from scipy.special import ndtr, ndtri
-    value, cap, z = np.broadcast_arrays(*(np.asarray(x, float) for x in (value, cap, z)))
-    if sd <= 0:
-        return np.minimum(value, cap)
-    top = ndtr(np.log(cap / value) / sd)  # share of the untruncated law below the cap
-    u = np.clip(ndtr(z) * top, 1e-300, None)
-    return np.minimum(value * np.exp(sd * ndtri(u)), cap)
 
 
 def lam_stall(plant, psi_rows, alpha=(1.0,), rounds=4, k=24, lo=1e-3, hi=1e4, dx_per_cell=4):
@@ -187,7 +179,8 @@ class Spline8Source:
         """Subjects ``first .. first + n - 1`` of population ``seed``, derived from
         ``profile``. Options: ``spread`` (factor on the knot SDs), ``stats``
         (``"between"``/``"bootstrap"``), ``speed_sd``, ``sigma_sd``, ``aim_sd_sd``,
-        ``stall_margin``, ``stall_share``, ``first``, ``manager``."""
+        ``stall_margin``, ``stall_share``, ``sigma_alpha_max``, ``timing_max``, ``aim_max``,
+        ``amplitude_sd``, ``first``, ``manager``."""
         from dnapgen.components import make_corrector, make_plant
         from dnapgen.interfaces import optional
         from dnapgen.plugins import get_manager
@@ -203,7 +196,9 @@ class Spline8Source:
         idx = np.arange(first, first + n)
         seqs = [np.random.SeedSequence(int(subject_key(seed, int(k)))).spawn(2) for k in idx]
         rng_knots = [np.random.default_rng(s[0]) for s in seqs]
-        Zs = np.stack([np.random.default_rng(s[1]).standard_normal(N_SCALARS) for s in seqs])
+        # uniforms in (0, 1) from 53 random bits: every bounded law is an inverse CDF of one
+        U = np.stack([(np.random.default_rng(s[1]).integers(0, 2**53, N_SCALARS) + 0.5) * 2.0**-53
+                      for s in seqs])
         L = profile.dnap.L
         X, G, tries = knotlib.draw_streams(mean, cov, rng_knots, factor=o["spread"], L=L)
 
@@ -225,27 +220,27 @@ class Spline8Source:
             ratio_parent = float(np.min(lam_c / stall[0]))
             rel = np.max(stall[1:] / stall[0], axis=1)
             stall_subj = stall[1:].max(1)
-        tempo = np.exp(o["speed_sd"] * Zs[:, 0])
-        m = rel * tempo**-2.0
-        ratio = ratio_parent * tempo**-2.0
-        floor = ratio < o["stall_margin"]
-        m = np.where(floor, m * o["stall_margin"] / ratio, m)
-        ratio = np.maximum(ratio, o["stall_margin"])
+        from scipy.special import ndtri
+        tempo = np.exp(o["speed_sd"] * ndtri(U[:, 0]))
+        # the ballistic stall ratio (k^-2: a slower subject has the lower ratio) at the same
+        # quantile of its lognormal, truncated at the stall margin
+        ratio = lognormal_within(ratio_parent, 2 * o["speed_sd"], 1.0 - U[:, 0],
+                                 lo=o["stall_margin"])
+        m = rel * ratio / ratio_parent
         nz = profile.noise
-        sa = below_cap(nz.sigma_alpha, o["sigma_sd"], o["sigma_alpha_max"], Zs[:, 1])
-        sl_raw = nz.sigma_lambda * np.exp(o["sigma_sd"] * Zs[:, 2])
+        sa = lognormal_within(nz.sigma_alpha, o["sigma_sd"], U[:, 1], hi=o["sigma_alpha_max"])
         sl_cap = np.array([sigma_for_stall_share(r, *nz.lambda_bounds, o["stall_share"]) for r in ratio])
-        sl = below_cap(nz.sigma_lambda, o["sigma_sd"], sl_cap, Zs[:, 2])
-        amp = np.exp(o["amplitude_sd"] * Zs[:, 5])
+        sl = lognormal_within(nz.sigma_lambda, o["sigma_sd"], U[:, 2], hi=sl_cap)
+        amp = np.exp(o["amplitude_sd"] * ndtri(U[:, 5]))
         settings = dict(profile.corrector.get("settings", {}))
         vary = optional(make_corrector(manager, profile.corrector["name"], settings),
                         "for_subject")
         out = []
         for j, k in enumerate(idx):  # one loop over subjects: build the profile objects
             st = dict(settings) if vary is None else vary(
-                tempo=float(tempo[j]), timing_factor=math.exp(o["sigma_sd"] * Zs[j, 3]),
-                aim_factor=math.exp(o["aim_sd_sd"] * Zs[j, 4]),
-                timing_max=o["mt_sigma_max"], aim_max=o["aim_sd_max"])
+                tempo=float(tempo[j]), timing=LognormalSpread(o["sigma_sd"], U[j, 3]),
+                aim=LognormalSpread(o["aim_sd_sd"], U[j, 4]),
+                timing_max=o["timing_max"], aim_max=o["aim_max"])
             subject = {
                 "source": "spline8", "index": int(k), "population_seed": seed,
                 "parent": profile.name, "statistics": used, "spread": o["spread"],
@@ -253,12 +248,12 @@ class Spline8Source:
                 "tempo": float(tempo[j]), "lam_factor": float(m[j]),
                 "amplitude_factor": float(amp[j]),
                 "lam_stall": float(stall_subj[j]), "stall_ratio": float(ratio[j]),
-                "lam_floored": bool(floor[j]),
-                "sigma_lambda_capped": bool(sl_raw[j] > sl_cap[j]),
+                "sigma_lambda_max": float(sl_cap[j]),
                 "knot_draws": int(tries[j]),
                 "distributions": {k2: o[k2] for k2 in ("speed_sd", "sigma_sd", "aim_sd_sd",
                                                         "amplitude_sd", "stall_margin",
-                                                        "stall_share")},
+                                                        "stall_share", "sigma_alpha_max",
+                                                        "timing_max", "aim_max")},
             }
             lm = profile.lam_model
             out.append(attrs.evolve(

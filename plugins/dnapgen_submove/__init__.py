@@ -120,6 +120,22 @@ class SubMove:
     def settings(self):
         return attrs.asdict(self)
 
+    def for_subject(self, *, tempo, timing, aim, timing_max, aim_max):
+        """Settings of a synthetic subject: every duration (latency, dwell, the duration
+        law, the shortest submovement, the feedback delay) times ``tempo``; the log-SDs of
+        the latency, dwell, durations and delay through the source's law ``timing`` (one
+        factor for all four), bounded by this corrector's limit 10 (``timing_max`` bounds
+        a relative SD, not a log-SD); ``aim_sd`` through ``aim`` below ``aim_max``.
+        Truncated laws (:class:`dnapgen.rng.LognormalSpread`): no subject sits on a bound."""
+        st = self.settings()
+        for key in ("latency_median", "dwell_median", "dur_a", "dur_b", "dur_min",
+                    "delay_median"):
+            st[key] = float(st[key] * tempo)
+        for key in ("latency_sd", "dwell_sd", "dur_sd", "delay_sd"):
+            st[key] = float(timing(st[key], hi=10.0))
+        st["aim_sd"] = float(aim(st["aim_sd"], hi=min(aim_max, 10.0)))
+        return st
+
     def plan(self, *, t_switch, theta, omega, accel, D, W, uniforms, plant=None, t_max=np.inf):
         n = t_switch.size
         K = K_MAX
