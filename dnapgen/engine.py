@@ -997,7 +997,13 @@ def simulate(*, plant, psi, corrector, D, W, alpha, lam, uniforms, rate=500.0, t
     # a switch exactly on a grid point (a timeout at t_max, or a crossing that lands on the
     # grid) is that grid point: the corrective grid starts after it, so no time repeats
     kc = nb + (nb / rate <= ts)
-    ne = np.floor(t_end * rate + 1e-9).astype(np.int64) + 1  # grid points <= t_end
+    # grid points up to the first one at or after t_end: a movement that ends between two
+    # grid points is sampled once more, at rest, so its last sample shows the end state
+    # (velocity and acceleration zero where the corrector rests by its end time); a trial
+    # cut by the max_duration guard (or a ballistic timeout) ends at the last point <= t_end
+    cut = timeout | (t_end >= t_max)
+    ne = np.where(cut, np.floor(t_end * rate + 1e-9).astype(np.int64) + 1,
+                  count_before(t_end, rate) + 1)
     nc = np.maximum(ne - kc, 0)
     nm, theta_rest = _moving_counts(corrector, plan, kc, nc, n, rate)
     counts = nb + 1 + nc

@@ -297,30 +297,23 @@ def test_csv_exporter_refuses_a_file_name_instead_of_making_a_folder(tmp_path, c
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("rate", [500.0, 2000.0])
-def test_last_sample_is_as_documented(rate):
-    """docs/formats.md: at rest at mt; the last sample is the last grid time <= mt, exactly
-    at rest after a dwell, otherwise within 1/rate of the end and on its way to rest."""
-    pop = dnapgen.generate("default", trials=40, seed=2, rate=rate)
-    g = pop.samples.groupby("trial")
-    last3 = [g.nth(-k).set_index("trial") for k in (1, 2, 3)]
-    last = last3[0]
+@pytest.mark.parametrize("profile", ["default", "p50-submove"])
+@pytest.mark.parametrize("rate", [120.0, 500.0, 2000.0])
+def test_every_trial_ends_at_rest_on_its_last_sample(profile, rate):
+    """docs/formats.md: the last sample of a trial is the first grid time at or after the
+    end of the movement, where the link rests: velocity and acceleration exactly zero, the
+    torque the plant's holding torque there, and theta_end that sample's angle."""
+    pop = dnapgen.generate(profile, trials=40, seed=2, rate=rate)
     tr = pop.trials.set_index("trial")
-    assert np.all(last.t <= tr.mt + 1e-12) and np.all(tr.mt - last.t < 1 / rate + 1e-12)
-    moving = last.accel.abs() > 0
-    assert 0 < moving.mean() < 0.6  # some trials end with the correction, most after a dwell
-    assert np.all(last.omega.abs()[~moving] == 0)
-    # a decelerating last sample is on its way to rest at mt: the acceleration extrapolated
-    # from the last three samples (a quadratic; the quintic's is a cubic) to t = mt vanishes
-    m = moving & ((tr.mt - last.t) > 0.2 / rate) & (last3[2].phase == "corrective")
-    r = []
-    for i in np.flatnonzero(m.to_numpy()):
-        t = np.array([x.t.iloc[i] for x in last3])
-        a = np.array([x.accel.iloc[i] for x in last3])
-        r.append(abs(np.polyval(np.polyfit(t - t[0], a, 2), tr.mt.iloc[i] - t[0])) / np.abs(a).max())
-    r = np.array(r)
-    assert r.size >= 10
-    assert np.median(r) < 1e-3 and (r.max() < 1e-2 if rate >= 2000 else True)  # abrupt end: ~1
+    assert (tr.status != "timeout").all()  # the guard's cut is not this property
+    last = pop.samples.groupby("trial").tail(1).set_index("trial").loc[tr.index]
+    assert np.all(last.omega == 0) and np.all(last.accel == 0)
+    end = (tr.mt - tr.latency).to_numpy()  # samples start at onset
+    t = last.t.to_numpy()
+    k = np.rint(t * rate)
+    assert np.all(k / rate == t)  # on the grid (the engine writes t = k / rate)
+    assert np.all(t >= end - 1e-12) and np.all(t - end < 1 / rate + 1e-12)
+    np.testing.assert_array_equal(last.theta.to_numpy(), tr.theta_end.to_numpy())
 
 
 # -- signals -----------------------------------------------------------------------------
