@@ -74,11 +74,12 @@ def test_parse_frames_and_angles(pop, tmp_path):
     assert frame_time == 1 / 500.0
     exp = expected_frames(pop)
     assert frames.shape == (len(exp), 15)
-    # per trial: floor(mt * rate) + 1 frames, contiguous grid k = 0..n-1
+    # per trial: ceil(mt * rate) + 1 frames (up to the first grid time at or after the end),
+    # contiguous grid k = 0..n-1
     k = np.rint(exp["t"].to_numpy() * 500)
     assert np.all(np.abs(exp["t"].to_numpy() * 500 - k) < 1e-9)
     n_per = exp.groupby("trial").size().to_numpy()
-    assert n_per.tolist() == (np.floor(pop.trials["mt"].to_numpy() * 500 + 1e-9) + 1).astype(int).tolist()
+    assert n_per.tolist() == (np.ceil(pop.trials["mt"].to_numpy() * 500 - 1e-9) + 1).astype(int).tolist()
     names = [(j["name"], c) for j in joints for c in j["channels"]]
     elbow = names.index(("ForeArm", "Zrotation"))
     np.testing.assert_allclose(np.radians(frames[:, elbow]), exp["theta"].to_numpy(),

@@ -88,7 +88,8 @@ def test_engine_finite_monotone_and_terminates(case):
     for i, gid in enumerate(tr["trial"]):
         m = sa["trial"] == gid
         t, th, ph = sa["t"][m], sa["theta"][m], sa["phase"][m]
-        assert np.all(np.diff(t) >= 0) and t[0] == 0.0 and t[-1] <= tr["mt"][i] + 1e-9
+        # the last sample is the first grid time at or after the end of the movement
+        assert np.all(np.diff(t) >= 0) and t[0] == 0.0 and t[-1] < tr["mt"][i] + 1 / rate + 1e-9
         b = ph == 0
         assert np.all(t[b] <= tr["t_ballistic"][i] + 1e-12)
         alpha = tr["alpha"][i]

@@ -121,8 +121,9 @@ def test_mt_is_latency_plus_movement_plus_dwell_and_chunks_do_not_matter():
     tr, sa = a.trials, a.samples
     last_t = sa.groupby("trial")["t"].max().to_numpy()
     assert np.all(tr.latency > 0)
-    # samples on the 500 Hz grid up to the end of the movement (dwell included)
-    gap = (tr.mt - tr.latency).to_numpy() - last_t
+    # samples on the 500 Hz grid up to the first at or after the end of the movement (dwell
+    # included)
+    gap = last_t - (tr.mt - tr.latency).to_numpy()
     assert np.all(gap >= -1e-12) and np.all(gap < 1 / 500)
     # the latency is lognormal with median 0.2 s: the sample median within a few SEs
     med = np.median(tr.latency)

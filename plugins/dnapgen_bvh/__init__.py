@@ -14,8 +14,9 @@ plant), so the forearm swings in the XY plane; every other channel is 0. A frame
 15 values and the elbow angle is the 10th.
 
 One take holds all trials, one after another in trial order, with no gap frames: trial
-``i`` occupies ``n_i = floor(mt_i * rate) + 1`` consecutive frames (its samples on the grid
-``t = k / rate``, ``k = 0 .. n_i - 1``), so its first frame is the sum of the ``n`` of the
+``i`` occupies ``n_i = ceil(e_i * rate) + 1`` consecutive frames, ``e_i`` the end of its
+movement (``mt - latency``; its samples on the grid ``t = k / rate``, ``k = 0 .. n_i - 1``,
+the last at rest at or after the end), so its first frame is the sum of the ``n`` of the
 trials before it. ``Frame Time`` is ``1 / manifest["rate"]``.
 
 The engine adds to every trial one sample at the exact end of the ballistic phase, off the
