@@ -180,6 +180,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help="exit with status 1 when any plugin is broken or an allow-list name "
                          "matches no plugin (for CI and install scripts)")
     _add_report_parser(sub)
+    # also after the command, where a user adds it on the hint of an error message (the
+    # value given before the command stays unless repeated after it)
+    for cmd in sub.choices.values():
+        cmd.add_argument("--plugins-dir", metavar="DIR", default=argparse.SUPPRESS,
+                         help="also load plugin .py files from DIR (or set DNAPGEN_PLUGINS_DIR)")
     return p
 
 

@@ -130,6 +130,25 @@ def test_profile_plant_from_an_unloaded_plugin_hints_plugins_dir(tmp_path, capsy
     assert "unknown plant 'gravity'" in err and "--plugins-dir" in err
 
 
+
+def test_following_the_plugins_dir_hint_after_the_command_works(tmp_path, capsys):
+    """The hint says "pass --plugins-dir DIR": added at the end of the same command line
+    (after the subcommand) it loads the plugin, as it does before the subcommand."""
+    prof = dnapgen.load_profile("default").to_dict()
+    prof["plant"] = {"name": "spring", "params": {"J": 0.32, "beta": 0.2, "k": 2.0, "rest": -0.3},
+                     "linear": False}
+    (tmp_path / "s.json").write_text(__import__("json").dumps(prof))
+    (tmp_path / "pl").mkdir()
+    (tmp_path / "pl" / "spring.py").write_text(SPRING_FILE)
+    cmd = ["generate", "--profile", str(tmp_path / "s.json"), "--task", "0.5,0.1",
+           "--trials", "2", "--quiet", "--out"]
+    assert main(cmd + [str(tmp_path / "a") + "/"]) == 2
+    assert "--plugins-dir" in capsys.readouterr().err
+    with pytest.warns(UserWarning):  # the spring plant breaks the contract: warned about
+        assert main(cmd + [str(tmp_path / "b") + "/", "--plugins-dir", str(tmp_path / "pl")]) == 0
+        assert main(["--plugins-dir", str(tmp_path / "pl")] + cmd + [str(tmp_path / "c") + "/"]) == 0
+    assert (tmp_path / "b" / "samples.csv").read_bytes() == (tmp_path / "c" / "samples.csv").read_bytes()
+
 # -- units -------------------------------------------------------------------------------
 
 def test_generate_in_another_unit_is_an_exact_conversion():
