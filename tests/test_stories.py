@@ -452,7 +452,7 @@ def test_submove_subjects_vary_and_no_setting_piles_up_at_a_bound():
     for key in ("dwell_sd", "dur_sd", "delay_sd", "aim_sd", "dwell_median", "dur_a"):
         v = [s.corrector["settings"][key] for s in subs]
         assert len(set(v)) == len(v), f"{key}: subjects share a value (a pile-up)"
-    cap = subs[0].subject["distributions"]["aim_max"]
+    cap = subs[0].subject["distributions"]["aim_spread_max"]
     assert max(s.corrector["settings"]["aim_sd"] for s in subs) < cap
     for s in subs:
         k = s.subject["tempo"]

@@ -31,9 +31,10 @@ Trial-to-trial sigmas
     Bounds: ``sigma_alpha <= sigma_alpha_max`` (0.4: alpha stays > 0.2 alpha_hat, as in
     fit), ``sigma_lambda`` such that at most ``stall_share`` (2 %) of the trials of the
     hardest calibrated task stall (:func:`dnapgen.rng.sigma_for_stall_share`), the
-    corrector's relative timing spread ``<= timing_max`` (0.3: with bounds of 2 sigmas the
-    selection time stays above 0.4 of its law) and aim spread ``<= aim_max`` (0.255 target
-    widths: at least 95 % of aim points inside the target). Every bound truncates its
+    corrector's relative timing spread ``<= timing_spread_max`` (0.3: with bounds of 2
+    sigmas the selection time stays above 0.4 of its law) and aim spread
+    ``<= aim_spread_max`` (0.255 target widths: at least 95 % of aim points inside the
+    target). Every bound truncates its
     lognormal by the inverse CDF (:func:`dnapgen.rng.lognormal_within`) instead of
     clipping it, so no subject sits on a bound; when the parent is beyond a bound
     (``default``: sigma_alpha 0.457) its subjects fill the part of the law inside it.
@@ -67,8 +68,8 @@ from dnapgen.rng import LognormalSpread, lognormal_within, subject_key
 __version__ = dnapgen.__version__
 
 DEFAULTS = dict(spread=1.0, stats="between", speed_sd=0.15, sigma_sd=0.2, aim_sd_sd=0.1,
-                stall_margin=1.05, stall_share=0.02, sigma_alpha_max=0.4, timing_max=0.3,
-                aim_max=0.255, amplitude_sd=0.05)
+                stall_margin=1.05, stall_share=0.02, sigma_alpha_max=0.4, timing_spread_max=0.3,
+                aim_spread_max=0.255, amplitude_sd=0.05)
 N_SCALARS = 6  # speed, sigma_alpha, sigma_lambda, mt_sigma, aim_sd, amplitude
 
 
@@ -179,7 +180,7 @@ class Spline8Source:
         """Subjects ``first .. first + n - 1`` of population ``seed``, derived from
         ``profile``. Options: ``spread`` (factor on the knot SDs), ``stats``
         (``"between"``/``"bootstrap"``), ``speed_sd``, ``sigma_sd``, ``aim_sd_sd``,
-        ``stall_margin``, ``stall_share``, ``sigma_alpha_max``, ``timing_max``, ``aim_max``,
+        ``stall_margin``, ``stall_share``, ``sigma_alpha_max``, ``timing_spread_max``, ``aim_spread_max``,
         ``amplitude_sd``, ``first``, ``manager``."""
         from dnapgen.components import make_corrector, make_plant
         from dnapgen.interfaces import optional
@@ -240,7 +241,7 @@ class Spline8Source:
             st = dict(settings) if vary is None else vary(
                 tempo=float(tempo[j]), timing=LognormalSpread(o["sigma_sd"], U[j, 3]),
                 aim=LognormalSpread(o["aim_sd_sd"], U[j, 4]),
-                timing_max=o["timing_max"], aim_max=o["aim_max"])
+                timing_max=o["timing_spread_max"], aim_max=o["aim_spread_max"])
             subject = {
                 "source": "spline8", "index": int(k), "population_seed": seed,
                 "parent": profile.name, "statistics": used, "spread": o["spread"],
@@ -253,7 +254,7 @@ class Spline8Source:
                 "distributions": {k2: o[k2] for k2 in ("speed_sd", "sigma_sd", "aim_sd_sd",
                                                         "amplitude_sd", "stall_margin",
                                                         "stall_share", "sigma_alpha_max",
-                                                        "timing_max", "aim_max")},
+                                                        "timing_spread_max", "aim_spread_max")},
             }
             lm = profile.lam_model
             out.append(attrs.evolve(
