@@ -39,8 +39,9 @@ continuous across the switch. ``corrector.reference`` is called in blocks of who
 reference comes to rest (optional ``rest(plan)``, see :class:`dnapgen.interfaces.Corrector`)
 the samples from then on are filled with that state, not evaluated.
 
-Samples: the uniform grid ``t = k / rate`` up to the end of the movement, plus one sample at
-the exact switch time (phase ``ballistic``). Every trial's result depends only on its own
+Samples: the uniform grid ``t = k / rate`` up to the first grid time at or after the end of
+the movement (the last grid time before ``t_max`` for a trial the guard cuts), plus one
+sample at the exact switch time (phase ``ballistic``). Every trial's result depends only on its own
 inputs (element-wise arithmetic only on per-trial data; no reductions across trials), so
 the output does not depend on how trials are split into batches.
 
