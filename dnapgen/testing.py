@@ -20,7 +20,8 @@ What is checked:
     switch states gives end times after the switch; the reference starts from the switch
     state, its velocity and acceleration are the time derivatives of its displacement
     (central differences), a batch call equals per-trial calls bit for bit, and ``rest``
-    (if given) holds exactly; ``for_subject`` at tempo 1 (if given) keeps the settings.
+    (if given) holds exactly; ``for_subject`` (if given) keeps the settings at tempo 1 and
+    keeps them inside the corrector's own limits in the far tail of a wide law.
 ``check_exporter``
     the contract; an output appears only on ``close`` and is complete, ``abort`` leaves
     nothing, an existing output is not replaced without ``force``; the bytes do not depend
@@ -258,6 +259,14 @@ def check_corrector(factory, settings=None, *, plant=None, D=0.5, W=0.05, trials
                  f"{same} != {st}")
         factory(**vary(tempo=1.3, timing=LognormalSpread(0.2, 0.9),
                        aim=LognormalSpread(0.1, 0.2), timing_max=math.inf, aim_max=math.inf))
+        # the far tail of a wide law: the corrector's own limits keep its settings valid
+        far = LognormalSpread(5.0, 1.0 - 1e-12)
+        try:
+            factory(**vary(tempo=1.0, timing=far, aim=far, timing_max=math.inf,
+                           aim_max=math.inf))
+        except (ValueError, TypeError) as exc:
+            _require(False, "for_subject holds its settings inside the corrector's own limits "
+                     "(pass them as the laws' hi)", str(exc))
         done.append("for_subject")
     summary = getattr(corr, "summary", None)
     if callable(summary):

@@ -1,6 +1,7 @@
 """Every built-in component passes the conformance kit (dnapgen.testing), and the kit
 catches components that break their contract."""
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -139,9 +140,16 @@ def test_kit_catches_bad_correctors():
             t, th = super().rest(plan)
             return t - 0.05, th
 
+    class Unbounded(base):  # a subject's spread multiplied, past the setting's own limit
+        def for_subject(self, *, tempo, timing, aim, timing_max, aim_max):
+            st = super().for_subject(tempo=tempo, timing=timing, aim=aim,
+                                     timing_max=timing_max, aim_max=aim_max)
+            return dict(st, mt_sigma=self.mt_sigma * timing(1.0, hi=math.inf))
+
     for cls, needle in ((Jumpy, "starts from the switch state"),
                         (Sloppy, "omega of the reference is d theta / dt"),
-                        (Restless, "after t_rest")):
+                        (Restless, "after t_rest"),
+                        (Unbounded, "inside the corrector's own limits")):
         with pytest.raises(ConformanceError, match=needle):
             check_corrector(cls)
 
