@@ -13,6 +13,19 @@ from dnapgen.cli import main
 
 # -- API ---------------------------------------------------------------------------------
 
+
+def shipped_with(corrector):
+    """The name of a shipped profile whose corrector is ``corrector`` (``default`` first):
+    the tests below are about the corrector, whichever profile ships it."""
+    import json
+    from dnapgen.profile import shipped_profiles
+    names = sorted(shipped_profiles(), key=lambda n: (n != "default", n))
+    for n in names:
+        if json.loads(shipped_profiles()[n].read_text())["corrector"]["name"] == corrector:
+            return n
+    pytest.skip(f"no shipped profile uses the {corrector} corrector")
+
+
 def test_streaming_path_is_top_level_and_equals_generate(tmp_path):
     plan = dnapgen.Plan("default", tasks=[(0.5, 0.1)], trials=7, seed=3)
     name = dnapgen.write_chunks(plan.iter_chunks(3), tmp_path / "run.parquet", plan.manifest())
@@ -316,13 +329,13 @@ def test_csv_exporter_refuses_a_file_name_instead_of_making_a_folder(tmp_path, c
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("profile", ["default", "p50-submove"])
+@pytest.mark.parametrize("corrector", ["minjerk", "submove"])
 @pytest.mark.parametrize("rate", [120.0, 500.0, 2000.0])
-def test_every_trial_ends_at_rest_on_its_last_sample(profile, rate):
+def test_every_trial_ends_at_rest_on_its_last_sample(corrector, rate):
     """docs/formats.md: the last sample of a trial is the first grid time at or after the
     end of the movement, where the link rests: velocity and acceleration exactly zero, the
     torque the plant's holding torque there, and theta_end that sample's angle."""
-    pop = dnapgen.generate(profile, trials=40, seed=2, rate=rate)
+    pop = dnapgen.generate(shipped_with(corrector), trials=40, seed=2, rate=rate)
     tr = pop.trials.set_index("trial")
     assert (tr.status != "timeout").all()  # the guard's cut is not this property
     last = pop.samples.groupby("trial").tail(1).set_index("trial").loc[tr.index]
@@ -389,7 +402,7 @@ def test_signal_before_completion_still_says_nothing_was_left(tmp_path, monkeypa
 
 def test_subjects_vary_the_amplitude_model_and_no_parameter_piles_up_at_a_cap():
     from dnapgen.subjects import make_subjects
-    parent = dnapgen.load_profile("default")
+    parent = dnapgen.load_profile(shipped_with("minjerk"))
     subs = make_subjects(parent, 40, 3)
     ratio_a = np.array([s.alpha_model.a / parent.alpha_model.a for s in subs])
     ratio_c = np.array([s.alpha_model.c / parent.alpha_model.c for s in subs])
@@ -446,7 +459,7 @@ def test_submove_subjects_vary_and_no_setting_piles_up_at_a_bound():
     between subjects, the aim spread stays strictly below its cap, and tempo scales every
     duration of the corrector together."""
     from dnapgen.subjects import make_subjects
-    parent = dnapgen.load_profile("p50-submove")
+    parent = dnapgen.load_profile(shipped_with("submove"))
     subs = make_subjects(parent, 30, 5)
     ps = parent.corrector["settings"]
     for key in ("dwell_sd", "dur_sd", "delay_sd", "aim_sd", "dwell_median", "dur_a"):
