@@ -283,7 +283,8 @@ def test_sigterm_midway_fit(tmp_path, sd3):
         # fit reports the trials it skipped once every trial is preprocessed, before the
         # models are fitted (the vendored recording has one such trial)
         for line in proc.stderr:
-            if line.startswith("dnapgen fit: skipped"):
+            # under load a progress line can precede it on the same line, ended by "\r ESC[K"
+            if line.rsplit("\r", 1)[-1].replace("\x1b[K", "").startswith("dnapgen fit: skipped"):
                 break
         else:
             raise AssertionError("fit never reported its skipped trials")
