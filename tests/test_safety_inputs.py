@@ -168,7 +168,8 @@ def test_exporter_calling_sys_exit_is_an_error(tmp_path, capsys):
 def test_interrupt_while_libraries_load(tmp_path, sig, lib):
     """The signal is sent once the process has mapped ``lib`` (its imports are running):
     one line, exit 128 + signal, no traceback, nothing written."""
-    proc = subprocess.Popen([str(DNAPGEN), "generate", "--trials", "2", "--out", "o"],
+    # --quiet: under load the run can pass the 2 s after which a progress line shows
+    proc = subprocess.Popen([str(DNAPGEN), "generate", "--trials", "2", "--quiet", "--out", "o"],
                             cwd=tmp_path, stderr=subprocess.PIPE, text=True)
     maps = Path(f"/proc/{proc.pid}/maps")
     deadline = time.monotonic() + 60
