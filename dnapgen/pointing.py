@@ -138,6 +138,13 @@ class Plan2D:
         t1d = [(t.distance * self.scale, t.width * self.scale) for t in self.tasks2d]
         self.plan = Plan(prof, t1d, trials, seed, rate, **plan_options)
         self.profile = prof
+        # each subject's own perpendicular channel (a subject source may vary it)
+        self.laterals = [p.lateral for p in self.plan.subject_profiles]
+        if any(lat is None for lat in self.laterals):
+            k = next(i for i, lat in enumerate(self.laterals) if lat is None)
+            raise ProfileError(f"subject {k + self.plan.first_subject} has no perpendicular "
+                               "channel (field lateral); use a subject source that keeps the "
+                               "parent's lateral block")
         st = np.array([t.start for t in self.tasks2d], float)
         tg = np.array([t.target for t in self.tasks2d], float)
         d = tg - st
@@ -162,13 +169,19 @@ class Plan2D:
         gid = tr["trial"]
         subj = tr["subject"]
         per = self.plan.trials_per_subject
-        n_u = lateral.n_uniforms(self.profile.lateral)
-        u = np.empty((gid.size, n_u))
-        for s in np.unique(subj):
+        e, f = np.empty(gid.size), np.empty(gid.size)
+        shp = None
+        for s in np.unique(subj):  # one block of trials per subject: its own channel
             m = subj == s
-            u[m] = lateral.stream_uniforms(subject_key(self.plan.seed, int(s)), gid[m] - s * per,
-                                           lateral.STREAM0, n_u)
-        e, shp, f = lateral.draw(self.profile.lateral, tr["D"], tr["W"], u)
+            lat = self.laterals[int(s) - self.plan.first_subject]
+            u = lateral.stream_uniforms(subject_key(self.plan.seed, int(s)), gid[m] - s * per,
+                                        lateral.STREAM0, lateral.n_uniforms(lat))
+            e[m], sm, f[m] = lateral.draw(lat, tr["D"][m], tr["W"][m], u)
+            if shp is None:
+                shp = np.empty((gid.size, sm.shape[1]))
+            shp[m] = sm
+        if shp is None:
+            shp = np.empty((0, lateral.K_SHAPE))
         first = np.searchsorted(sa["trial"], gid)
         end = np.r_[first[1:], sa["trial"].size]
         last = end - 1
@@ -176,7 +189,8 @@ class Plan2D:
         k = 1.0 / self.scale
         x, y, along, perp, theta_max, t_a, t_s, delta = lateral.paths(
             first, end, sa["t"], sa["theta"], sa["omega"], tr["t_ballistic"], tr["D"], e, f,
-            shp, self._start[task], self._dir[task], k, MIN_BLEND_S)
+            shp, self._start[task], self._dir[task], k, MIN_BLEND_S,
+            tr.get("t_rest"), sa["accel"])
         sa = dict(sa, x=x, y=y, along=along, perp=perp)
         st, dr = self._start[task], self._dir[task]
         ea, ep = along[last], perp[last]
@@ -193,14 +207,32 @@ class Plan2D:
         :meth:`chunk`: vx, vy, ax, ay per sample."""
         tr, sa = chunk.trials, chunk.samples
         row = np.searchsorted(tr["trial"], sa["trial"])
+        return self._velocity(tr, row, sa["t"], sa["theta"], sa["omega"], sa["accel"])
+
+    def _velocity(self, tr, row, t, theta, omega, accel):
         dr = self._dir[tr["task"]]
-        vx, vy, ax, ay = lateral.path_derivatives(row, sa["theta"], sa["omega"], sa["accel"],
-                                                  tr["theta_max"], tr["D"], tr["lateral_offset"],
+        vx, vy, ax, ay = lateral.path_derivatives(row, theta, omega, accel, tr["theta_max"],
+                                                  tr["D"], tr["lateral_offset"],
                                                   tr["lateral_shape"], dr, 1.0 / self.scale)
-        d1, d2 = lateral.blend_derivatives(row, sa["t"], tr["blend_start"], tr["blend_stop"],
+        d1, d2 = lateral.blend_derivatives(row, t, tr["blend_start"], tr["blend_stop"],
                                            tr["lateral_correction"])
         ux, uy = dr[row, 0], dr[row, 1]
         return vx - d1 * uy, vy + d1 * ux, ax - d2 * uy, ay + d2 * ux
+
+    def path_state(self, chunk: Chunk, row, t, theta, omega, accel):
+        """The 2-D path of the trials of ``chunk`` (rows ``row`` of its trials) at any
+        along-axis state (``theta``, ``omega``, ``accel`` at times ``t``, e.g. between the
+        samples): x, y, vx, vy, ax, ay (output unit, /s, /s^2)."""
+        tr = chunk.trials
+        along, perp = lateral.path_position(row, t, theta, tr["theta_max"], tr["D"],
+                                            tr["lateral_offset"], tr["lateral_shape"],
+                                            tr["blend_start"], tr["blend_stop"],
+                                            tr["lateral_correction"], 1.0 / self.scale)
+        dr = self._dir[tr["task"]][row]
+        st = self._start[tr["task"]][row]
+        x = st[:, 0] + along * dr[:, 0] - perp * dr[:, 1]
+        y = st[:, 1] + along * dr[:, 1] + perp * dr[:, 0]
+        return (x, y) + self._velocity(tr, row, t, theta, omega, accel)
 
     def iter_chunks(self, chunk_size=2000):
         n = self.n_trials
