@@ -513,6 +513,22 @@ def _robust_sd(x):
     return float(1.4826 * np.median(np.abs(x - np.median(x))))
 
 
+RHO_MAX = 0.95  # |correlation| of the noise normals: a degenerate copula is not a subject
+
+
+def _normal_score_corr(x, y):
+    """Correlation of the normal scores behind ``x`` and ``y`` from Spearman's rank
+    correlation (``2 sin(pi r_s / 6)``, exact for a Gaussian copula, robust to the heavy
+    tails of relative residuals); 0 with fewer than 4 pairs."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    if x.size < 4 or np.ptp(x) == 0 or np.ptp(y) == 0:
+        return 0.0
+    rx = np.argsort(np.argsort(x)).astype(float)
+    ry = np.argsort(np.argsort(y)).astype(float)
+    rs = float(np.corrcoef(rx, ry)[0, 1])
+    return float(np.clip(2.0 * math.sin(math.pi * rs / 6.0), -RHO_MAX, RHO_MAX))
+
+
 def _check_options(opts):
     """Filter and detection options: one clear error instead of a scipy traceback."""
     def num(name):
@@ -645,6 +661,7 @@ def fit_profile(recordings, *, plant=None, plant_params=None, scale=1.0, unit=No
     res_l = lam / l_pred - 1
     noise0 = Noise()
     sig_a, sig_l = _robust_sd(res_a[even]), _robust_sd(res_l[even])
+    rho_al = _normal_score_corr(res_a[even], res_l[even])
     # alpha draws stay above ALPHA_FLOOR alpha_hat: the lower truncation bound (in units of
     # sigma_alpha) moves in for a noisy subject instead of the subject's sigma shrinking
     a_lo = noise0.alpha_bounds[0]
@@ -768,7 +785,7 @@ def fit_profile(recordings, *, plant=None, plant_params=None, scale=1.0, unit=No
         plant={"name": plant, "params": plant_obj.params(), "linear": lin},
         dnap=DNAP(psi=psi), alpha_model=amodel, lam_model=lmodel,
         noise=Noise(sigma_alpha=sig_a, sigma_lambda=sig_l,
-                    alpha_bounds=(float(a_lo), noise0.alpha_bounds[1])),
+                    alpha_bounds=(float(a_lo), noise0.alpha_bounds[1]), rho_alpha_lambda=rho_al),
         corrector={"name": corrector, "settings": corr_settings},
         tasks={"calibrated": [list(t) for t in tasks],
                "D_range": [min(t[0] for t in tasks), max(t[0] for t in tasks)],

@@ -16,7 +16,7 @@ from .plugins import Manager, get_manager  # noqa: F401
 from .population import Chunk, Population
 from .profile import Profile, load_profile
 from .validate import whole
-from .rng import subject_key, truncnorm_from_uniform, uniforms
+from .rng import correlated_uniform, subject_key, truncnorm_from_uniform, uniforms
 
 N_OWN_UNIFORMS = 2  # eps_alpha, eps_lambda; the corrector's come after
 
@@ -304,7 +304,8 @@ class Plan:
                                "difficulty factor for some task; use tasks inside the calibrated range")
         nz = prof.noise
         eps_a = truncnorm_from_uniform(u[:, 0], nz.sigma_alpha, *nz.alpha_bounds)
-        eps_l = truncnorm_from_uniform(u[:, 1], nz.sigma_lambda, *nz.lambda_bounds)
+        eps_l = truncnorm_from_uniform(correlated_uniform(u[:, 0], u[:, 1], nz.rho_alpha_lambda),
+                                       nz.sigma_lambda, *nz.lambda_bounds)
         alpha = alpha_hat * (1 + eps_a)
         lam = lam_hat * (1 + eps_l)
         _check_range(prof, plant, alpha, lam, self.rate)

@@ -43,7 +43,8 @@ CLOSED_FIELDS = {
     "dnap": {"zeta", "psi", "interpolation"},
     "alpha_model": {"form", "a", "b", "c"},
     "lam_model": {"form", "d", "e", "f"},
-    "noise": {"sigma_alpha", "alpha_bounds", "sigma_lambda", "lambda_bounds"},
+    "noise": {"sigma_alpha", "alpha_bounds", "sigma_lambda", "lambda_bounds",
+              "rho_alpha_lambda"},
     "corrector": {"name", "settings"},
     "tasks": {"calibrated", "D_range", "ID_range"},
 }
@@ -207,6 +208,11 @@ class Noise:
     sigma_lambda: float = 0.27
     lambda_bounds: tuple[float, float] = (-1.5, 2.5)
     """Truncation of eps_lambda, in units of sigma_lambda."""
+    rho_alpha_lambda: float = 0.0
+    """Correlation of the normals behind eps_alpha and eps_lambda (a Gaussian copula: each
+    marginal stays the truncated normal above). A subject who hands over early does so on a
+    fast primary movement, so the recorded residuals are correlated; drawing them
+    independently makes (alpha, lam) pairs the subject never makes."""
 
 
 @attrs.frozen(kw_only=True)
@@ -277,7 +283,9 @@ class Profile:
             "noise": {"sigma_alpha": self.noise.sigma_alpha,
                       "alpha_bounds": list(self.noise.alpha_bounds),
                       "sigma_lambda": self.noise.sigma_lambda,
-                      "lambda_bounds": list(self.noise.lambda_bounds)},
+                      "lambda_bounds": list(self.noise.lambda_bounds),
+                      **({"rho_alpha_lambda": self.noise.rho_alpha_lambda}
+                         if self.noise.rho_alpha_lambda else {})},
             "corrector": self.corrector,
             "tasks": self.tasks,
             "max_duration": self.max_duration,
@@ -380,6 +388,12 @@ class Profile:
                     raise ProfileError(f"{where}: field noise.{n} must satisfy "
                                        f"-{MAX_BOUND_SIGMAS:g} <= low < 0 < high <= {MAX_BOUND_SIGMAS:g}")
                 noise_kw[n] = (lo, hi)
+        if "rho_alpha_lambda" in nz:
+            v = _num("noise.rho_alpha_lambda", nz["rho_alpha_lambda"])
+            if not -1.0 < v < 1.0:
+                raise ProfileError(f"{where}: field noise.rho_alpha_lambda must be between -1 "
+                                   f"and 1 (exclusive), got {v}")
+            noise_kw["rho_alpha_lambda"] = v
         nz_full = Noise(**noise_kw)
         for n in ("sigma_alpha", "sigma_lambda"):
             if getattr(nz_full, n) > 1.0:

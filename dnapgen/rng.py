@@ -8,6 +8,8 @@ output does not depend on chunk size or worker count. Vectorised: no per-trial P
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
@@ -46,6 +48,18 @@ def truncnorm_from_uniform(u: np.ndarray, sigma: float, lo: float, hi: float) ->
         return np.zeros_like(u)
     plo, phi = special.ndtr(lo), special.ndtr(hi)
     return sigma * np.clip(special.ndtri(plo + u * (phi - plo)), lo, hi)
+
+
+def correlated_uniform(u0: np.ndarray, u1: np.ndarray, rho: float) -> np.ndarray:
+    """A uniform whose normal score has correlation ``rho`` with that of ``u0`` (Gaussian
+    copula): ``Phi(rho z0 + sqrt(1 - rho^2) z1)``; ``u1`` itself when ``rho`` is 0 (so
+    independent draws keep their bits)."""
+    if rho == 0:
+        return u1
+    from scipy import special
+
+    z = rho * special.ndtri(u0) + math.sqrt(1.0 - rho * rho) * special.ndtri(u1)
+    return special.ndtr(z)
 
 
 def truncnorm_moments(sigma: float, lo: float, hi: float) -> tuple[float, float]:
