@@ -11,16 +11,17 @@ After the ballistic (DNAP) phase, the corrective phase is a superposition of up 
   onset), and starts a visual-feedback and planning delay ``delta`` later (lognormal,
   ``delay_median`` s, log-SD ``delay_sd``): ``s_{k+1} = s_k + T_k / 2 + delta``. It is
   made only when ``E_k`` is seen outside the acceptance zone ``|E_k - D| > accept * W / 2``;
-* every submovement aims at a point drawn in the target (``D + aim_sd * W * z``) and
-  travels ``A = (aim - E_k) * (gain + amp_sd * z')``: motor noise whose SD grows in
-  proportion to the intended amplitude (Meyer et al. 1988), so a submovement can miss and
-  be followed by another; submovements after the first are minimum-jerk displacements
+* every submovement aims at a point drawn in the target (``D + aim_sd * W * z``), is planned
+  to travel ``gain * (aim - E_k)`` and misses that plan by motor noise of SD ``speed_sd``
+  times the mean speed of the movement it completes (Meyer et al. 1988: distance / time;
+  for the first submovement the whole primary movement from onset, for later ones their
+  own amplitude / duration), so a submovement can miss and be followed by another; submovements after the first are minimum-jerk displacements
   (Flash & Hogan 1985) superposed on what is already planned (Flash & Henis 1991), so
   position, velocity and acceleration stay continuous;
-* durations follow a Fitts-like law of the amplitude ``T = (dur_a + dur_b log2(1 + |A| /
-  W)) exp(dur_sd z - dur_sd^2 / 2)`` (a lognormal factor of mean 1; at least ``dur_min``);
+* durations follow a Fitts-like law of the planned amplitude ``T = (dur_a + dur_b log2(1 +
+  |A| / W)) exp(dur_sd z - dur_sd^2 / 2)`` (a lognormal factor of mean 1; at least ``dur_min``);
 * after the last submovement the link rests at the final endpoint for a selection dwell
-  (lognormal, ``dwell_median``, ``dwell_sd``); before movement onset it rests for a reaction
+  (lognormal of mean ``exp(dwell_a + dwell_b ID)``, log-SD ``dwell_sd``); before movement onset it rests for a reaction
   latency (lognormal, ``latency_median``, ``latency_sd``; 0 when the recording's MT does
   not include it), reported as the trial's ``latency`` (the samples start at onset).
 
@@ -78,10 +79,13 @@ class SubMove:
     """Median reaction latency at rest before onset, s (0: no latency)."""
     latency_sd: float = attrs.field(default=0.0, converter=float, validator=_nonneg)
     """Log-SD of the latency."""
-    dwell_median: float = attrs.field(default=0.2, converter=float, validator=_nonneg)
-    """Median selection dwell at rest after the last submovement, s."""
+    dwell_a: float = attrs.field(default=-2.5, converter=float, validator=_finite)
+    """Selection dwell at rest after the last submovement: its mean is
+    ``exp(dwell_a + dwell_b ID)`` s (a smaller target is checked longer before selecting)."""
+    dwell_b: float = attrs.field(default=0.3, converter=float, validator=_finite)
+    """Growth of the log mean dwell per bit of ID."""
     dwell_sd: float = attrs.field(default=0.5, converter=float, validator=_nonneg)
-    """Log-SD of the dwell."""
+    """Log-SD of the dwell's lognormal factor (of mean 1)."""
     dur_a: float = attrs.field(default=0.15, converter=float, validator=_finite)
     """Submovement duration law intercept, s."""
     dur_b: float = attrs.field(default=0.08, converter=float, validator=_finite)
@@ -92,8 +96,9 @@ class SubMove:
     """Shortest submovement, s."""
     gain: float = attrs.field(default=1.0, converter=float, validator=_nonneg)
     """Mean travelled / intended amplitude of a submovement."""
-    amp_sd: float = attrs.field(default=0.2, converter=float, validator=_nonneg)
-    """SD of travelled / intended amplitude (motor noise proportional to amplitude)."""
+    speed_sd: float = attrs.field(default=0.05, converter=float, validator=_nonneg)
+    """Execution noise, s: the SD of a submovement's endpoint is ``speed_sd`` times the mean
+    speed of the movement it completes (Meyer et al. 1988)."""
     aim_sd: float = attrs.field(default=0.2, converter=float, validator=_nonneg)
     """SD of each submovement's aim point, in target widths."""
     accept: float = attrs.field(default=1.0, converter=float, validator=_nonneg)
@@ -127,7 +132,10 @@ class SubMove:
         z = ndtri(uniforms[:, 2:].reshape(n, K, 4)).clip(-Z_CLIP, Z_CLIP)
         latency = (_lognormal(uniforms[:, 0], self.latency_median, self.latency_sd)
                    if self.latency_median > 0 else np.zeros(n))
-        dwell = _lognormal(uniforms[:, 1], self.dwell_median, self.dwell_sd)
+        ID = np.log2(2 * D / W)
+        sd = self.dwell_sd
+        dwell = _lognormal(uniforms[:, 1], np.exp(self.dwell_a + self.dwell_b * ID - 0.5 * sd * sd),
+                           sd)
         S, T, A, active = chain(theta, t_switch, D, W, attrs.asdict(self), z, self.k_max)
         # the first submovement carries the switch state: its quintic ends at e_1 at rest
         e1 = theta + A[0]

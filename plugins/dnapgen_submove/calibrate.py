@@ -58,6 +58,53 @@ def _lognormal_fit(x, floor):
     return m / math.sqrt(q), math.sqrt(math.log(q))
 
 
+def _noise_fit(r, speed, W):
+    """(aim_sd, speed_sd) by maximum likelihood from the residuals ``r`` = travelled -
+    gain x intended of recorded submovements: the model's endpoint of a submovement is
+    normal about its plan with variance ``(gain aim_sd W)^2 + (speed_sd v)^2``, ``v`` the
+    mean speed of the movement it completes: an aim spread in target widths plus motor noise
+    proportional to speed (Meyer et al. 1988). Estimating the two together keeps each out of
+    the other (the residual of a small, slow submovement is mostly aim spread)."""
+    from scipy import optimize
+
+    r, v, W = (np.asarray(x, float) for x in (r, speed, W))
+    if r.size < 3:
+        return 0.2, 0.05
+
+    def nll(p):
+        a, b = np.exp(p)
+        var = (a * W) ** 2 + (b * v) ** 2 + 1e-18
+        return 0.5 * float(np.sum(np.log(var) + r * r / var))
+
+    res = optimize.minimize(nll, [math.log(0.2), math.log(0.05)], method="Nelder-Mead",
+                            options={"xatol": 1e-6, "fatol": 1e-9, "maxiter": 4000})
+    a, b = np.exp(res.x)
+    return float(min(a, 10.0)), float(min(b, 10.0))
+
+
+def _dwell_fit(rest, ID):
+    """Selection dwell whose mean grows with the task's difficulty: ``mean = exp(a + b ID)``
+    (Poisson quasi-likelihood by Newton steps: unbiased for the mean and unharmed by rests
+    of zero), and the log-SD of the lognormal factor of mean 1 with the SD of ``rest /
+    mean``. The recording shows the rest after the end of motion growing with ID (the
+    endpoint is checked against a smaller target before the selection)."""
+    y, x = np.asarray(rest, float), np.asarray(ID, float)
+    X = np.c_[np.ones_like(x), x]
+    if y.size < 3 or not np.any(y > 0):
+        return math.log(max(float(np.mean(y)) if y.size else 0.0, 1e-3)), 0.0, 0.0
+    beta = np.array([math.log(max(float(np.mean(y)), 1e-3)), 0.0])
+    if np.ptp(x) > 0:
+        for _ in range(50):
+            m = np.exp(X @ beta)
+            step = np.linalg.solve(X.T @ (X * m[:, None]), X.T @ (y - m))
+            beta = beta + step
+            if np.max(np.abs(step)) < 1e-12:
+                break
+    m = np.exp(X @ beta)
+    q = 1.0 + float(np.var(y / m, ddof=1))
+    return float(beta[0]), float(beta[1]), math.sqrt(math.log(q))
+
+
 def segments(x, fs, i_kf, peak_frac=motion.PEAK_FRAC, dip_frac=motion.DIP_FRAC):
     """Submovements of one trial's corrective phase: list of (start, peak, end) grid
     indices, and the end-of-motion index. ``x``: displacement on the grid."""
@@ -111,10 +158,20 @@ def _time_to_onset(data):
     return np.where(ok, first, np.nan)
 
 
-def _simulate_count(x0, D, W, s, accept, z, k_max):
+def _simulate_count(x0, t0, D, W, s, accept, z, k_max):
     """Mean number of submovements after the first, from switch positions ``x0``."""
-    _, _, _, active = chain(x0, np.zeros(x0.size), D, W, {**s, "accept": accept}, z, k_max)
+    _, _, _, active = chain(x0, t0, D, W, {**s, "accept": accept}, z, k_max)
     return float(active[1:].sum(axis=0).mean())
+
+
+def _simulate_tail(x0, t0, D, W, s, z, zd):
+    """Per trial, the simulated time (s) from the switch at ``x0`` to the selection: the
+    submovements, then the dwell (normals ``zd``)."""
+    S, T, _, active = chain(x0, t0, D, W, s, z, s["k_max"])
+    ends = np.where(active, S + T, -np.inf).max(axis=0) - t0
+    sd = s["dwell_sd"]
+    ID = np.log2(2 * D / W)
+    return ends + np.exp(s["dwell_a"] + s["dwell_b"] * ID - 0.5 * sd * sd + sd * zd)
 
 
 def _within_sd(x, groups):
@@ -132,15 +189,18 @@ def calibrate(data) -> dict:
     """Settings of ``submove`` from a :class:`dnapgen.interfaces.CalibrationData`."""
     fs = float(data.fs)
     ratio, amp_w, dur, delays, n_after, x_switch = [], [], [], [], [], []
+    intended_, travelled_, seg_W_, ID_, speed_, t_switch = [], [], [], [], [], []
     rest_after, rest_before, D_, W_, T_, err, tail_T = [], [], [], [], [], [], []
     for p in data.trials:
         x = np.asarray(p["grid_theta"], float)
         i_kf = int(p["i_kf"])
         segs, end = segments(x, fs, i_kf)
         # the fit's target is relative to the ballistic onset; the grid starts at the first sample
-        target, W = float(p["target"]) + x[int(p["i_on"])], float(p["W"])
+        i_on = int(p["i_on"])
+        target, W = float(p["target"]) + x[i_on], float(p["W"])
         n_after.append(len(segs) - 1)
-        x_switch.append(x[i_kf])
+        x_switch.append(x[i_kf] - x[i_on])
+        t_switch.append((i_kf - i_on) / fs)
         for k, (a, m, b) in enumerate(segs):
             intended = target - x[a]
             travelled = x[b] - x[a]
@@ -148,6 +208,12 @@ def calibrate(data) -> dict:
                 continue
             if abs(intended) >= W / 4:
                 ratio.append(travelled / intended)
+            intended_.append(intended)
+            travelled_.append(travelled)
+            seg_W_.append(W)
+            # the speed of the movement this one completes (the primary for the first)
+            speed_.append(abs(x[b] - x[i_on]) / ((b - i_on) / fs) if k == 0
+                          else abs(travelled) / ((b - a) / fs))
             amp_w.append(math.log2(1 + abs(travelled) / W))
             dur.append((b - a) / fs)
             if k + 1 < len(segs):
@@ -164,23 +230,26 @@ def calibrate(data) -> dict:
         tail_T.append((x.size - 1 - i_kf) / fs)
         D_.append(p["D"])
         W_.append(W)
-        T_.append(target)
+        ID_.append(math.log2(2 * p["D"] / W))
+        T_.append(target - x[i_on])
         err.append((x[-1] - target) / W)
     ratio, dur, amp_w = np.array(ratio), np.array(dur), np.array(amp_w)
+    intended, travelled, seg_W = np.array(intended_), np.array(travelled_), np.array(seg_W_)
+    speed = np.array(speed_)
     X = np.c_[np.ones_like(amp_w), amp_w]
     (da, db), *_ = np.linalg.lstsq(X, dur, rcond=None)
     pred = np.maximum(X @ [da, db], 1e-3)
-    s = {"gain": float(np.median(ratio)) if ratio.size else 1.0,
-         "amp_sd": float(min(_robust_sd(ratio), 1.0)) if ratio.size else 0.2,
+    gain = float(np.median(ratio)) if ratio.size else 1.0
+    aim_sd, speed_sd = _noise_fit(travelled - gain * intended, speed, seg_W)
+    s = {"gain": gain, "speed_sd": speed_sd, "aim_sd": aim_sd,
          "dur_a": float(da), "dur_b": float(db),
          "dur_sd": float(_robust_sd(np.log(dur / pred))),
-         "dur_min": float(max(np.percentile(dur, 2), MIN_SEGMENT)),
-         "aim_sd": float(_robust_sd(err))}
+         "dur_min": float(max(np.percentile(dur, 2), MIN_SEGMENT))}
     if len(delays) >= 3:
         s["delay_median"], s["delay_sd"] = _lognormal_fit(delays, 1.0 / fs)
     else:
         s["delay_median"], s["delay_sd"] = float(np.median(dur)) / 2, 0.3
-    s["dwell_median"], s["dwell_sd"] = _lognormal_fit(rest_after, 1.0 / fs)
+    s["dwell_a"], s["dwell_b"], s["dwell_sd"] = _dwell_fit(np.maximum(rest_after, 0.0), ID_)
     t5 = _time_to_onset(data)
     lat = np.array(rest_before) - (np.nan_to_num(t5, nan=0.0) if t5 is not None else 0.0)
     if np.median(lat) > 1.0 / fs:
@@ -193,12 +262,12 @@ def calibrate(data) -> dict:
     reps = 50
     # common random numbers (a fixed stream: the calibration is deterministic)
     z = np.random.default_rng(20140401).standard_normal((reps * x0.size, 6, 4)).clip(-4, 4)
-    x0r, Dr, Wr = (np.tile(v, reps) for v in (x0, Tg, Wg))
+    x0r, t0r, Dr, Wr = (np.tile(v, reps) for v in (x0, np.array(t_switch), Tg, Wg))
     want = float(np.mean(n_after))
     lo, hi = 0.0, 10.0
     for _ in range(40):
         mid = 0.5 * (lo + hi)
-        if _simulate_count(x0r, Dr, Wr, s, mid, z, 6) > want:
+        if _simulate_count(x0r, t0r, Dr, Wr, s, mid, z, 6) > want:
             lo = mid
         else:
             hi = mid
@@ -206,7 +275,39 @@ def calibrate(data) -> dict:
     s["accept"] = float(min(0.5 * (lo + hi), 1.0))
     s["k_max"] = 6
     task = np.unique(np.c_[D_, W_], axis=0, return_inverse=True)[1].ravel()
+    taskr = np.tile(task, reps)
+    zd = np.random.default_rng(20140402).standard_normal(x0r.size).clip(-4, 4)
+    # timing noise: the spread of segment durations and delays measured bound to bound
+    # overstates it (neighbouring segments share a boundary, so an error in where the speed
+    # dip falls lengthens one and shortens the next, and drawn independently those errors
+    # add up); both log-SDs are scaled by one factor so that the simulated time from the
+    # recorded switches to the selection spreads within tasks as the recorded one
+    rec_sd = _within_sd(np.array(tail_T), task)
+    sd0 = (s["dur_sd"], s["delay_sd"])
+
+    def spread(c):
+        s.update(dur_sd=c * sd0[0], delay_sd=c * sd0[1])
+        return _within_sd(_simulate_tail(x0r, t0r, Dr, Wr, s, z, zd), taskr)
+
+    lo, hi = 0.0, 1.0
+    if spread(hi) <= rec_sd:
+        lo = hi
+    elif spread(lo) >= rec_sd:
+        hi = lo
+    for _ in range(30 if lo < hi else 0):
+        mid = 0.5 * (lo + hi)
+        if spread(mid) > rec_sd:
+            hi = mid
+        else:
+            lo = mid
+    c = 0.5 * (lo + hi)
+    s.update(dur_sd=c * sd0[0], delay_sd=c * sd0[1])
+    sim = _simulate_tail(x0r, t0r, Dr, Wr, s, z, zd)
     s["diagnostics"] = {"recorded_corrections_after_first": want, "segments": int(dur.size),
                         "recorded_within_task_sd_switch_to_end_s":
-                            _within_sd(np.array(tail_T), task)}
+                            _within_sd(np.array(tail_T), task),
+                        "simulated_within_task_sd_switch_to_end_s": _within_sd(sim, taskr),
+                        "timing_sd_factor": c,
+                        "recorded_mean_switch_to_end_s": float(np.mean(tail_T)),
+                        "simulated_mean_switch_to_end_s": float(np.mean(sim))}
     return s

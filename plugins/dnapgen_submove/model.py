@@ -8,12 +8,20 @@ import numpy as np
 
 
 def chain(E0, t0, D, W, s, z, k_max):
-    """Submovements planned from the switch position ``E0`` at time ``t0`` (arrays of n).
+    """Submovements planned from the switch position ``E0`` at time ``t0`` (arrays of n;
+    position and time from movement onset, where the primary movement starts at rest).
 
-    ``s``: settings (gain, amp_sd, aim_sd, accept, dur_a, dur_b, dur_sd, dur_min,
-    delay_median, delay_sd); ``z``: standard normals (n, K, 4): aim, amplitude noise, delay,
+    ``s``: settings (gain, speed_sd, aim_sd, accept, dur_a, dur_b, dur_sd, dur_min,
+    delay_median, delay_sd); ``z``: standard normals (n, K, 4): aim, execution noise, delay,
     duration of each submovement. Returns ``S`` onsets, ``T`` durations, ``A`` amplitudes,
-    ``active`` (all (K, n)); inactive rows have ``A = 0``, ``T = 1``, ``S = t0``."""
+    ``active`` (all (K, n)); inactive rows have ``A = 0``, ``T = 1``, ``S = t0``.
+
+    Each submovement is planned to travel ``gain (aim - E)`` over a duration set by that
+    planned amplitude; it ends off its plan by a normal error of SD ``speed_sd`` times the
+    mean speed of the movement it completes (Meyer et al. 1988: endpoint SD proportional to
+    distance / time). The first submovement completes the primary movement, so its speed is
+    that of the whole primary (from onset to the first submovement's end); later ones are
+    movements of their own (amplitude / duration)."""
     n, K = E0.size, z.shape[1]
     S = np.empty((K, n))
     T = np.empty((K, n))
@@ -30,12 +38,17 @@ def chain(E0, t0, D, W, s, z, k_max):
                 on[:] = False
             t = t + half + s["delay_median"] * np.exp(s["delay_sd"] * z[:, k, 2])
         aim = D + s["aim_sd"] * W * z[:, k, 0]
-        amp = (aim - E) * (s["gain"] + s["amp_sd"] * z[:, k, 1])
+        plan = (aim - E) * s["gain"]
         # lognormal factor of mean 1: the law gives the mean duration
         sd = s["dur_sd"]
-        dur = ((s["dur_a"] + s["dur_b"] * np.log2(1 + np.abs(amp) / W))
+        dur = ((s["dur_a"] + s["dur_b"] * np.log2(1 + np.abs(plan) / W))
                * np.exp(sd * z[:, k, 3] - 0.5 * sd * sd))
         dur = np.maximum(dur, s["dur_min"])
+        if k == 0:
+            speed = np.abs(E + plan) / (t + dur)
+        else:
+            speed = np.abs(plan) / dur
+        amp = plan + s["speed_sd"] * speed * z[:, k, 1]
         A[k] = np.where(on, amp, 0.0)
         T[k] = np.where(on, dur, 1.0)
         S[k] = np.where(on, t, t0)
