@@ -261,4 +261,4 @@ def calibrate(per, even, odd, durations):
 
 @dnapgen.hookimpl
 def dnapgen_register_correctors(register):
-    register.corrector("minjerk", MinJerk, default=True)
+    register.corrector("minjerk", MinJerk)

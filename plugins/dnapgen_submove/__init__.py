@@ -10,7 +10,8 @@ After the ballistic (DNAP) phase, the corrective phase is a superposition of up 
   (``E_k``) is predictable, at the peak speed of submovement ``k`` (``T_k / 2`` after its
   onset), and starts a visual-feedback and planning delay ``delta`` later (lognormal,
   ``delay_median`` s, log-SD ``delay_sd``): ``s_{k+1} = s_k + T_k / 2 + delta``. It is
-  made only when ``E_k`` is seen outside the acceptance zone ``|E_k - D| > accept * W / 2``;
+  made only when ``E_k`` is seen outside the acceptance zone: ``|E_k + see_sd W z - D| >
+  accept * W / 2`` (a normal error of seeing, in target widths);
 * every submovement aims at a point drawn in the target (``D + aim_sd * W * z``), is planned
   to travel ``gain * (aim - E_k)`` and misses that plan by motor noise of SD ``speed_sd``
   times the mean speed of the movement it completes (Meyer et al. 1988: distance / time;
@@ -104,6 +105,9 @@ class SubMove:
     accept: float = attrs.field(default=1.0, converter=float, validator=_nonneg)
     """A further submovement is made while the planned endpoint is more than accept * W / 2
     from the target centre."""
+    see_sd: float = attrs.field(default=0.0, converter=float, validator=_nonneg)
+    """SD of the error with which a submovement's endpoint is seen, in target widths (the
+    decision to correct is made on the seen endpoint)."""
     delay_median: float = attrs.field(default=0.15, converter=float, validator=_nonneg)
     """Median delay from the previous submovement's peak speed to the next onset, s."""
     delay_sd: float = attrs.field(default=0.3, converter=float, validator=_nonneg)
@@ -113,7 +117,7 @@ class SubMove:
 
     name = "submove"
     closed_form = True
-    n_uniforms = 2 + 4 * K_MAX
+    n_uniforms = 2 + 5 * K_MAX
 
     @staticmethod
     def calibrate(data):
@@ -129,7 +133,7 @@ class SubMove:
         n = t_switch.size
         K = K_MAX
         from scipy.special import ndtri
-        z = ndtri(uniforms[:, 2:].reshape(n, K, 4)).clip(-Z_CLIP, Z_CLIP)
+        z = ndtri(uniforms[:, 2:].reshape(n, K, 5)).clip(-Z_CLIP, Z_CLIP)
         latency = (_lognormal(uniforms[:, 0], self.latency_median, self.latency_sd)
                    if self.latency_median > 0 else np.zeros(n))
         ID = np.log2(2 * D / W)
@@ -250,4 +254,4 @@ def _compiled():
 
 @dnapgen.hookimpl
 def dnapgen_register_correctors(register):
-    register.corrector("submove", SubMove)
+    register.corrector("submove", SubMove, default=True)

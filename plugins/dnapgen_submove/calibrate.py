@@ -261,19 +261,43 @@ def calibrate(data) -> dict:
     Tg, Wg = np.array(T_), np.array(W_)
     reps = 50
     # common random numbers (a fixed stream: the calibration is deterministic)
-    z = np.random.default_rng(20140401).standard_normal((reps * x0.size, 6, 4)).clip(-4, 4)
+    z = np.random.default_rng(20140401).standard_normal((reps * x0.size, 6, 5)).clip(-4, 4)
     x0r, t0r, Dr, Wr = (np.tile(v, reps) for v in (x0, np.array(t_switch), Tg, Wg))
     want = float(np.mean(n_after))
-    lo, hi = 0.0, 10.0
-    for _ in range(40):
-        mid = 0.5 * (lo + hi)
-        if _simulate_count(x0r, t0r, Dr, Wr, s, mid, z, 6) > want:
-            lo = mid
-        else:
-            hi = mid
-    # at most the target itself: a subject who sees the endpoint outside corrects it
-    s["accept"] = float(min(0.5 * (lo + hi), 1.0))
     s["k_max"] = 6
+
+    def accept_for(see_sd):
+        """The acceptance zone that makes as many submovements after the first as recorded
+        (bisection; common random numbers, so the count is monotone), at most 1 (an
+        endpoint seen outside the target is corrected)."""
+        lo, hi = 0.0, 10.0
+        for _ in range(30):
+            mid = 0.5 * (lo + hi)
+            if _simulate_count(x0r, t0r, Dr, Wr, {**s, "see_sd": see_sd}, mid, z, 6) > want:
+                lo = mid
+            else:
+                hi = mid
+        return float(min(0.5 * (lo + hi), 1.0))
+
+    def miss_rate(see_sd):
+        acc = accept_for(see_sd)
+        _, _, A, _ = chain(x0r, t0r, Dr, Wr, {**s, "see_sd": see_sd, "accept": acc}, z, 6)
+        return float(np.mean(np.abs(x0r + A.sum(axis=0) - Dr) > Wr / 2)), acc
+
+    # the error of seeing: as many selections outside the target as recorded
+    want_miss = float(np.mean(np.abs(np.array(err)) > 0.5))
+    see_lo, see_hi = 0.0, 2.0
+    if want_miss > 0 and miss_rate(see_hi)[0] > want_miss:
+        for _ in range(20):
+            mid = 0.5 * (see_lo + see_hi)
+            if miss_rate(mid)[0] > want_miss:
+                see_hi = mid
+            else:
+                see_lo = mid
+        s["see_sd"] = 0.5 * (see_lo + see_hi)
+    else:
+        s["see_sd"] = 0.0 if want_miss == 0 else see_hi
+    sim_miss, s["accept"] = miss_rate(s["see_sd"])
     task = np.unique(np.c_[D_, W_], axis=0, return_inverse=True)[1].ravel()
     taskr = np.tile(task, reps)
     zd = np.random.default_rng(20140402).standard_normal(x0r.size).clip(-4, 4)
@@ -304,6 +328,7 @@ def calibrate(data) -> dict:
     s.update(dur_sd=c * sd0[0], delay_sd=c * sd0[1])
     sim = _simulate_tail(x0r, t0r, Dr, Wr, s, z, zd)
     s["diagnostics"] = {"recorded_corrections_after_first": want, "segments": int(dur.size),
+                        "recorded_miss_rate": want_miss, "simulated_miss_rate": sim_miss,
                         "recorded_within_task_sd_switch_to_end_s":
                             _within_sd(np.array(tail_T), task),
                         "simulated_within_task_sd_switch_to_end_s": _within_sd(sim, taskr),

@@ -11,9 +11,9 @@ def chain(E0, t0, D, W, s, z, k_max):
     """Submovements planned from the switch position ``E0`` at time ``t0`` (arrays of n;
     position and time from movement onset, where the primary movement starts at rest).
 
-    ``s``: settings (gain, speed_sd, aim_sd, accept, dur_a, dur_b, dur_sd, dur_min,
-    delay_median, delay_sd); ``z``: standard normals (n, K, 4): aim, execution noise, delay,
-    duration of each submovement. Returns ``S`` onsets, ``T`` durations, ``A`` amplitudes,
+    ``s``: settings (gain, speed_sd, aim_sd, accept, see_sd, dur_a, dur_b, dur_sd, dur_min,
+    delay_median, delay_sd); ``z``: standard normals (n, K, 5): aim, execution noise, delay,
+    duration of each submovement, and the error with which its endpoint is seen. Returns ``S`` onsets, ``T`` durations, ``A`` amplitudes,
     ``active`` (all (K, n)); inactive rows have ``A = 0``, ``T = 1``, ``S = t0``.
 
     Each submovement is planned to travel ``gain (aim - E)`` over a duration set by that
@@ -21,7 +21,12 @@ def chain(E0, t0, D, W, s, z, k_max):
     mean speed of the movement it completes (Meyer et al. 1988: endpoint SD proportional to
     distance / time). The first submovement completes the primary movement, so its speed is
     that of the whole primary (from onset to the first submovement's end); later ones are
-    movements of their own (amplitude / duration)."""
+    movements of their own (amplitude / duration).
+
+    The next submovement is made when the endpoint, as seen (off by ``see_sd`` target widths,
+    a normal error), lies outside ``accept`` half widths of the target centre: a subject
+    who sees the cursor inside selects, so an endpoint just outside is sometimes selected
+    (a miss) and one just inside sometimes corrected."""
     n, K = E0.size, z.shape[1]
     S = np.empty((K, n))
     T = np.empty((K, n))
@@ -33,7 +38,8 @@ def chain(E0, t0, D, W, s, z, k_max):
     half = np.zeros(n)
     for k in range(K):
         if k > 0:
-            on &= np.abs(E - D) > s["accept"] * W / 2
+            seen = E + s["see_sd"] * W * z[:, k - 1, 4]
+            on &= np.abs(seen - D) > s["accept"] * W / 2
             if k >= k_max:
                 on[:] = False
             t = t + half + s["delay_median"] * np.exp(s["delay_sd"] * z[:, k, 2])
