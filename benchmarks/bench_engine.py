@@ -25,7 +25,7 @@ Usage::
 
     python benchmarks/bench_engine.py            # ~2-4 min
     python benchmarks/bench_engine.py --quick    # ~30 s
-    python benchmarks/bench_engine.py --profile p50-submove   # another profile's corrector
+    python benchmarks/bench_engine.py --profile p50-minjerk   # another profile's corrector
 """
 
 from __future__ import annotations

@@ -167,7 +167,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--smooth", type=int, default=6,
                    help="binomial smoothing passes of the mean DNAP in zeta (default 6)")
     f.add_argument("--corrector", default=None,
-                   help="corrector to calibrate (its plugin's calibrate); default minjerk")
+                   help="corrector to calibrate (its plugin's calibrate); default: the registry's default corrector")
     f.add_argument("--strict", action="store_true", help="a bad trial is an error, not a skip")
     f.add_argument("--force", action="store_true", help="replace an existing profile")
     f.add_argument("--quiet", action="store_true", help="no progress bar")

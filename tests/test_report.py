@@ -245,7 +245,7 @@ def test_energy_balance_detects_a_wrong_integrator():
 def test_report_has_motion_metrics_beside_the_recording(sd3, tmp_path):
     from dnapgen import motion
     out = tmp_path / "motion"
-    res = R.make_report(out, "p50-submove", recordings=[sd3], trials=20, seed=2, fig_trials=0)
+    res = R.make_report(out, "default", recordings=[sd3], trials=20, seed=2, fig_trials=0)
     mo = res["motion"]
     rec = mo["recorded"]["overall"]
     # the recording's own figures (same method as the table)

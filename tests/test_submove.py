@@ -13,7 +13,7 @@ from dnapgen.plugins import Manager
 from dnapgen_submove import K_MAX, SubMove, _reference_numpy
 from dnapgen_submove.model import chain
 
-PROFILE = "p50-submove"
+PROFILE = "default"
 
 
 def _plan_of(corr, n=400, seed=3, D=0.5, W=0.05):
@@ -62,6 +62,8 @@ def test_reference_starts_at_the_switch_state_and_is_c2(corr):
     checked = 0
     for k in range(1, K_MAX):
         on = np.flatnonzero(k < active)
+        if not on.size:  # no trial makes this many submovements
+            continue
         for tk in (S[k, on], S[k, on] + T[k, on], plan["t0"][on] + T[0, on]):
             def jump(e):
                 return np.abs(corr.reference(plan, on, tk + e)[2] - corr.reference(plan, on, tk - e)[2])
@@ -82,6 +84,8 @@ def test_reference_starts_at_the_switch_state_and_is_c2(corr):
 
 
 def test_corrections_stop_inside_the_acceptance_zone_or_at_k_max(corr):
+    import attrs
+    corr = attrs.evolve(corr, see_sd=0.0)  # the endpoint seen as it is
     plan, _ = _plan_of(corr, n=3000)
     n_sub = plan["n_sub"]
     err = np.abs(plan["final"] - 0.5)
@@ -94,19 +98,84 @@ def test_corrections_stop_inside_the_acceptance_zone_or_at_k_max(corr):
         assert np.all(S[k, on] > S[k - 1, on] + T[k - 1, on] / 2)
 
 
-def test_endpoint_noise_grows_with_amplitude():
-    s = dict(gain=1.0, amp_sd=0.2, aim_sd=0.0, accept=1.0, dur_a=0.2, dur_b=0.1, dur_sd=0.0,
-             dur_min=0.05, delay_median=0.1, delay_sd=0.0)
+def test_endpoint_noise_is_proportional_to_the_speed_of_the_movement_completed():
+    """Meyer et al. (1988): endpoint SD = speed_sd x distance / time of the movement the
+    submovement completes; the first completes the primary (from onset at 0, the switch at
+    t0 and E0, to its own end)."""
+    s = dict(gain=1.0, speed_sd=0.1, aim_sd=0.0, see_sd=0.0, accept=1.0, dur_a=0.3, dur_b=0.0,
+             dur_sd=0.0, dur_min=0.05, delay_median=0.1, delay_sd=0.0)
     n = 20000
-    z = np.random.default_rng(1).standard_normal((n, K_MAX, 4))
-    D, W = np.full(n, 1.0), np.full(n, 0.05)
-    sds = []
-    for start in (0.9, 0.6):  # intended amplitudes 0.1 and 0.4
-        _, _, A, _ = chain(np.full(n, start), np.zeros(n), D, W, s, z, 1)
-        sds.append(np.std(start + A[0] - 1.0))
-    # SD = amp_sd * amplitude: 0.02 and 0.08 (standard error of an SD: sd / sqrt(2 n))
-    for sd, amp in zip(sds, (0.1, 0.4)):
-        assert sd == pytest.approx(0.2 * amp, rel=4 / np.sqrt(2 * n))
+    z = np.random.default_rng(1).standard_normal((n, K_MAX, 5))
+    W = np.full(n, 0.05)
+    for D, t0 in ((1.0, 0.4), (0.25, 0.4), (1.0, 0.9)):
+        E0 = np.full(n, 0.7 * D)
+        _, T, A, _ = chain(E0, np.full(n, t0), np.full(n, D), W, s, z, 1)
+        want = 0.1 * D / (t0 + 0.3)  # the plan reaches D exactly, in 0.3 s
+        assert np.all(T[0] == 0.3)
+        sd = np.std(E0 + A[0] - D)
+        assert sd == pytest.approx(want, rel=4 / np.sqrt(2 * n))  # SE of an SD: sd / sqrt(2n)
+    # a later submovement: its own amplitude over its own duration
+    _, T, A, act = chain(np.full(n, 0.0), np.zeros(n), np.full(n, 1.0), W,
+                         {**s, "speed_sd": 0.0, "gain": 0.5}, z, 2)
+    assert np.all(act[1])  # half way: always outside the target
+    _, _, A2, _ = chain(np.full(n, 0.0), np.zeros(n), np.full(n, 1.0), W,
+                        {**s, "gain": 0.5}, z[:, :, :], 2)
+    # second plan 0.5 x (1 - E1); E1 = 0.5 + noise1, so the second's own speed varies slightly
+    plan2 = 0.5 * (1.0 - A2[0])
+    resid = A2[1] - plan2
+    np.testing.assert_allclose(np.std(resid / (np.abs(plan2) / 0.3)), 0.1, rtol=4 / np.sqrt(2 * n))
+
+
+def test_seen_endpoint_decides_and_misses_follow_from_it():
+    """With no error of seeing every endpoint that stops before k_max is inside the acceptance
+    zone; with one, some stop outside (misses) and some inside are corrected again."""
+    base = dict(gain=0.8, speed_sd=0.15, aim_sd=0.2, accept=1.0, dur_a=0.2, dur_b=0.1,
+                dur_sd=0.2, dur_min=0.05, delay_median=0.1, delay_sd=0.3)
+    n = 40000
+    z = np.random.default_rng(2).standard_normal((n, K_MAX, 5))
+    D, W = np.full(n, 0.5), np.full(n, 0.05)
+    E0 = np.full(n, 0.35)
+    out = {}
+    for see in (0.0, 0.3):
+        _, _, A, act = chain(E0, np.full(n, 0.4), D, W, {**base, "see_sd": see}, z, K_MAX)
+        final = E0 + A.sum(axis=0)
+        stopped = act.sum(axis=0) < K_MAX
+        out[see] = np.mean(np.abs(final[stopped] - 0.5) > 0.025)
+    assert out[0.0] == 0.0
+    assert out[0.3] > 10 / n  # misses happen, and the count is far from zero
+
+
+def test_dwell_mean_grows_with_the_task_difficulty():
+    import attrs
+    corr = SubMove(**{**dnapgen.load_profile(PROFILE).corrector["settings"], "dwell_a": -3.0,
+                      "dwell_b": 0.4, "dwell_sd": 0.5})
+    n = 20000
+    for D, W in ((0.5, 0.2), (0.5, 0.025)):
+        plan, _ = _plan_of(corr, n=n, D=D, W=W)
+        dwell = plan["end"] - plan["t_rest"]
+        ID = np.log2(2 * D / W)
+        want = np.exp(-3.0 + 0.4 * ID)
+        se = want * np.sqrt(np.exp(0.5 ** 2) - 1) / np.sqrt(n)  # SD of the lognormal / sqrt(n)
+        assert abs(dwell.mean() - want) < 4 * se
+    assert attrs.has(SubMove)
+
+
+def test_calibration_fits_recover_known_laws():
+    from dnapgen_submove.calibrate import _dwell_fit, _noise_fit
+    rng = np.random.default_rng(4)
+    n = 4000
+    ID = rng.uniform(1, 6, n)
+    sd = 0.6
+    rest = np.exp(-3.5 + 0.5 * ID) * np.exp(sd * rng.standard_normal(n) - sd * sd / 2)
+    a, b, s_ = _dwell_fit(rest, ID)
+    assert a == pytest.approx(-3.5, abs=0.1) and b == pytest.approx(0.5, abs=0.03)
+    assert s_ == pytest.approx(sd, rel=0.15)
+    W = rng.choice([0.02, 0.05, 0.2], n)
+    v = rng.uniform(0.05, 2.0, n)
+    r = np.sqrt((0.25 * W) ** 2 + (0.12 * v) ** 2) * rng.standard_normal(n)
+    aim, spd = _noise_fit(r, v, W)
+    # maximum likelihood: SE about sd / sqrt(2 n) for each, a few times that
+    assert aim == pytest.approx(0.25, rel=0.1) and spd == pytest.approx(0.12, rel=0.05)
 
 
 def test_mt_is_latency_plus_movement_plus_dwell_and_chunks_do_not_matter():
