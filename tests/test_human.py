@@ -52,7 +52,6 @@ def test_positional_variance_rises_and_falls(design_pop):
         assert 0 < k_peak < var.size - 1
 
 
-@pytest.mark.xfail(strict=True, reason='with the refitted default (sigma_lambda 0.538, uncapped) about 1 % of ballistic phases overrun the selection time and minjerk squeezes their correction to sub_min = 50 ms, whose acceleration jumps 0.36 of peak between 500 Hz samples (recorded 0.258); letting the correction take its own time fixes C1 but lengthens MT at the shortest task by 17 %')
 def test_acceleration_is_smooth_and_switch_is_not_a_jump(design_pop):
     s = design_pop.samples
     ids = s.trial.to_numpy()

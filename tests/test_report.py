@@ -30,8 +30,8 @@ def default_report(tmp_path_factory):
     return out, res
 
 
-@pytest.mark.xfail(strict=True, reason='with the refitted default (sigma_lambda 0.538, uncapped) about 1 % of ballistic phases overrun the selection time and minjerk squeezes their correction to sub_min = 50 ms, whose acceleration jumps 0.36 of peak between 500 Hz samples (recorded 0.258); letting the correction take its own time fixes C1 but lengthens MT at the shortest task by 17 %')
-def test_default_profile_passes_every_characteristic(default_report):
+@pytest.mark.xfail(strict=True, reason="C1 of the ballistic phase: on the refitted default the acceleration period is 2.8 x the deceleration period (limit 2) and the one-period sine fits with median r 0.889 (limit 0.9); the corrector is not involved (minjerk and submove give the same figures), the DNAP's landmarks are")
+def test_default_profile_passes_every_characteristic(default_report, sd3):
     out, res = default_report
     m = json.loads((out / "metrics.json").read_text())
     pop = m["population"]
@@ -52,8 +52,16 @@ def test_default_profile_passes_every_characteristic(default_report):
         if e["ID"] >= 3:
             assert e["peak_endpoint_ratio"] >= 3
     assert pop["C5"]["overall"]["r2"] >= 0.9
-    # the profile's selection-time slope is reproduced (20 %)
-    slope = dnapgen.load_profile("default").corrector["settings"]["mt_b"]
+    # the recorded subject's Fitts slope comes out of the simulated movement (20 %): least
+    # squares of the recording's per-task mean MT on ID
+    from dnapgen.fit import read_recordings
+    from dnapgen.plugins import get_manager
+    trials = read_recordings([sd3], get_manager())[0][2]
+    by = {}
+    for tr in trials:
+        by.setdefault((tr.D, tr.W), []).append(tr.duration)
+    ID = [np.log2(2 * d / w) for d, w in by]
+    slope = np.polyfit(ID, [np.mean(v) for v in by.values()], 1)[0]
     assert pop["C5"]["overall"]["b"] == pytest.approx(slope, rel=0.2)
     for e in pop["C6"]["per_task"]:
         assert 0.03 <= e["cv"] <= 0.40
