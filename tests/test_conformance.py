@@ -36,7 +36,10 @@ def test_builtin_correctors():
     done = check_corrector(minjerk)
     assert {"kinematic consistency", "rest", "for_subject", "continuity at the switch"} <= set(done)
     from dnapgen import load_profile
-    check_corrector(minjerk, load_profile("default").corrector["settings"], D=0.8, W=0.02)
+    check_corrector(minjerk, load_profile("p50-minjerk").corrector["settings"], D=0.8, W=0.02)
+    # the default corrector with the shipped default's settings
+    default = load_profile("default").corrector
+    check_corrector(_comp("corrector", default["name"]).obj, default["settings"], D=0.8, W=0.02)
 
 
 @pytest.mark.parametrize("name,suffix,options", [

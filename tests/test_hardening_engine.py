@@ -124,7 +124,7 @@ def test_never_reaching_alpha_ends_at_the_guard_with_status():
 
 def test_never_settling_ends_at_the_guard_with_status():
     """A selection time beyond max_duration: the corrective phase never ends in time."""
-    settings_ = {**BASE.corrector["settings"], "mt_a": 100.0}
+    settings_ = {**dnapgen.load_profile("p50-minjerk").corrector["settings"], "mt_a": 100.0}
     prof = _profile_with(corrector={"name": "minjerk", "settings": settings_}, max_duration=2.0)
     c = Plan(prof, [(0.5, 0.1)], 3, 0).chunk(0, 3)
     assert [STATUS[s] for s in c.trials["status"]] == ["timeout"] * 3

@@ -48,7 +48,7 @@ def test_every_synthetic_subject_is_a_valid_full_profile(prof, subjects20):
     assert np.min(np.sqrt(np.mean((P[:, None] - P[None]) ** 2, -1))[~np.eye(20, dtype=bool)]) > 0.005
     assert np.std([s.subject["tempo"] for s in subjects20]) > 0.05
     assert len({s.noise.sigma_alpha for s in subjects20}) > 10
-    assert len({s.corrector["settings"]["mt_sigma"] for s in subjects20}) > 10
+    assert len({json.dumps(s.corrector["settings"], sort_keys=True) for s in subjects20}) > 10
 
 
 def test_population_of_20_subjects_is_human_like_per_subject(pop20):
