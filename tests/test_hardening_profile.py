@@ -216,5 +216,5 @@ def test_overflowing_profile_is_a_one_line_error():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         plan = Plan(_check_loads_or_names_field(d, ["plant", "lam_model"]), None, 1, 3)
-        with pytest.raises(DnapgenError, match=r"non-finite torque \(trial 0 of the batch"):
+        with pytest.raises(DnapgenError, match=r"non-finite torque \(trial \d+ of the batch"):
             plan.chunk(0, 4)

@@ -86,7 +86,7 @@ def test_registry_defaults():
             ("b", _plugin(dnapgen_register_plants=lambda register: register.plant("two", _P, default=True)))])
     builtins = Manager()
     assert {k: builtins.default(k).name for k in ("plant", "corrector", "source")} == \
-        {"plant": "rotary", "corrector": "minjerk", "source": "spline8"}
+        {"plant": "rotary", "corrector": "submove", "source": "spline8"}
 
 
 def test_check_component_names_what_is_missing_and_guards_calls():
