@@ -30,7 +30,7 @@ def default_report(tmp_path_factory):
     return out, res
 
 
-@pytest.mark.xfail(strict=True, reason="C1 of the ballistic phase: on the refitted default the acceleration period is 2.8 x the deceleration period (limit 2) and the one-period sine fits with median r 0.889 (limit 0.9); the corrector is not involved (minjerk and submove give the same figures), the DNAP's landmarks are")
+@pytest.mark.xfail(strict=True, reason="C1 and C4 judge the ballistic phase [0, t_b], which the recorded P50 trials fail too (report --recordings): on the refitted default the acceleration period is 2.8 x the deceleration period (limit 2), the one-period sine fits with median r 0.87 (limit 0.9) and the velocity is single-peaked too rarely; the corrector is not involved (minjerk gives the same figures)")
 def test_default_profile_passes_every_characteristic(default_report, sd3):
     out, res = default_report
     m = json.loads((out / "metrics.json").read_text())
