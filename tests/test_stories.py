@@ -107,9 +107,9 @@ def test_allow_list_missing_a_needed_component_says_which_were_left_out(monkeypa
     monkeypatch.setenv("DNAPGEN_LOAD_PLUGINS", "rotary,csv")
     assert main(["generate", "--trials", "1", "--out", str(tmp_path / "r") + "/"]) == 2
     err = capsys.readouterr().err
-    assert "unknown corrector 'minjerk'" in err and "left out the plugins" in err and "minjerk" \
+    assert "unknown corrector 'submove'" in err and "left out the plugins" in err and "submove" \
         in err.split("left out the plugins")[1]
-    monkeypatch.setenv("DNAPGEN_LOAD_PLUGINS", "rotary,csv,minjerk")
+    monkeypatch.setenv("DNAPGEN_LOAD_PLUGINS", "rotary,csv,submove")
     assert main(["generate", "--trials", "1", "--quiet", "--out", str(tmp_path / "r") + "/"]) == 0
 
 
@@ -301,7 +301,9 @@ def test_csv_exporter_refuses_a_file_name_instead_of_making_a_folder(tmp_path, c
 def test_last_sample_is_as_documented(rate):
     """docs/formats.md: at rest at mt; the last sample is the last grid time <= mt, exactly
     at rest after a dwell, otherwise within 1/rate of the end and on its way to rest."""
-    pop = dnapgen.generate("default", trials=40, seed=2, rate=rate)
+    # minjerk's profile: its trials may end with the correction still moving (submove's end
+    # at rest after a dwell, every one)
+    pop = dnapgen.generate("p50-minjerk", trials=40, seed=2, rate=rate)
     g = pop.samples.groupby("trial")
     last3 = [g.nth(-k).set_index("trial") for k in (1, 2, 3)]
     last = last3[0]

@@ -37,6 +37,8 @@ setting from the recording's corrective phases (:mod:`dnapgen_submove.calibrate`
 
 from __future__ import annotations
 
+import math
+
 import attrs
 import numpy as np
 
@@ -128,6 +130,20 @@ class SubMove:
 
     def settings(self):
         return attrs.asdict(self)
+
+    def for_subject(self, *, tempo, timing_factor, aim_factor, timing_max, aim_max):
+        """Settings of a synthetic subject: every duration (latency, the dwell's mean, the
+        duration law, the shortest submovement, the feedback delay) times ``tempo``; the
+        timing log-SDs times ``timing_factor`` (at most ``timing_max``), ``aim_sd`` times
+        ``aim_factor`` (at most ``aim_max``)."""
+        st = self.settings()
+        for key in ("latency_median", "dur_a", "dur_b", "dur_min", "delay_median"):
+            st[key] = float(st[key] * tempo)
+        st["dwell_a"] = float(st["dwell_a"] + math.log(tempo))
+        for key in ("latency_sd", "dwell_sd", "dur_sd", "delay_sd"):
+            st[key] = float(min(st[key] * timing_factor, max(timing_max, st[key])))
+        st["aim_sd"] = float(min(st["aim_sd"] * aim_factor, max(aim_max, st["aim_sd"])))
+        return st
 
     def plan(self, *, t_switch, theta, omega, accel, D, W, uniforms, plant=None, t_max=np.inf):
         n = t_switch.size
