@@ -260,52 +260,113 @@ def n_uniforms(lat: dict) -> int:
     return 2 + len(lat["components"])
 
 
-def _paths_loop(first, end, t, theta, omega, t_ballistic, D, e, f, P, start, ux, uy, k, min_blend,
-           x, y, along, perp, theta_max, t_a, t_s, delta):
+# quintic Hermite basis on [0, 1] (ascending powers of s) for the end values p0, h v0, h^2 a0,
+# h^2 a1, h v1, p1: the motion between two samples from their displacement, velocity and
+# acceleration (the minimum-jerk quintic exactly)
+HERMITE5 = np.array([
+    [1, 0, 0, -10, 15, -6],
+    [0, 1, 0, -6, 8, -3],
+    [0, 0, 0.5, -1.5, 1.5, -0.5],
+    [0, 0, 0, 0.5, -1, 0.5],
+    [0, 0, 0, -4, 7, -3],
+    [0, 0, 0, 10, -15, 6],
+], float)
+
+
+def _turn_max(i0, t, theta, omega, accel, H):
+    """The largest displacement of the motion between samples i0 and i0 + 1 whose
+    velocities have opposite signs: the quintic through their states at its turn."""
+    h = t[i0 + 1] - t[i0]
+    E = (theta[i0], h * omega[i0], h * h * accel[i0], h * h * accel[i0 + 1], h * omega[i0 + 1],
+         theta[i0 + 1])
+    c = np.zeros(6)
+    for i in range(6):
+        for j in range(6):
+            c[j] += E[i] * H[i, j]
+    w0, w1 = omega[i0], omega[i0 + 1]
+    s = w0 / (w0 - w1)
+    for _ in range(30):  # Newton on the velocity; bracketed, so it cannot leave [0, 1]
+        v = c[1] + s * (2 * c[2] + s * (3 * c[3] + s * (4 * c[4] + s * 5 * c[5])))
+        dv = 2 * c[2] + s * (6 * c[3] + s * (12 * c[4] + s * 20 * c[5]))
+        if dv == 0.0:
+            break
+        step = v / dv
+        s_new = min(max(s - step, 0.0), 1.0)
+        if abs(s_new - s) < 1e-15:
+            s = s_new
+            break
+        s = s_new
+    return c[0] + s * (c[1] + s * (c[2] + s * (c[3] + s * (c[4] + s * c[5]))))
+
+
+def _paths_loop(first, end, t, theta, omega, accel, t_ballistic, t_rest, D, e, f, P, start, ux,
+                uy, k, min_blend, H, x, y, along, perp, theta_max, t_a, t_s, delta):
     for r in range(first.size):
         a0, a1 = first[r], end[r]
         if a1 <= a0:
             theta_max[r], t_a[r], t_s[r], delta[r] = 0.0, 0.0, 0.0, 0.0
             continue
         tm = theta[a0]
+        im = a0
         stop = a0
         for i in range(a0, a1):
             if theta[i] > tm:
                 tm = theta[i]
+                im = i
             if omega[i] != 0.0:
                 stop = i
+        # the furthest point of the motion, not of its samples (the same path at every rate):
+        # at a turn between samples, the maximum of the motion through their states
+        if omega[im] > 0.0 and im + 1 < a1 and omega[im + 1] < 0.0:
+            tm = max(tm, _turn_max(im, t, theta, omega, accel, H))
+        elif omega[im] < 0.0 and im > a0 and omega[im - 1] > 0.0:
+            tm = max(tm, _turn_max(im - 1, t, theta, omega, accel, H))
+        elif omega[im] > 0.0 and im == a1 - 1 and t[im] < t_rest[r] < math.inf:
+            # the samples end before the motion comes to rest at t_rest (zero velocity there):
+            # the cubic through the last sample's state that stops at t_rest
+            tau = t_rest[r] - t[im]
+            tm = theta[im] + tau * (2.0 * omega[im] / 3.0 + tau * accel[im] / 6.0)
         theta_max[r] = tm
         te = tm if tm > 0 else D[r]
-        for i in range(a0, a1):
-            th = theta[i]
-            z = th / te
-            zc = min(max(z, 0.0), 1.0)
-            acc = 0.0
-            der = 0.0
-            for j in range(P.shape[1] - 1, -1, -1):
-                der = der * zc + acc
-                acc = acc * zc + P[r, j]
-            # below 0 (a start backwards) the curve goes on along its tangent
-            along[i] = th * k
-            perp[i] = (e[r] * z + D[r] * (acc + der * (z - zc))) * k
         # the corrective phase also corrects across the axis: from the curve's offset at the
-        # endpoint to the final offset f, between the hand-over and the last moving sample,
-        # by a minimum-jerk blend (zero velocity and acceleration at both ends)
-        ts = t[stop]
+        # endpoint to the final offset f, between the hand-over and the moment the motion
+        # comes to rest (the corrector's, not a sample's: the same path at every rate; the
+        # last moving sample when the corrector does not say), by a minimum-jerk blend (zero
+        # velocity and acceleration at both ends)
+        ts = t_rest[r] if t_rest[r] < math.inf else t[stop]
         ta = min(t_ballistic[r], ts - min_blend)
         if ta < 0.0:
             ta = 0.0
-        dl = f[r] * k - perp[a1 - 1]
+        dl = f[r] * k - _curve(theta[a1 - 1], te, e[r], D[r], P, r) * k
         t_a[r], t_s[r], delta[r] = ta, ts, dl
         T = ts - ta
-        for i in range(a0, a1):
+        sx, sy, cx, cy = start[r, 0], start[r, 1], ux[r], uy[r]
+        for i in range(a0, a1):  # one pass: curve, blend and the point in the plane
+            th = theta[i]
+            a = th * k
+            q = _curve(th, te, e[r], D[r], P, r) * k
             u = (t[i] - ta) / T if T > 0 else 1.0
             if u > 0.0:
                 if u > 1.0:
                     u = 1.0
-                perp[i] += u * u * u * (10.0 + u * (-15.0 + 6.0 * u)) * dl
-            x[i] = start[r, 0] + along[i] * ux[r] - perp[i] * uy[r]
-            y[i] = start[r, 1] + along[i] * uy[r] + perp[i] * ux[r]
+                q += u * u * u * (10.0 + u * (-15.0 + 6.0 * u)) * dl
+            along[i] = a
+            perp[i] = q
+            x[i] = sx + a * cx - q * cy
+            y[i] = sy + a * cy + q * cx
+
+
+def _curve(th, te, e, D, P, r):
+    """The curve's offset e z + D g(z) at displacement ``th`` (profile unit); below 0 (a
+    start backwards) and beyond 1 it goes on along its tangent."""
+    z = th / te
+    zc = min(max(z, 0.0), 1.0)
+    acc = 0.0
+    der = 0.0
+    for j in range(P.shape[1] - 1, -1, -1):
+        der = der * zc + acc
+        acc = acc * zc + P[r, j]
+    return e * z + D * (acc + der * (z - zc))
 
 
 _COMPILED: list = []
@@ -316,27 +377,32 @@ def _compiled_paths():
     profile is only read or validated)."""
     if not _COMPILED:
         import numba
+        global _turn_max, _curve
+        _turn_max = numba.njit(cache=True, nogil=True)(_turn_max)
+        _curve = numba.njit(cache=True, nogil=True, inline="always")(_curve)
         _COMPILED.append(numba.njit(cache=True, nogil=True)(_paths_loop))
     return _COMPILED[0]
 
 
 def paths(first, end, t, theta, omega, t_ballistic, D, e, f, s, start, direction, k,
-          min_blend):
+          min_blend, t_rest=None, accel=None):
     """Sample columns of 2-D paths, trial by trial (rows' samples ``first[r]:end[r]``):
     ``t`` (s), ``theta`` along-axis displacement and ``omega`` its rate from the engine,
     per row the hand-over time, ``D``, the offsets ``e`` at the furthest point and ``f`` at
     the end (profile unit), shape rows ``s``, ``start`` (n, 2) and unit ``direction`` (n, 2)
     in output units, ``k`` output units per profile unit, ``min_blend`` (s) the shortest
-    perpendicular correction. Returns x, y, along, perp (output unit) and per row
+    perpendicular correction, ``t_rest`` (s, inf: unknown) per row when the motion comes
+    to rest, ``accel`` the engine's acceleration (locates a turn between samples). Returns x, y, along, perp (output unit) and per row
     theta_max, blend start and stop (s) and the correction (output unit)."""
     n, m = theta.size, first.size
     x, y, along, perp = (np.empty(n) for _ in range(4))
     theta_max, t_a, t_s, delta = (np.empty(m) for _ in range(4))
     c = np.ascontiguousarray
     _compiled_paths()(c(first, np.int64), c(end, np.int64), c(t, float), c(theta, float), c(omega, float),
-           c(t_ballistic, float), c(D, float), c(e, float), c(f, float),
+           c(np.zeros(n) if accel is None else accel, float), c(t_ballistic, float),
+           c(np.full(m, np.inf) if t_rest is None else t_rest, float), c(D, float), c(e, float), c(f, float),
            c(power_coefficients(s)), c(start, float), c(direction[:, 0], float),
-           c(direction[:, 1], float), float(k), float(min_blend), x, y, along, perp,
+           c(direction[:, 1], float), float(k), float(min_blend), HERMITE5, x, y, along, perp,
            theta_max, t_a, t_s, delta)
     return x, y, along, perp, theta_max, t_a, t_s, delta
 
@@ -354,6 +420,25 @@ def rescaled(lat: dict | None, k: float) -> dict | None:
     out["endpoint_sd_model"] = [a + (1 - b - c) * lk, b, c]
     a, b, c = lat["final_sd_model"]
     out["final_sd_model"] = [a + (1 - b - c) * lk, b, c]
+    return out
+
+
+def for_subject(lat: dict | None, endpoint_factor: float, shape_factor: float) -> dict | None:
+    """The block of a subject whose endpoint offsets (``e`` and ``f``) scatter
+    ``endpoint_factor`` times and whose path-shape scores scatter ``shape_factor`` times as
+    much as the parent's, at every task (the log-sd intercepts move by the logs; means,
+    components, slopes and the offset correlation are the parent's)."""
+    if lat is None:
+        return None
+    for name, v in (("endpoint_factor", endpoint_factor), ("shape_factor", shape_factor)):
+        if not (math.isfinite(v) and v > 0):
+            raise ProfileError(f"lateral {name} {v} must be a positive number")
+    le, ls = math.log(endpoint_factor), math.log(shape_factor)
+    out = dict(lat)
+    out["component_sd_model"] = [[a + ls, b, c] for a, b, c in lat["component_sd_model"]]
+    for key in ("endpoint_sd_model", "final_sd_model"):
+        a, b, c = lat[key]
+        out[key] = [a + le, b, c]
     return out
 
 
@@ -397,7 +482,7 @@ def path_derivatives(row, theta, omega, accel, theta_max, D, e, s, direction, k)
     rule through z = theta / theta_max. Returns vx, vy, ax, ay."""
     te = np.where(theta_max > 0, theta_max, D)[row]
     z_raw = theta / te
-    inside = z_raw > 0  # below 0 the curve is its tangent: g'' = 0
+    inside = (z_raw > 0) & (z_raw <= 1)  # outside [0, 1] the curve is its tangent: g'' = 0
     z = np.clip(z_raw, 0.0, 1.0)
     P = power_coefficients(s)
     j = np.arange(1, P.shape[1])
@@ -411,6 +496,24 @@ def path_derivatives(row, theta, omega, accel, theta_max, D, e, s, direction, k)
     ad, add = omega * k, accel * k
     ux, uy = direction[row, 0], direction[row, 1]
     return ad * ux - pd * uy, ad * uy + pd * ux, add * ux - pdd * uy, add * uy + pdd * ux
+
+
+def path_position(row, t, theta, theta_max, D, e, s, t_a, t_s, delta, k):
+    """Along and perp (output unit) of the path of :func:`paths` at any along-axis
+    displacement ``theta`` and time ``t`` (e.g. between samples), for trial rows ``row``
+    with the per-trial values :func:`paths` returned; the same curve, tangents beyond
+    [0, 1] and minimum-jerk correction."""
+    te = np.where(theta_max > 0, theta_max, D)[row]
+    z = theta / te
+    zc = np.clip(z, 0.0, 1.0)
+    P = power_coefficients(s)
+    j = np.arange(1, P.shape[1])
+    g = _horner(P, row, zc) + _horner(P[:, 1:] * j, row, zc) * (z - zc)
+    T = (t_s - t_a)[row]
+    ok = T > 0
+    u = np.clip(np.where(ok, (t - t_a[row]) / np.where(ok, T, 1.0), 1.0), 0.0, 1.0)
+    blend = u ** 3 * (10.0 + u * (-15.0 + 6.0 * u)) * delta[row]
+    return theta * k, (e[row] * z + D[row] * g) * k + blend
 
 
 def _horner(P, row, z):
