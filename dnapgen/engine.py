@@ -39,8 +39,9 @@ continuous across the switch. ``corrector.reference`` is called in blocks of who
 reference comes to rest (optional ``rest(plan)``, see :class:`dnapgen.interfaces.Corrector`)
 the samples from then on are filled with that state, not evaluated.
 
-Samples: the uniform grid ``t = k / rate`` up to the end of the movement, plus one sample at
-the exact switch time (phase ``ballistic``). Every trial's result depends only on its own
+Samples: the uniform grid ``t = k / rate`` up to the first grid time at or after the end of
+the movement (the last grid time before ``t_max`` for a trial the guard cuts), plus one
+sample at the exact switch time (phase ``ballistic``). Every trial's result depends only on its own
 inputs (element-wise arithmetic only on per-trial data; no reductions across trials), so
 the output does not depend on how trials are split into batches.
 
@@ -998,7 +999,13 @@ def simulate(*, plant, psi, corrector, D, W, alpha, lam, uniforms, rate=500.0, t
     # a switch exactly on a grid point (a timeout at t_max, or a crossing that lands on the
     # grid) is that grid point: the corrective grid starts after it, so no time repeats
     kc = nb + (nb / rate <= ts)
-    ne = np.floor(t_end * rate + 1e-9).astype(np.int64) + 1  # grid points <= t_end
+    # grid points up to the first one at or after t_end: a movement that ends between two
+    # grid points is sampled once more, at rest, so its last sample shows the end state
+    # (velocity and acceleration zero where the corrector rests by its end time); a trial
+    # cut by the max_duration guard (or a ballistic timeout) ends at the last point <= t_end
+    cut = timeout | (t_end >= t_max)
+    ne = np.where(cut, np.floor(t_end * rate + 1e-9).astype(np.int64) + 1,
+                  count_before(t_end, rate) + 1)
     nc = np.maximum(ne - kc, 0)
     nm, theta_rest, t_rest = _moving_counts(corrector, plan, kc, nc, n, rate)
     counts = nb + 1 + nc

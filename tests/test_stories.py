@@ -13,6 +13,19 @@ from dnapgen.cli import main
 
 # -- API ---------------------------------------------------------------------------------
 
+
+def shipped_with(corrector):
+    """The name of a shipped profile whose corrector is ``corrector`` (``default`` first):
+    the tests below are about the corrector, whichever profile ships it."""
+    import json
+    from dnapgen.profile import shipped_profiles
+    names = sorted(shipped_profiles(), key=lambda n: (n != "default", n))
+    for n in names:
+        if json.loads(shipped_profiles()[n].read_text())["corrector"]["name"] == corrector:
+            return n
+    pytest.skip(f"no shipped profile uses the {corrector} corrector")
+
+
 def test_streaming_path_is_top_level_and_equals_generate(tmp_path):
     plan = dnapgen.Plan("default", tasks=[(0.5, 0.1)], trials=7, seed=3)
     name = dnapgen.write_chunks(plan.iter_chunks(3), tmp_path / "run.parquet", plan.manifest())
@@ -129,6 +142,25 @@ def test_profile_plant_from_an_unloaded_plugin_hints_plugins_dir(tmp_path, capsy
     err = capsys.readouterr().err
     assert "unknown plant 'gravity'" in err and "--plugins-dir" in err
 
+
+
+def test_following_the_plugins_dir_hint_after_the_command_works(tmp_path, capsys):
+    """The hint says "pass --plugins-dir DIR": added at the end of the same command line
+    (after the subcommand) it loads the plugin, as it does before the subcommand."""
+    prof = dnapgen.load_profile("default").to_dict()
+    prof["plant"] = {"name": "spring", "params": {"J": 0.32, "beta": 0.2, "k": 2.0, "rest": -0.3},
+                     "linear": False}
+    (tmp_path / "s.json").write_text(__import__("json").dumps(prof))
+    (tmp_path / "pl").mkdir()
+    (tmp_path / "pl" / "spring.py").write_text(SPRING_FILE)
+    cmd = ["generate", "--profile", str(tmp_path / "s.json"), "--task", "0.5,0.1",
+           "--trials", "2", "--quiet", "--out"]
+    assert main(cmd + [str(tmp_path / "a") + "/"]) == 2
+    assert "--plugins-dir" in capsys.readouterr().err
+    with pytest.warns(UserWarning):  # the spring plant breaks the contract: warned about
+        assert main(cmd + [str(tmp_path / "b") + "/", "--plugins-dir", str(tmp_path / "pl")]) == 0
+        assert main(["--plugins-dir", str(tmp_path / "pl")] + cmd + [str(tmp_path / "c") + "/"]) == 0
+    assert (tmp_path / "b" / "samples.csv").read_bytes() == (tmp_path / "c" / "samples.csv").read_bytes()
 
 # -- units -------------------------------------------------------------------------------
 
@@ -297,32 +329,23 @@ def test_csv_exporter_refuses_a_file_name_instead_of_making_a_folder(tmp_path, c
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("rate", [500.0, 2000.0])
-def test_last_sample_is_as_documented(rate):
-    """docs/formats.md: at rest at mt; the last sample is the last grid time <= mt, exactly
-    at rest after a dwell, otherwise within 1/rate of the end and on its way to rest."""
-    # minjerk's profile: its trials may end with the correction still moving (submove's end
-    # at rest after a dwell, every one)
-    pop = dnapgen.generate("p50-minjerk", trials=40, seed=2, rate=rate)
-    g = pop.samples.groupby("trial")
-    last3 = [g.nth(-k).set_index("trial") for k in (1, 2, 3)]
-    last = last3[0]
+@pytest.mark.parametrize("corrector", ["minjerk", "submove"])
+@pytest.mark.parametrize("rate", [120.0, 500.0, 2000.0])
+def test_every_trial_ends_at_rest_on_its_last_sample(corrector, rate):
+    """docs/formats.md: the last sample of a trial is the first grid time at or after the
+    end of the movement, where the link rests: velocity and acceleration exactly zero, the
+    torque the plant's holding torque there, and theta_end that sample's angle."""
+    pop = dnapgen.generate(shipped_with(corrector), trials=40, seed=2, rate=rate)
     tr = pop.trials.set_index("trial")
-    assert np.all(last.t <= tr.mt + 1e-12) and np.all(tr.mt - last.t < 1 / rate + 1e-12)
-    moving = last.accel.abs() > 0
-    assert 0 < moving.mean() < 0.6  # some trials end with the correction, most after a dwell
-    assert np.all(last.omega.abs()[~moving] == 0)
-    # a decelerating last sample is on its way to rest at mt: the acceleration extrapolated
-    # from the last three samples (a quadratic; the quintic's is a cubic) to t = mt vanishes
-    m = moving & ((tr.mt - last.t) > 0.2 / rate) & (last3[2].phase == "corrective")
-    r = []
-    for i in np.flatnonzero(m.to_numpy()):
-        t = np.array([x.t.iloc[i] for x in last3])
-        a = np.array([x.accel.iloc[i] for x in last3])
-        r.append(abs(np.polyval(np.polyfit(t - t[0], a, 2), tr.mt.iloc[i] - t[0])) / np.abs(a).max())
-    r = np.array(r)
-    assert r.size >= 10
-    assert np.median(r) < 1e-3 and (r.max() < 1e-2 if rate >= 2000 else True)  # abrupt end: ~1
+    assert (tr.status != "timeout").all()  # the guard's cut is not this property
+    last = pop.samples.groupby("trial").tail(1).set_index("trial").loc[tr.index]
+    assert np.all(last.omega == 0) and np.all(last.accel == 0)
+    end = (tr.mt - tr.latency).to_numpy()  # samples start at onset
+    t = last.t.to_numpy()
+    k = np.rint(t * rate)
+    assert np.all(k / rate == t)  # on the grid (the engine writes t = k / rate)
+    assert np.all(t >= end - 1e-12) and np.all(t - end < 1 / rate + 1e-12)
+    np.testing.assert_array_equal(last.theta.to_numpy(), tr.theta_end.to_numpy())
 
 
 # -- signals -----------------------------------------------------------------------------
@@ -377,10 +400,9 @@ def test_signal_before_completion_still_says_nothing_was_left(tmp_path, monkeypa
 
 # -- subjects: amplitude and caps --------------------------------------------------------
 
-@pytest.mark.xfail(strict=True, reason="minjerk's for_subject() still clips mt_sigma and aim_sd at their caps (the truncated lognormal reaches sigma_alpha and sigma_lambda only)")
 def test_subjects_vary_the_amplitude_model_and_no_parameter_piles_up_at_a_cap():
     from dnapgen.subjects import make_subjects
-    parent = dnapgen.load_profile("default")
+    parent = dnapgen.load_profile(shipped_with("minjerk"))
     subs = make_subjects(parent, 40, 3)
     ratio_a = np.array([s.alpha_model.a / parent.alpha_model.a for s in subs])
     ratio_c = np.array([s.alpha_model.c / parent.alpha_model.c for s in subs])
@@ -394,23 +416,73 @@ def test_subjects_vary_the_amplitude_model_and_no_parameter_piles_up_at_a_cap():
     vals = {"sigma_alpha": [s.noise.sigma_alpha for s in subs],
             "sigma_lambda": [s.noise.sigma_lambda for s in subs],
             "aim_sd": [s.corrector["settings"]["aim_sd"] for s in subs],
-            "mt_sigma": [s.corrector["settings"]["mt_sigma"] for s in subs]}
+            "mt_sigma": [s.corrector["settings"]["mt_sigma"] for s in subs],
+            "stall_ratio": [s.subject["stall_ratio"] for s in subs]}
     for k, v in vals.items():
         assert len(set(v)) == len(v), f"{k}: subjects share a value (a pile-up)"
         if k in caps:
             assert max(v) < caps[k]
+    # the ballistic phase keeps its margin above the stall threshold without a floor value
+    assert min(vals["stall_ratio"]) > subs[0].subject["distributions"]["stall_margin"]
 
 
-def test_below_cap_is_the_truncated_lognormal():
+def test_lognormal_within_is_the_truncated_lognormal():
+    """The core's bounded law against scipy's truncated normal of log(x / value): a KS test
+    on 20,000 draws for a cap above, at and below the parent value, a floor, and both."""
     from scipy import stats
-    from dnapgen_spline8 import below_cap
-    z = np.random.default_rng(0).standard_normal(20000)
-    for value, cap in ((0.3, 0.4), (0.4, 0.4), (0.5, 0.4)):
-        x = below_cap(value, 0.2, cap, z)
-        assert x.max() < cap and np.unique(x).size == x.size
-        top = stats.norm.cdf(np.log(cap / value) / 0.2)
-        cdf = lambda q: np.clip(stats.norm.cdf(np.log(q / value) / 0.2) / top, 0, 1)  # noqa: E731
-        assert stats.kstest(x, cdf).pvalue > 1e-3
+    from dnapgen.rng import lognormal_within
+    u = np.random.default_rng(0).random(20000)
+    sd = 0.2
+    for value, lo, hi in ((0.3, 0.0, 0.4), (0.4, 0.0, 0.4), (0.5, 0.0, 0.4), (2.0, 0.0, 0.4),
+                          (1.2, 1.05, np.inf), (0.3, 0.25, 0.35)):
+        x = lognormal_within(value, sd, u, lo, hi)
+        assert x.max() < hi and x.min() > lo and np.unique(x).size == x.size
+        a = np.log(lo / value) / sd if lo > 0 else -np.inf
+        b = np.log(hi / value) / sd
+        law = stats.truncnorm(a, b, scale=sd)
+        assert stats.kstest(np.log(x / value), law.cdf).pvalue > 1e-3, (value, lo, hi)
+
+
+def test_subject_spreads_keep_their_parents_scale_far_from_a_bound():
+    """Where a bound is far (1e3 x the parent value), the law is the plain lognormal:
+    the log-ratios of 40 subjects have mean 0 and SD sd within 3 standard errors."""
+    from dnapgen.rng import LognormalSpread
+    u = (np.arange(400) + 0.5) / 400
+    laws = [LognormalSpread(0.2, q) for q in np.random.default_rng(1).permutation(u)[:40]]
+    lr = np.log([law(0.3, hi=300.0) / 0.3 for law in laws])
+    assert abs(lr.mean()) < 3 * 0.2 / np.sqrt(40)
+    assert 0.2 * (1 - 3 / np.sqrt(80)) < lr.std(ddof=1) < 0.2 * (1 + 3 / np.sqrt(80))
+
+
+def test_submove_subjects_vary_and_no_setting_piles_up_at_a_bound():
+    """The same for a population of the submove corrector: every varied setting differs
+    between subjects, the aim spread stays strictly below its cap, and tempo scales every
+    duration of the corrector together."""
+    from dnapgen.subjects import make_subjects
+    parent = dnapgen.load_profile(shipped_with("submove"))
+    subs = make_subjects(parent, 30, 5)
+    ps = parent.corrector["settings"]
+    for key in ("dwell_sd", "dur_sd", "delay_sd", "aim_sd", "dwell_median", "dur_a"):
+        v = [s.corrector["settings"][key] for s in subs]
+        assert len(set(v)) == len(v), f"{key}: subjects share a value (a pile-up)"
+    cap = subs[0].subject["distributions"]["aim_spread_max"]
+    assert max(s.corrector["settings"]["aim_sd"] for s in subs) < cap
+    for s in subs:
+        k = s.subject["tempo"]
+        st = s.corrector["settings"]
+        for key in ("dwell_median", "dur_a", "dur_b", "dur_min", "delay_median"):
+            assert st[key] == pytest.approx(ps[key] * k, rel=1e-12)
+        f = st["dwell_sd"] / ps["dwell_sd"]  # one timing factor for all log-SDs
+        for key in ("dur_sd", "delay_sd"):
+            assert st[key] / ps[key] == pytest.approx(f, rel=1e-9)
+
+
+def test_subject_k_alone_is_subject_k_of_the_population():
+    from dnapgen.subjects import make_subjects
+    parent = dnapgen.load_profile("default")
+    pop = make_subjects(parent, 6, 11)
+    alone = make_subjects(parent, 1, 11, first=4)[0]
+    assert alone.to_json() == pop[4].to_json()
 
 
 # -- plants that stall -------------------------------------------------------------------
