@@ -462,7 +462,7 @@ def test_submove_subjects_vary_and_no_setting_piles_up_at_a_bound():
     parent = dnapgen.load_profile(shipped_with("submove"))
     subs = make_subjects(parent, 30, 5)
     ps = parent.corrector["settings"]
-    for key in ("dwell_sd", "dur_sd", "delay_sd", "aim_sd", "dwell_median", "dur_a"):
+    for key in ("dwell_sd", "dur_sd", "delay_sd", "aim_sd", "dwell_a", "dur_a"):
         v = [s.corrector["settings"][key] for s in subs]
         assert len(set(v)) == len(v), f"{key}: subjects share a value (a pile-up)"
     cap = subs[0].subject["distributions"]["aim_spread_max"]
@@ -470,8 +470,10 @@ def test_submove_subjects_vary_and_no_setting_piles_up_at_a_bound():
     for s in subs:
         k = s.subject["tempo"]
         st = s.corrector["settings"]
-        for key in ("dwell_median", "dur_a", "dur_b", "dur_min", "delay_median"):
+        for key in ("dur_a", "dur_b", "dur_min", "delay_median"):
             assert st[key] == pytest.approx(ps[key] * k, rel=1e-12)
+        # the dwell's mean exp(dwell_a + dwell_b ID) times tempo
+        assert st["dwell_a"] == pytest.approx(ps["dwell_a"] + np.log(k), rel=1e-12, abs=1e-12)
         f = st["dwell_sd"] / ps["dwell_sd"]  # one timing factor for all log-SDs
         for key in ("dur_sd", "delay_sd"):
             assert st[key] / ps[key] == pytest.approx(f, rel=1e-9)
