@@ -29,5 +29,5 @@ from .recipes import (BALANCE_STEPS, DNAP_RECIPES, KNOTS_SOURCE, _one_braking_lo
                       balance_braking, build_dnap, fit_knots, handover_ratio, heldout_rms,
                       knot_dnap, mean_dnap, scale_braking, smooth_pass)
 from .recordings import read_recordings  # noqa: F401
-from .timing import (ALPHA_FLOOR, ballistic_time, match_lambda, stall_lambda,  # noqa: F401
-                     stall_share_for_sigma)
+from .timing import (ALPHA_FLOOR, RHO_MAX, _normal_score_corr, ballistic_time,  # noqa: F401
+                     match_lambda, stall_lambda, stall_share_for_sigma)

@@ -23,8 +23,8 @@ from ..profile import AlphaModel, LamModel, Noise, Profile
 from ..validate import positive
 from .recipes import DNAP_RECIPES, balance_braking, build_dnap, fit_knots, heldout_rms
 from .recordings import read_recordings
-from .timing import (ALPHA_FLOOR, _fit_model, _r2, _robust_sd, ballistic_time, match_lambda,
-                     stall_lambda, stall_share_for_sigma)
+from .timing import (ALPHA_FLOOR, _fit_model, _normal_score_corr, _r2, _robust_sd, ballistic_time,
+                     match_lambda, stall_lambda, stall_share_for_sigma)
 
 DEFAULTS = dict(fs=500.0, order=9, cutoff=18.0, onset_frac=0.05, decel_frac=0.2, L=100,
                 zeta_max=1.5, rules="robust", smooth=6, dnap="knots", balance=True)
@@ -161,6 +161,7 @@ def fit_profile(recordings, *, plant=None, plant_params=None, scale=1.0, unit=No
     res_l = lam / l_pred - 1
     noise0 = Noise()
     sig_a, sig_l = _robust_sd(res_a[even]), _robust_sd(res_l[even])
+    rho_al = _normal_score_corr(res_a[even], res_l[even])
     # alpha draws stay above ALPHA_FLOOR alpha_hat: the lower truncation bound (in units of
     # sigma_alpha) moves in for a noisy subject instead of the subject's sigma shrinking
     a_lo = noise0.alpha_bounds[0]
@@ -284,7 +285,7 @@ def fit_profile(recordings, *, plant=None, plant_params=None, scale=1.0, unit=No
         plant={"name": plant, "params": plant_obj.params(), "linear": lin},
         dnap=DNAP(psi=psi), alpha_model=amodel, lam_model=lmodel,
         noise=Noise(sigma_alpha=sig_a, sigma_lambda=sig_l,
-                    alpha_bounds=(float(a_lo), noise0.alpha_bounds[1])),
+                    alpha_bounds=(float(a_lo), noise0.alpha_bounds[1]), rho_alpha_lambda=rho_al),
         corrector={"name": corrector, "settings": corr_settings},
         tasks={"calibrated": [list(t) for t in tasks],
                "D_range": [min(t[0] for t in tasks), max(t[0] for t in tasks)],

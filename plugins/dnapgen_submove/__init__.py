@@ -10,17 +10,19 @@ After the ballistic (DNAP) phase, the corrective phase is a superposition of up 
   (``E_k``) is predictable, at the peak speed of submovement ``k`` (``T_k / 2`` after its
   onset), and starts a visual-feedback and planning delay ``delta`` later (lognormal,
   ``delay_median`` s, log-SD ``delay_sd``): ``s_{k+1} = s_k + T_k / 2 + delta``. It is
-  made only when ``E_k`` is seen outside the acceptance zone ``|E_k - D| > accept * W / 2``;
-* every submovement aims at a point drawn in the target (``D + aim_sd * W * z``) and
-  travels ``A = (aim - E_k) * (gain + amp_sd * z')``: motor noise whose SD grows in
-  proportion to the intended amplitude (Meyer et al. 1988), so a submovement can miss and
-  be followed by another; submovements after the first are minimum-jerk displacements
+  made only when ``E_k`` is seen outside the acceptance zone: ``|E_k + see_sd W z - D| >
+  accept * W / 2`` (a normal error of seeing, in target widths);
+* every submovement aims at a point drawn in the target (``D + aim_sd * W * z``), is planned
+  to travel ``gain * (aim - E_k)`` and misses that plan by motor noise of SD ``speed_sd``
+  times the mean speed of the movement it completes (Meyer et al. 1988: distance / time;
+  for the first submovement the whole primary movement from onset, for later ones their
+  own amplitude / duration), so a submovement can miss and be followed by another; submovements after the first are minimum-jerk displacements
   (Flash & Hogan 1985) superposed on what is already planned (Flash & Henis 1991), so
   position, velocity and acceleration stay continuous;
-* durations follow a Fitts-like law of the amplitude ``T = (dur_a + dur_b log2(1 + |A| /
-  W)) exp(dur_sd z - dur_sd^2 / 2)`` (a lognormal factor of mean 1; at least ``dur_min``);
+* durations follow a Fitts-like law of the planned amplitude ``T = (dur_a + dur_b log2(1 +
+  |A| / W)) exp(dur_sd z - dur_sd^2 / 2)`` (a lognormal factor of mean 1; at least ``dur_min``);
 * after the last submovement the link rests at the final endpoint for a selection dwell
-  (lognormal, ``dwell_median``, ``dwell_sd``); before movement onset it rests for a reaction
+  (lognormal of mean ``exp(dwell_a + dwell_b ID)``, log-SD ``dwell_sd``); before movement onset it rests for a reaction
   latency (lognormal, ``latency_median``, ``latency_sd``; 0 when the recording's MT does
   not include it), reported as the trial's ``latency`` (the samples start at onset).
 
@@ -34,6 +36,8 @@ setting from the recording's corrective phases (:mod:`dnapgen_submove.calibrate`
 """
 
 from __future__ import annotations
+
+import math
 
 import attrs
 import numpy as np
@@ -78,10 +82,13 @@ class SubMove:
     """Median reaction latency at rest before onset, s (0: no latency)."""
     latency_sd: float = attrs.field(default=0.0, converter=float, validator=_nonneg)
     """Log-SD of the latency."""
-    dwell_median: float = attrs.field(default=0.2, converter=float, validator=_nonneg)
-    """Median selection dwell at rest after the last submovement, s."""
+    dwell_a: float = attrs.field(default=-2.5, converter=float, validator=_finite)
+    """Selection dwell at rest after the last submovement: its mean is
+    ``exp(dwell_a + dwell_b ID)`` s (a smaller target is checked longer before selecting)."""
+    dwell_b: float = attrs.field(default=0.3, converter=float, validator=_finite)
+    """Growth of the log mean dwell per bit of ID."""
     dwell_sd: float = attrs.field(default=0.5, converter=float, validator=_nonneg)
-    """Log-SD of the dwell."""
+    """Log-SD of the dwell's lognormal factor (of mean 1)."""
     dur_a: float = attrs.field(default=0.15, converter=float, validator=_finite)
     """Submovement duration law intercept, s."""
     dur_b: float = attrs.field(default=0.08, converter=float, validator=_finite)
@@ -92,13 +99,17 @@ class SubMove:
     """Shortest submovement, s."""
     gain: float = attrs.field(default=1.0, converter=float, validator=_nonneg)
     """Mean travelled / intended amplitude of a submovement."""
-    amp_sd: float = attrs.field(default=0.2, converter=float, validator=_nonneg)
-    """SD of travelled / intended amplitude (motor noise proportional to amplitude)."""
+    speed_sd: float = attrs.field(default=0.05, converter=float, validator=_nonneg)
+    """Execution noise, s: the SD of a submovement's endpoint is ``speed_sd`` times the mean
+    speed of the movement it completes (Meyer et al. 1988)."""
     aim_sd: float = attrs.field(default=0.2, converter=float, validator=_nonneg)
     """SD of each submovement's aim point, in target widths."""
     accept: float = attrs.field(default=1.0, converter=float, validator=_nonneg)
     """A further submovement is made while the planned endpoint is more than accept * W / 2
     from the target centre."""
+    see_sd: float = attrs.field(default=0.0, converter=float, validator=_nonneg)
+    """SD of the error with which a submovement's endpoint is seen, in target widths (the
+    decision to correct is made on the seen endpoint)."""
     delay_median: float = attrs.field(default=0.15, converter=float, validator=_nonneg)
     """Median delay from the previous submovement's peak speed to the next onset, s."""
     delay_sd: float = attrs.field(default=0.3, converter=float, validator=_nonneg)
@@ -108,7 +119,7 @@ class SubMove:
 
     name = "submove"
     closed_form = True
-    n_uniforms = 2 + 4 * K_MAX
+    n_uniforms = 2 + 5 * K_MAX
 
     @staticmethod
     def calibrate(data):
@@ -121,16 +132,16 @@ class SubMove:
         return attrs.asdict(self)
 
     def for_subject(self, *, tempo, timing, aim, timing_max, aim_max):
-        """Settings of a synthetic subject: every duration (latency, dwell, the duration
+        """Settings of a synthetic subject: every duration (latency, the dwell's mean, the duration
         law, the shortest submovement, the feedback delay) times ``tempo``; the log-SDs of
         the latency, dwell, durations and delay through the source's law ``timing`` (one
         factor for all four), bounded by this corrector's limit 10 (``timing_max`` bounds
         a relative SD, not a log-SD); ``aim_sd`` through ``aim`` below ``aim_max``.
         Truncated laws (:class:`dnapgen.rng.LognormalSpread`): no subject sits on a bound."""
         st = self.settings()
-        for key in ("latency_median", "dwell_median", "dur_a", "dur_b", "dur_min",
-                    "delay_median"):
+        for key in ("latency_median", "dur_a", "dur_b", "dur_min", "delay_median"):
             st[key] = float(st[key] * tempo)
+        st["dwell_a"] = float(st["dwell_a"] + math.log(tempo))  # the dwell's mean times tempo
         for key in ("latency_sd", "dwell_sd", "dur_sd", "delay_sd"):
             st[key] = float(timing(st[key], hi=10.0))
         st["aim_sd"] = float(aim(st["aim_sd"], hi=min(aim_max, 10.0)))
@@ -140,10 +151,13 @@ class SubMove:
         n = t_switch.size
         K = K_MAX
         from scipy.special import ndtri
-        z = ndtri(uniforms[:, 2:].reshape(n, K, 4)).clip(-Z_CLIP, Z_CLIP)
+        z = ndtri(uniforms[:, 2:].reshape(n, K, 5)).clip(-Z_CLIP, Z_CLIP)
         latency = (_lognormal(uniforms[:, 0], self.latency_median, self.latency_sd)
                    if self.latency_median > 0 else np.zeros(n))
-        dwell = _lognormal(uniforms[:, 1], self.dwell_median, self.dwell_sd)
+        ID = np.log2(2 * D / W)
+        sd = self.dwell_sd
+        dwell = _lognormal(uniforms[:, 1], np.exp(self.dwell_a + self.dwell_b * ID - 0.5 * sd * sd),
+                           sd)
         S, T, A, active = chain(theta, t_switch, D, W, attrs.asdict(self), z, self.k_max)
         # the first submovement carries the switch state: its quintic ends at e_1 at rest
         e1 = theta + A[0]
@@ -258,4 +272,4 @@ def _compiled():
 
 @dnapgen.hookimpl
 def dnapgen_register_correctors(register):
-    register.corrector("submove", SubMove)
+    register.corrector("submove", SubMove, default=True)
