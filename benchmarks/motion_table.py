@@ -56,7 +56,7 @@ def main(argv=None):
     print(f"\nstalled share (generated): {sim['overall'].get('stalled', float('nan')):.4f}")
     if a.per_task:
         keys = ("mt", "motion_time", "rest_after", "peaks", "mt_cv", "overshoot",
-                "peak_speed", "hit", "corr_mt_motion")
+                "peak_speed", "hit", "end_sd_w", "corr_mt_motion")
         print("\n| task D,W | " + " | ".join(keys) + " |")
         print("|---|" + "---|" * len(keys))
         for task, r in rec["tasks"].items():

@@ -15,7 +15,9 @@ Butterworth, 18 Hz, ``sosfiltfilt``), speed = |velocity| (central differences). 
   ``peaks``: at 18 Hz integer-pixel jitter of a mouse adds maxima that are not movement);
 * ``overshoot``: the largest displacement passes the far edge of the target (target centre
   + W/2; the centre is the trial's own start-to-target distance, D for generated trials);
-  ``peak_speed`` (unit/s); ``hit``: final displacement within W/2 of the target centre.
+  ``peak_speed`` (unit/s); ``hit``: final displacement within W/2 of the target centre;
+  ``end_err``: final displacement minus the target centre, in target widths (its SD within
+  a task is the summary's ``end_sd_w``, the endpoint spread).
 
 Trials of different lengths are processed together as the rows of one matrix, each row
 continued at its last value after its end (a trial ends at rest, so the filter sees the rest
@@ -172,7 +174,7 @@ def measure(X, nv, *, D, W, target=None, fs=FS, cutoff=CUTOFF, peak_cutoff=PEAK_
     overshoot = Fv.max(axis=1) > target + W / 2
     x_end = X[np.arange(X.shape[0]), nv - 1]
     hit = np.abs(x_end - target) <= W / 2
-    return dict(mt=mt, latency=latency, motion_time=motion, rest_after=rest_after,
+    return dict(end_err=(x_end - target) / W, mt=mt, latency=latency, motion_time=motion, rest_after=rest_after,
                 peaks=peaks.astype(float), peaks18=peaks18.astype(float),
                 single_peaked=(peaks18 == 1).astype(float), overshoot=overshoot.astype(float),
                 peak_speed=pk, hit=hit.astype(float), speed=S, n_valid=nv)
@@ -204,6 +206,9 @@ def _summary(per_trial, D, W):
         mt = per_trial["mt"][sel]
         row["mt_cv"] = float(np.std(mt, ddof=1) / np.mean(mt)) if sel.sum() > 1 else float("nan")
         row["corr_mt_motion"] = _corr(mt, per_trial["motion_time"][sel])
+        if "end_err" in per_trial:
+            row["end_sd_w"] = (float(np.std(per_trial["end_err"][sel], ddof=1))
+                               if sel.sum() > 1 else float("nan"))
         row["n"] = int(sel.sum())
         row["ID"] = math.log2(2 * d / w)
         out[(d, w)] = row
@@ -277,6 +282,7 @@ def table(rec, sim, rec_label="recorded", sim_label="generated"):
              ("overshoot share (max > D + W/2)", "overshoot"),
              ("peak speed, unit/s", "peak_speed"),
              ("hit rate", "hit"),
+             ("endpoint SD within a task, target widths", "end_sd_w"),
              ("MT, s", "mt"),
              ("Fitts slope, s/bit", "fitts_b")]
     lines = [f"| per task, mean over tasks | {rec_label} | {sim_label} | ratio |",
