@@ -131,3 +131,22 @@ def test_recorded_p50_reproduces_the_issue_column():
     assert o["corr_mt_motion"] == pytest.approx(0.89, abs=0.01)
     assert o["mt_cv"] == pytest.approx(0.24, abs=0.01)
     assert o["overshoot"] == pytest.approx(0.20, abs=0.01)
+
+
+def test_endpoint_spread_in_target_widths_per_task():
+    # minimum-jerk movements that stop at known errors e (target widths) from the target
+    # centre: end_err is e and end_sd_w its SD within each task, whatever W is
+    rng = np.random.default_rng(3)
+    t = np.arange(0, 1.2 + 1e-9, 1 / FS)
+    rows, D, W, e = [], [], [], []
+    for d, w in ((0.4, 0.05), (0.4, 0.2)):
+        for err in rng.normal(0.0, 0.2 if w == 0.05 else 0.3, 12):
+            rows.append(minjerk(t, 0.1, 0.8, d + err * w))
+            D.append(d), W.append(w), e.append(err)
+    X, D, W, e = np.array(rows), np.array(D), np.array(W), np.array(e)
+    m = motion.measure(X, np.full(len(rows), t.size), D=D, W=W)
+    assert np.allclose(m["end_err"], e, rtol=0, atol=1e-9)
+    s = motion.summary(m, D, W)["tasks"]
+    for w in (0.05, 0.2):
+        sel = W == w
+        assert s[(0.4, w)]["end_sd_w"] == pytest.approx(np.std(e[sel], ddof=1), abs=1e-9)
