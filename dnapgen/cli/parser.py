@@ -36,24 +36,37 @@ def _option(text):
     return k.strip(), v.strip()
 
 
-def _posint(text):
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
-    return v
+def _whole_at_least(lo):
+    """An argparse type: a whole number >= ``lo``, with a one-line message otherwise."""
+    def parse(text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"{text!r} must be >= {lo}")
+        return v
+    return parse
 
 
-def _nonneg(text):
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
-    return v
+_posint = _whole_at_least(1)
+_nonneg = _whole_at_least(0)
+
+
+def add_subject_args(g, *, alone, per):
+    """``--subjects/--subject/--source/--spread``, shared by the commands that generate
+    synthetic subjects; ``alone`` says what subject K alone reproduces, ``per`` what
+    ``--trials`` counts per subject."""
+    g.add_argument("--subjects", type=_posint, default=None, metavar="N",
+                   help="N synthetic subjects drawn from the profile's knot statistics "
+                        f"(subject seeds derive from --seed); {per}")
+    g.add_argument("--subject", type=_nonneg, default=None, metavar="K",
+                   help=f"synthetic subject K alone, with exactly the {alone} it has in the "
+                        "--subjects population of the same --seed (trial ids included)")
+    g.add_argument("--source", default=None,
+                   help="subject source with --subjects (default: the registry's default source)")
+    g.add_argument("--spread", type=float, default=1.0,
+                   help="with --subjects: factor on the between-subject knot SDs (default 1)")
 
 
 def _rate(text):
@@ -72,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", parser_class=_Parser)
 
     from .point import add_point_parser
-    add_point_parser(sub, _task, _posint, _nonneg, _rate)
+    add_point_parser(sub, _task, _posint, _nonneg, _rate, add_subject_args)
 
     g = sub.add_parser("generate", help="generate a population and export it")
     g.add_argument("--profile", default="default", help="shipped profile name or JSON path")
@@ -112,16 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
     dg.add_argument("--scheduler", metavar="ADDRESS",
                     help="generate on a running Dask cluster (e.g. tcp://HOST:8786); --out "
                          "must be on a filesystem shared with the workers")
-    g.add_argument("--subjects", type=_posint, default=None, metavar="N",
-                   help="generate over N synthetic subjects drawn from the profile's knot "
-                        "statistics (subject seeds derive from --seed); trials per subject per task")
-    g.add_argument("--subject", type=_nonneg, default=None, metavar="K",
-                   help="generate synthetic subject K alone, with exactly the trials it has in "
-                        "the --subjects population of the same --seed (trial ids included)")
-    g.add_argument("--source", default=None,
-                   help="subject source with --subjects (default: the registry's default source)")
-    g.add_argument("--spread", type=float, default=1.0,
-                   help="with --subjects: factor on the between-subject knot SDs (default 1)")
+    add_subject_args(g, alone="trials", per="--trials per subject per task")
     g.add_argument("--accept-long-run", action="store_true",
                    help="start a run whose time estimate exceeds 24 h (memory and disk "
                         "limits still apply)")

@@ -8,7 +8,7 @@ from __future__ import annotations
 from ..errors import DnapgenError
 
 
-def add_point_parser(sub, task_type, posint, nonneg, rate_type):
+def add_point_parser(sub, task_type, posint, nonneg, rate_type, subject_args):
     """``dnapgen point``: 2-D pointing movements (optionally an arm's joints) exported."""
     g = sub.add_parser("point", help="generate 2-D pointing movements (cursor paths) and export")
     g.add_argument("--profile", default="default", help="shipped profile name or JSON path")
@@ -27,16 +27,8 @@ def add_point_parser(sub, task_type, posint, nonneg, rate_type):
     g.add_argument("--seed", type=nonneg, default=0, help="population seed (default 0)")
     g.add_argument("--rate", type=rate_type, default=500.0, help="output rate, Hz (default 500)")
     g.add_argument("--chunk-size", type=posint, default=2000)
-    g.add_argument("--subjects", type=posint, default=None, metavar="N",
-                   help="N synthetic subjects (subject seeds derive from --seed), each with its "
-                        "own along-axis and perpendicular channels; --trials per subject per task")
-    g.add_argument("--subject", type=nonneg, default=None, metavar="K",
-                   help="subject K alone, with exactly the paths it has in the --subjects "
-                        "population of the same --seed (trial ids included)")
-    g.add_argument("--source", default=None,
-                   help="subject source with --subjects (default: the registry's default source)")
-    g.add_argument("--spread", type=float, default=1.0,
-                   help="with --subjects: factor on the between-subject knot SDs (default 1)")
+    subject_args(g, alone="paths", per="each with its own along-axis and perpendicular "
+                 "channels; --trials per subject per task")
     g.add_argument("--arm", metavar="PLANT", help="a multi-DOF plant whose hand follows the "
                    "paths (e.g. arm2): adds joint angles and torques, BVH of the arm")
     g.add_argument("--arm-param", action="append", default=[], metavar="NAME=VALUE")
