@@ -13,7 +13,8 @@ serve as ground truth:
   reference, torque by ``plant.inverse``), one trial at a time.
 
 Samples are laid out exactly as :func:`dnapgen.engine.simulate` lays them out (grid points
-strictly before the switch, the switch, grid points in ``(t_switch, t_end]``), so the two can
+strictly before the switch, the switch, grid points in ``(t_switch, t_end]`` and one more at
+rest when the movement ends between grid points), so the two can
 be compared sample by sample. Run by hand; never a timed test.
 """
 
@@ -84,7 +85,15 @@ def simulate_trial(*, plant, psi, corrector, D, W, alpha, lam, uniforms, rate=50
     if (nb - 1) / rate >= ts:
         nb -= 1
     nb = max(nb, 1)
-    ne = math.floor(t_end * rate + 1e-9) + 1
+    if timeout or t_end >= t_max:  # cut by the guard: the last grid point <= t_end
+        ne = math.floor(t_end * rate + 1e-9) + 1
+    else:  # the first grid point at or after t_end, so the last sample shows the end state
+        k = math.ceil(t_end * rate)
+        if k > 0 and (k - 1) / rate >= t_end:
+            k -= 1
+        if k / rate < t_end:
+            k += 1
+        ne = k + 1
     tb = np.arange(nb) / rate
     yb = sol.sol(tb) if tb.size else np.zeros((2, 0))
     yb[:, 0] = 0.0  # exactly at rest at t = 0

@@ -39,9 +39,12 @@ def kernel(fn):
         from numba.extending import register_jitable
 
         with _HELPERS_LOCK:  # once per process, also with tasks in threads (Dask)
-            if not _REGISTERED:  # the helpers the kernels call, callable from compiled code
+            if not _REGISTERED:  # the helpers the kernels call, callable from compiled code;
+                # inlined into each kernel's IR: called as separate functions, the step's
+                # function argument and the returned buffers (reference counts on every
+                # sample) halve the ballistic kernel's speed; same operations, same bits
                 for helper in HELPERS:
-                    register_jitable(helper)
+                    register_jitable(inline="always")(helper)
                 _REGISTERED.append(True)
         k = _JIT[fn.__name__] = numba.njit(cache=True, error_model="numpy", nogil=True)(fn)
     return k
