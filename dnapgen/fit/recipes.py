@@ -232,7 +232,8 @@ KNOTS_SOURCE = ("bootstrap over trials (one subject): covariance of the knots of
 def fit_knots(psi, P, smoothed, n_trials):
     """Knot statistics of one recorded subject (dnapgen.knots): bootstrap over its trials,
     each resampled DNAP built like the DNAP itself (peak 1, the same smoothing passes), plus
-    the default between-subject covariance calibrated to the issue-3 reference."""
+    the default between-subject covariance calibrated to a public reference (Balabit users
+    7, 9, 20; docs/subjects.md)."""
     boot = knotlib.bootstrap_means(P)
     boot = boot / boot.max(axis=1, keepdims=True)
     trials = P / P.max(axis=1, keepdims=True)

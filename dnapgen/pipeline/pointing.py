@@ -26,6 +26,7 @@ from ..population import Chunk, Population, PHASES, SAMPLE_COLUMNS, TRIAL_COLUMN
 from ..engine import STATUS
 from ..profile import load_profile
 from ..rng import subject_key
+from ..validate import positive
 
 MIN_BLEND_S = 0.05  # s: the shortest perpendicular correction (a trial with no corrective phase)
 SAMPLE_COLUMNS_2D = ("x", "y", "along", "perp")
@@ -112,13 +113,7 @@ def profile_scale(profile, scale=None) -> float:
         if scale is None:
             raise DnapgenError(f"profile {profile.name!r} has no fit scale; give the profile "
                                f"unit ({profile.unit}) per output unit with --scale")
-    try:
-        scale = float(scale)
-    except (TypeError, ValueError):
-        raise DnapgenError(f"scale {scale!r} must be a number ({profile.unit} per output unit)") from None
-    if not (math.isfinite(scale) and scale > 0):
-        raise DnapgenError(f"scale {scale} must be a positive number ({profile.unit} per output unit)")
-    return scale
+    return positive(scale, f"scale ({profile.unit} per output unit)")
 
 
 class Plan2D:

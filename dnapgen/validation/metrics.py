@@ -146,7 +146,7 @@ def metric_c1(ts, th=THRESHOLDS["C1"], jump_reference=None, jump_source=None):
         th["max_jump_rel"] = float(jump_reference)
         th["max_jump_rel_source"] = jump_source or "recordings"
     else:
-        th["max_jump_rel_source"] = "fixed (recorded 15-25 % of peak, issue 2)"
+        th["max_jump_rel_source"] = "fixed (recorded 15-25 % of peak on the shipped recording)"
 
     def judge(sel, _k=None):
         j, r, q = p["max_jump_rel"][sel], p["sine_r"][sel], p["accel_decel_ratio"][sel]

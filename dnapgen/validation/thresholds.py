@@ -14,8 +14,8 @@ THRESHOLDS = {
         "sine_r_median": 0.9,
         "accel_decel_ratio_median": [0.5, 2.0],
         "why": "acceleration jumps between 500 Hz samples no larger than the recorded trials "
-               "show after the paper's filter (15-25 % of peak on the shipped recording, "
-               "issue 2): the largest over all trials <= the largest recorded one (the "
+               "show after the paper's filter (15-25 % of peak on the shipped recording): "
+               "the largest over all trials <= the largest recorded one (the "
                "recordings given, else the profile's fit diagnostics, else 0.25); a "
                "one-period sine fits the "
                "ballistic acceleration (median r >= 0.9; a square or trapezoidal profile "
@@ -33,7 +33,7 @@ THRESHOLDS = {
         "peak_endpoint_ratio_min": 3.0,
         "applies_to_ID_ge": 3.0,
         "peak_location": [0.05, 0.9],
-        "why": "issue 2 acceptance: for tasks with ID >= 3 the positional variance peaks "
+        "why": "acceptance: for tasks with ID >= 3 the positional variance peaks "
                "mid-movement at >= 3x its endpoint value; mid-movement: the peak lies "
                "between 5 % and 90 % of the task's median MT (it rises and falls)",
     },
@@ -50,7 +50,7 @@ THRESHOLDS = {
         "r2_min": 0.9,
         "slope_min": 0.05,
         "equal_ID_spread_max": 0.2,
-        "why": "issue 2 acceptance: mean MT vs ID linear with r^2 >= 0.9; MT grows with ID "
+        "why": "acceptance: mean MT vs ID linear with r^2 >= 0.9; MT grows with ID "
                "(slope >= 0.05 s/bit, a tenth of the recorded 0.365 s/bit); equal ID with "
                "different D gives equal MT within 20 % (the recorded task means carry "
                "6-12 % standard error each, so recorded equal-ID tasks differ by up to "
@@ -58,17 +58,17 @@ THRESHOLDS = {
     },
     "C6": {
         "cv_range": [0.03, 0.40],
-        "why": "issue 2 acceptance: MT varies from trial to trial, coefficient of variation "
+        "why": "acceptance: MT varies from trial to trial, coefficient of variation "
                "between 3 % and 40 % for every task",
     },
     "energy": {
         "max_rel_residual": 1e-3,
-        "why": "issue 2 acceptance: the energy balance of method note section 5 holds along "
+        "why": "acceptance: the energy balance of method note section 5 holds along "
                "every ballistic phase within 1e-3 of the energy added",
     },
     "handover": {
         "stalled_share_max": 0.05,
-        "why": "issue 2 acceptance: median hand-over velocity ratio inside the recorded "
+        "why": "acceptance: median hand-over velocity ratio inside the recorded "
                "interquartile range (the recordings given, else the profile's fit "
                "diagnostics); fewer than 5 % stalled trials",
     },
