@@ -11,7 +11,8 @@ After the ballistic (DNAP) phase, the corrective phase is a superposition of up 
   onset), and starts a visual-feedback and planning delay ``delta`` later (lognormal,
   ``delay_median`` s, log-SD ``delay_sd``): ``s_{k+1} = s_k + T_k / 2 + delta``. It is
   made only when ``E_k`` is seen outside the acceptance zone: ``|E_k + see_sd W z - D| >
-  accept * W / 2`` (a normal error of seeing, in target widths);
+  accept * W / 2 * (W / accept_w_ref) ** accept_exp`` (a normal error of seeing, in target
+  widths; the accepted share of the target is a power law of its width);
 * every submovement aims at a point drawn in the target (``D + aim_sd * W * z``), is planned
   to travel ``gain * (aim - E_k)`` and misses that plan by motor noise of SD ``speed_sd``
   times the mean speed of the movement it completes (Meyer et al. 1988: distance / time;
@@ -107,6 +108,12 @@ class SubMove:
     accept: float = attrs.field(default=1.0, converter=float, validator=_nonneg)
     """A further submovement is made while the planned endpoint is more than accept * W / 2
     from the target centre."""
+    accept_exp: float = attrs.field(default=0.0, converter=float, validator=_finite)
+    """Exponent of the zone's law of the target width: the zone's half-width is ``accept W / 2
+    (W / accept_w_ref) ^ accept_exp`` (> 0: a smaller share of a smaller target is
+    accepted; 0: ``accept`` at every width)."""
+    accept_w_ref: float = attrs.field(default=1.0, converter=float, validator=_pos)
+    """Target width at which ``accept`` is the accepted share, in the profile's unit."""
     see_sd: float = attrs.field(default=0.0, converter=float, validator=_nonneg)
     """SD of the error with which a submovement's endpoint is seen, in target widths (the
     decision to correct is made on the seen endpoint)."""

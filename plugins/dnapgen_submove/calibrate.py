@@ -158,12 +158,6 @@ def _time_to_onset(data):
     return np.where(ok, first, np.nan)
 
 
-def _simulate_count(x0, t0, D, W, s, accept, z, k_max):
-    """Mean number of submovements after the first, from switch positions ``x0``."""
-    _, _, _, active = chain(x0, t0, D, W, {**s, "accept": accept}, z, k_max)
-    return float(active[1:].sum(axis=0).mean())
-
-
 def _simulate_tail(x0, t0, D, W, s, z, zd):
     """Per trial, the simulated time (s) from the switch at ``x0`` to the selection: the
     submovements, then the dwell (normals ``zd``)."""
@@ -172,6 +166,69 @@ def _simulate_tail(x0, t0, D, W, s, z, zd):
     sd = s["dwell_sd"]
     ID = np.log2(2 * D / W)
     return ends + np.exp(s["dwell_a"] + s["dwell_b"] * ID - 0.5 * sd * sd + sd * zd)
+
+
+def _zone_nll(x0, t0, D, W, s, z, task, n_rec, task_rec, e_hit, task_hit):
+    """Negative log-likelihood of the recorded corrective behaviour under the model run from
+    the recorded switches with settings ``s``, summed over tasks: the number of corrections
+    after the first of every recorded trial (Poisson about the task's simulated mean) and the
+    final endpoint of every recorded hit, in target widths (normal about the task's simulated
+    hits' mean and SD). Misses are left to the error of seeing: one gross miss would
+    otherwise set a task's spread."""
+    _, _, A, active = chain(x0, t0, D, W, s, z, s["k_max"])
+    n = active[1:].sum(axis=0)
+    e = (x0 + A.sum(axis=0) - D) / W
+    hit = np.abs(e) <= 0.5
+    nll = 0.0
+    for g in np.unique(task_rec):
+        sel = task == g
+        mu = max(float(n[sel].mean()), 1e-3)
+        y = n_rec[task_rec == g]
+        nll += float(np.sum(mu - y * math.log(mu)))
+        eh = e[sel & hit]
+        y = e_hit[task_hit == g]
+        if y.size and eh.size > 2:
+            m, sd = float(eh.mean()), max(float(eh.std()), 1e-3)
+            nll += float(np.sum(math.log(sd) + 0.5 * ((y - m) / sd) ** 2))
+    return nll
+
+
+def _zone_law(x0, t0, D, W, s, z, task, n_rec, task_rec, e_hit, task_hit):
+    """(accept, accept_exp, accept_w_ref): the acceptance zone as a power law of the target
+    width, by maximum likelihood (:func:`_zone_nll`) over all tasks jointly. Parametrised by
+    the accepted share at the smallest and at the largest recorded width, each at most the
+    whole target (an endpoint seen outside the target is corrected); with one width, one
+    share. ``accept_w_ref`` is the geometric mean of the recorded widths, where ``accept``
+    is the share."""
+    widths = np.unique(W)
+    w_ref = float(np.exp(np.mean(np.log(widths))))
+    lo_w, hi_w = float(widths.min()), float(widths.max())
+    span = math.log(hi_w / lo_w) if hi_w > lo_w else 0.0
+
+    def law(p):
+        a_lo = min(math.exp(p[0]), 1.0)
+        a_hi = min(math.exp(p[-1]), 1.0)
+        q = math.log(a_hi / a_lo) / span if span > 0 else 0.0
+        return a_lo * (w_ref / lo_w) ** q, q
+
+    def f(p):
+        a, q = law(p)
+        return _zone_nll(x0, t0, D, W, {**s, "accept": a, "accept_exp": q,
+                                         "accept_w_ref": w_ref},
+                         z, task, n_rec, task_rec, e_hit, task_hit)
+
+    # a grid, then a finer one about its best (under common random numbers the likelihood
+    # is a step function of the zone, on which a simplex search stalls)
+    grid = np.linspace(math.log(0.25), 0.0, 15)
+    step = float(grid[1] - grid[0])
+    pts = [(u, v) for u in grid for v in grid] if span > 0 else [(u,) for u in grid]
+    best = min((f(p), p) for p in pts)
+    fine = np.arange(-3, 4) * step / 4
+    pts = ([(best[1][0] + i, best[1][1] + j) for i in fine for j in fine] if span > 0
+           else [(best[1][0] + i,) for i in fine])
+    best = min(best, min((f(p), p) for p in pts))
+    a, q = law(best[1])
+    return float(a), float(q), w_ref
 
 
 def _within_sd(x, groups):
@@ -265,41 +322,45 @@ def calibrate(data) -> dict:
     x0r, t0r, Dr, Wr = (np.tile(v, reps) for v in (x0, np.array(t_switch), Tg, Wg))
     want = float(np.mean(n_after))
     s["k_max"] = 6
-
-    def accept_for(see_sd):
-        """The acceptance zone that makes as many submovements after the first as recorded
-        (bisection; common random numbers, so the count is monotone), at most 1 (an
-        endpoint seen outside the target is corrected)."""
-        lo, hi = 0.0, 10.0
-        for _ in range(30):
-            mid = 0.5 * (lo + hi)
-            if _simulate_count(x0r, t0r, Dr, Wr, {**s, "see_sd": see_sd}, mid, z, 6) > want:
-                lo = mid
-            else:
-                hi = mid
-        return float(min(0.5 * (lo + hi), 1.0))
-
-    def miss_rate(see_sd):
-        acc = accept_for(see_sd)
-        _, _, A, _ = chain(x0r, t0r, Dr, Wr, {**s, "see_sd": see_sd, "accept": acc}, z, 6)
-        return float(np.mean(np.abs(x0r + A.sum(axis=0) - Dr) > Wr / 2)), acc
-
-    # the error of seeing: as many selections outside the target as recorded
-    want_miss = float(np.mean(np.abs(np.array(err)) > 0.5))
-    see_lo, see_hi = 0.0, 2.0
-    if want_miss > 0 and miss_rate(see_hi)[0] > want_miss:
-        for _ in range(20):
-            mid = 0.5 * (see_lo + see_hi)
-            if miss_rate(mid)[0] > want_miss:
-                see_hi = mid
-            else:
-                see_lo = mid
-        s["see_sd"] = 0.5 * (see_lo + see_hi)
-    else:
-        s["see_sd"] = 0.0 if want_miss == 0 else see_hi
-    sim_miss, s["accept"] = miss_rate(s["see_sd"])
     task = np.unique(np.c_[D_, W_], axis=0, return_inverse=True)[1].ravel()
     taskr = np.tile(task, reps)
+    n_rec, e_rec = np.array(n_after, float), np.array(err)
+    hit_rec = np.abs(e_rec) <= 0.5
+
+    def law_for(see_sd):
+        """The acceptance zone's law fitted with this error of seeing."""
+        a, q, w_ref = _zone_law(x0r, t0r, Dr, Wr, {**s, "see_sd": see_sd}, z, taskr, n_rec,
+                                task, e_rec[hit_rec], task[hit_rec])
+        return {"accept": a, "accept_exp": q, "accept_w_ref": w_ref}
+
+    def miss_rate(see_sd, law):
+        _, _, A, _ = chain(x0r, t0r, Dr, Wr, {**s, **law, "see_sd": see_sd}, z, 6)
+        return float(np.mean(np.abs(x0r + A.sum(axis=0) - Dr) > Wr / 2))
+
+    def see_for(law):
+        """The error of seeing that selects outside the target as often as recorded
+        (bisection; 0 when the recording never misses)."""
+        lo, hi = 0.0, 2.0
+        if want_miss == 0:
+            return 0.0
+        if miss_rate(hi, law) <= want_miss:
+            return hi
+        for _ in range(20):
+            mid = 0.5 * (lo + hi)
+            if miss_rate(mid, law) > want_miss:
+                hi = mid
+            else:
+                lo = mid
+        return 0.5 * (lo + hi)
+
+    # the zone and the error of seeing, alternately (each given the other)
+    want_miss = float(np.mean(~hit_rec))
+    s["see_sd"] = 0.0
+    for _ in range(2):
+        law = law_for(s["see_sd"])
+        s["see_sd"] = see_for(law)
+    s.update(law)
+    sim_miss = miss_rate(s["see_sd"], law)
     zd = np.random.default_rng(20140402).standard_normal(x0r.size).clip(-4, 4)
     # timing noise: the spread of segment durations and delays measured bound to bound
     # overstates it (neighbouring segments share a boundary, so an error in where the speed
@@ -327,7 +388,10 @@ def calibrate(data) -> dict:
     c = 0.5 * (lo + hi)
     s.update(dur_sd=c * sd0[0], delay_sd=c * sd0[1])
     sim = _simulate_tail(x0r, t0r, Dr, Wr, s, z, zd)
-    s["diagnostics"] = {"recorded_corrections_after_first": want, "segments": int(dur.size),
+    _, _, _, act = chain(x0r, t0r, Dr, Wr, s, z, 6)
+    s["diagnostics"] = {"recorded_corrections_after_first": want,
+                        "simulated_corrections_after_first": float(act[1:].sum(axis=0).mean()),
+                        "segments": int(dur.size),
                         "recorded_miss_rate": want_miss, "simulated_miss_rate": sim_miss,
                         "recorded_within_task_sd_switch_to_end_s":
                             _within_sd(np.array(tail_T), task),

@@ -12,7 +12,7 @@ def chain(E0, t0, D, W, s, z, k_max):
     position and time from movement onset, where the primary movement starts at rest).
 
     ``s``: settings (gain, speed_sd, aim_sd, accept, see_sd, dur_a, dur_b, dur_sd, dur_min,
-    delay_median, delay_sd); ``z``: standard normals (n, K, 5): aim, execution noise, delay,
+    delay_median, delay_sd; optional accept_exp, accept_w_ref: see :func:`zone`); ``z``: standard normals (n, K, 5): aim, execution noise, delay,
     duration of each submovement, and the error with which its endpoint is seen. Returns ``S`` onsets, ``T`` durations, ``A`` amplitudes,
     ``active`` (all (K, n)); inactive rows have ``A = 0``, ``T = 1``, ``S = t0``.
 
@@ -27,6 +27,7 @@ def chain(E0, t0, D, W, s, z, k_max):
     a normal error), lies outside ``accept`` half widths of the target centre: a subject
     who sees the cursor inside selects, so an endpoint just outside is sometimes selected
     (a miss) and one just inside sometimes corrected."""
+    half_zone = zone(W, s)
     n, K = E0.size, z.shape[1]
     S = np.empty((K, n))
     T = np.empty((K, n))
@@ -39,7 +40,7 @@ def chain(E0, t0, D, W, s, z, k_max):
     for k in range(K):
         if k > 0:
             seen = E + s["see_sd"] * W * z[:, k - 1, 4]
-            on &= np.abs(seen - D) > s["accept"] * W / 2
+            on &= np.abs(seen - D) > half_zone
             if k >= k_max:
                 on[:] = False
             t = t + half + s["delay_median"] * np.exp(s["delay_sd"] * z[:, k, 2])
@@ -62,3 +63,16 @@ def chain(E0, t0, D, W, s, z, k_max):
         E = E + A[k]
         half = 0.5 * dur
     return S, T, A, active
+
+
+def zone(W, s):
+    """Half-width of the acceptance zone (an endpoint seen farther than this from the target
+    centre is corrected), in the units of ``W``: ``accept W / 2 (W / accept_w_ref) ^
+    accept_exp``. The share of the target a subject accepts is a power law of its width: a
+    subject who is more careful with small targets than with large ones (exponent > 0)
+    accepts a smaller share of a small target, so makes more corrections there and ends
+    closer to the centre. Exponent 0 (the default) is one share at every width."""
+    q = s.get("accept_exp", 0.0)
+    if q == 0.0:
+        return s["accept"] * W / 2
+    return s["accept"] * W / 2 * (W / s["accept_w_ref"]) ** q
