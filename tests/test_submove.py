@@ -11,7 +11,7 @@ from dnapgen import engine
 from dnapgen.generate import Plan
 from dnapgen.plugins import Manager
 from dnapgen_submove import K_MAX, SubMove, _reference_numpy
-from dnapgen_submove.model import chain
+from dnapgen_submove.model import chain, zone
 
 PROFILE = "default"
 
@@ -89,7 +89,10 @@ def test_corrections_stop_inside_the_acceptance_zone_or_at_k_max(corr):
     plan, _ = _plan_of(corr, n=3000)
     n_sub = plan["n_sub"]
     err = np.abs(plan["final"] - 0.5)
-    assert np.all(err[n_sub < corr.k_max] <= corr.accept * 0.05 / 2 + 1e-15)
+    half = zone(0.05, attrs.asdict(corr))
+    assert np.all(err[n_sub < corr.k_max] <= half + 1e-15)
+    # the zone corrects what it should: some endpoints end inside it, others were corrected
+    assert np.any(err[n_sub < corr.k_max] <= half / 2)
     assert n_sub.min() >= 1 and (n_sub > 1).any()
     # onsets: each after the previous one's peak speed (T/2) plus a positive delay
     S, T = plan["S"], plan["T"]
@@ -265,3 +268,43 @@ def test_calibrate_that_returns_bad_settings_is_a_one_line_error(tmp_path, sd3):
     """))
     with pytest.raises(dnapgen.DnapgenError, match="badcal.*no_such_setting"):
         dnapgen.fit_profile([sd3], scale=0.0025, unit="rad", corrector="badcal", manager=Manager(d))
+
+
+def test_acceptance_zone_is_a_power_law_of_the_width():
+    s = {"accept": 0.8, "accept_exp": 0.5, "accept_w_ref": 0.1}
+    W = np.array([0.025, 0.1, 0.4])
+    # half-width: 0.8 W / 2 (W / 0.1)^0.5 -> shares 0.4, 0.8, 1.6 of the target
+    assert np.allclose(zone(W, s) / (W / 2), [0.4, 0.8, 1.6], rtol=1e-12, atol=0)
+    # exponent 0: one share at every width, the same floats as accept W / 2
+    s0 = {"accept": 0.8, "accept_exp": 0.0, "accept_w_ref": 0.1}
+    assert np.array_equal(zone(W, s0), 0.8 * W / 2)
+
+
+@pytest.mark.parametrize("accept, exp", [(0.7, 0.4), (0.9, 0.0)])
+def test_zone_law_is_recovered_from_simulated_corrections_and_endpoints(accept, exp):
+    """A population of 200 trials per task (3 D x 3 W) made by the chain with a known zone
+    law, then the law fitted from its correction counts and final endpoints alone. Over seeds
+    the fit scatters by about 0.01 in the share and 0.02 in the exponent (its fine grid is
+    0.025 in log share, 0.018 in exponent), so the bounds are about four of those."""
+    from dnapgen_submove.calibrate import _zone_law
+
+    st = dnapgen.load_profile(PROFILE).corrector["settings"]
+    n = 200
+    rng = np.random.default_rng(11)
+    D, W = (g.ravel() for g in np.meshgrid([0.25, 0.5, 1.0], [0.05, 0.1, 0.2]))
+    D, W, task = np.repeat(D, n), np.repeat(W, n), np.repeat(np.arange(9), n)
+    x0 = D - np.abs(rng.normal(0.0, 2.0, D.size)) * W  # primaries that stop short
+    t0 = np.full(D.size, 0.5)
+    truth = {**st, "accept": accept, "accept_exp": exp, "accept_w_ref": 0.1, "see_sd": 0.05}
+    z = rng.standard_normal((D.size, K_MAX, 5)).clip(-4, 4)
+    _, _, A, active = chain(x0, t0, D, W, truth, z, K_MAX)
+    n_rec = active[1:].sum(axis=0).astype(float)
+    e = (x0 + A.sum(axis=0) - D) / W
+    hit = np.abs(e) <= 0.5
+    reps = 10  # the fit's own draws, independent of the population's
+    zz = np.random.default_rng(12).standard_normal((reps * D.size, K_MAX, 5)).clip(-4, 4)
+    a, q, w_ref = _zone_law(*(np.tile(v, reps) for v in (x0, t0, D, W)), dict(truth), zz,
+                            np.tile(task, reps), n_rec, task, e[hit], task[hit])
+    assert w_ref == pytest.approx(0.1, rel=1e-12)  # geometric mean of 0.05, 0.1, 0.2
+    assert abs(a - accept) < 0.04
+    assert abs(q - exp) < 0.08
