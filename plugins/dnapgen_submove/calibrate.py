@@ -113,7 +113,7 @@ def segments(x, fs, i_kf, peak_frac=motion.PEAK_FRAC, dip_frac=motion.DIP_FRAC):
     pk = S.max()
     fast = np.flatnonzero(S > ONSET * pk)
     end = int(fast[-1]) if fast.size else x.size - 1
-    end = max(end, i_kf + 1)
+    end = min(max(end, i_kf + 1), x.size - 1)  # a switch on the last sample: no phase
     thr = peak_frac * pk
     j = np.arange(max(i_kf, 1), min(end, x.size - 1))
     mx = j[(S[j] > thr) & (S[j] > S[j - 1]) & (S[j] >= S[j + 1])]
@@ -168,7 +168,42 @@ def _simulate_tail(x0, t0, D, W, s, z, zd):
     return ends + np.exp(s["dwell_a"] + s["dwell_b"] * ID - 0.5 * sd * sd + sd * zd)
 
 
-def _zone_nll(x0, t0, D, W, s, z, task, n_rec, task_rec, e_hit, task_hit):
+def _detected(rec, fs, s, z):
+    """Corrections after the first that the segmentation finds in simulated trials, per
+    simulated trial: each recorded trial (``rec``: grid displacement, onset and switch
+    indices, target and switch state) continued after its switch by the model (the first
+    submovement a quintic from the recorded switch state, then the superposed minimum-jerk
+    corrections), on the recording's grid, then segmented exactly as a recorded trial is.
+    Submovements that overlap, or are slower than 10 % of the trial's peak speed, make no
+    peak of their own, so the model's planned count and the count measured on a recording
+    are not the same quantity; the likelihood compares like with like through this."""
+    from dnapgen.method.submovement import quintic, quintic_eval
+
+    x0 = np.array([r["x0"] for r in rec])
+    t0 = np.array([r["t0"] for r in rec])
+    D = np.array([r["D"] for r in rec])
+    W = np.array([r["W"] for r in rec])
+    S, T, A, active = chain(x0, t0, D, W, s, z, s["k_max"])
+    e1 = x0 + A[0]
+    coef = quintic(x0, np.array([r["om"] for r in rec]), np.array([r["ac"] for r in rec]),
+                   e1, T[0])
+    ends = np.where(active, S + T, -np.inf).max(axis=0)
+    out = np.empty(len(rec))
+    for i, r in enumerate(rec):
+        n = int(math.ceil((ends[i] - t0[i]) * fs)) + int(0.2 * fs) + 1
+        t = t0[i] + np.arange(n) / fs
+        u = np.minimum(t - t0[i], T[0, i])
+        th = quintic_eval(coef[:, i], u)[0]
+        for k in range(1, A.shape[0]):
+            if active[k, i]:
+                y = np.clip((t - S[k, i]) / T[k, i], 0.0, 1.0)
+                th = th + A[k, i] * y ** 3 * (10.0 + y * (-15.0 + 6.0 * y))
+        x = np.r_[r["pre"], th + r["base"]]
+        out[i] = len(segments(x, fs, r["pre"].size)[0]) - 1
+    return out
+
+
+def _zone_nll(x0, t0, D, W, s, z, task, n_rec, task_rec, e_hit, task_hit, ratio=None):
     """Negative log-likelihood of the recorded corrective behaviour under the model run from
     the recorded switches with settings ``s``, summed over tasks: the number of corrections
     after the first of every recorded trial (Poisson about the task's simulated mean) and the
@@ -182,7 +217,7 @@ def _zone_nll(x0, t0, D, W, s, z, task, n_rec, task_rec, e_hit, task_hit):
     nll = 0.0
     for g in np.unique(task_rec):
         sel = task == g
-        mu = max(float(n[sel].mean()), 1e-3)
+        mu = max(float(n[sel].mean()) * (1.0 if ratio is None else ratio[g]), 1e-3)
         y = n_rec[task_rec == g]
         nll += float(np.sum(mu - y * math.log(mu)))
         eh = e[sel & hit]
@@ -193,7 +228,7 @@ def _zone_nll(x0, t0, D, W, s, z, task, n_rec, task_rec, e_hit, task_hit):
     return nll
 
 
-def _zone_law(x0, t0, D, W, s, z, task, n_rec, task_rec, e_hit, task_hit):
+def _zone_law(x0, t0, D, W, s, z, task, n_rec, task_rec, e_hit, task_hit, ratio=None):
     """(accept, accept_exp, accept_w_ref): the acceptance zone as a power law of the target
     width, by maximum likelihood (:func:`_zone_nll`) over all tasks jointly. Parametrised by
     the accepted share at the smallest and at the largest recorded width, each at most the
@@ -215,7 +250,7 @@ def _zone_law(x0, t0, D, W, s, z, task, n_rec, task_rec, e_hit, task_hit):
         a, q = law(p)
         return _zone_nll(x0, t0, D, W, {**s, "accept": a, "accept_exp": q,
                                          "accept_w_ref": w_ref},
-                         z, task, n_rec, task_rec, e_hit, task_hit)
+                         z, task, n_rec, task_rec, e_hit, task_hit, ratio)
 
     # a grid, then a finer one about its best (under common random numbers the likelihood
     # is a step function of the zone, on which a simplex search stalls)
@@ -248,6 +283,7 @@ def calibrate(data) -> dict:
     ratio, amp_w, dur, delays, n_after, x_switch = [], [], [], [], [], []
     intended_, travelled_, seg_W_, ID_, speed_, t_switch = [], [], [], [], [], []
     rest_after, rest_before, D_, W_, T_, err, tail_T = [], [], [], [], [], [], []
+    rec = []
     for p in data.trials:
         x = np.asarray(p["grid_theta"], float)
         i_kf = int(p["i_kf"])
@@ -256,6 +292,10 @@ def calibrate(data) -> dict:
         i_on = int(p["i_on"])
         target, W = float(p["target"]) + x[i_on], float(p["W"])
         n_after.append(len(segs) - 1)
+        v = np.gradient(x) * fs
+        rec.append({"pre": x[:i_kf], "base": x[i_on], "x0": x[i_kf] - x[i_on],
+                    "t0": (i_kf - i_on) / fs, "D": target - x[i_on], "W": W,
+                    "om": v[i_kf], "ac": np.gradient(v)[i_kf] * fs})
         x_switch.append(x[i_kf] - x[i_on])
         t_switch.append((i_kf - i_on) / fs)
         for k, (a, m, b) in enumerate(segs):
@@ -327,11 +367,30 @@ def calibrate(data) -> dict:
     n_rec, e_rec = np.array(n_after, float), np.array(err)
     hit_rec = np.abs(e_rec) <= 0.5
 
-    def law_for(see_sd):
-        """The acceptance zone's law fitted with this error of seeing."""
+    def law_for(see_sd, ratio):
+        """The acceptance zone's law fitted with this error of seeing and these detection
+        ratios."""
         a, q, w_ref = _zone_law(x0r, t0r, Dr, Wr, {**s, "see_sd": see_sd}, z, taskr, n_rec,
-                                task, e_rec[hit_rec], task[hit_rec])
+                                task, e_rec[hit_rec], task[hit_rec], ratio)
         return {"accept": a, "accept_exp": q, "accept_w_ref": w_ref}
+
+    reps_det = 8
+    z_det = np.random.default_rng(20140403).standard_normal((reps_det * len(rec), 6, 5))
+    z_det = z_det.clip(-4, 4)
+    task_det = np.tile(task, reps_det)
+
+    def detection_ratio(st):
+        """Per task: corrections the segmentation finds in simulated trials over those the
+        model planned (the same draws), 1 where none were planned."""
+        found = _detected(rec * reps_det, fs, st, z_det)
+        _, _, _, act = chain(np.tile(x0, reps_det), np.tile(np.array(t_switch), reps_det),
+                             np.tile(Tg, reps_det), np.tile(Wg, reps_det), st, z_det, 6)
+        planned = act[1:].sum(axis=0)
+        out = {}
+        for g in np.unique(task):
+            sel = task_det == g
+            out[g] = float(found[sel].mean() / planned[sel].mean()) if planned[sel].any() else 1.0
+        return out
 
     def miss_rate(see_sd, law):
         _, _, A, _ = chain(x0r, t0r, Dr, Wr, {**s, **law, "see_sd": see_sd}, z, 6)
@@ -353,12 +412,15 @@ def calibrate(data) -> dict:
                 lo = mid
         return 0.5 * (lo + hi)
 
-    # the zone and the error of seeing, alternately (each given the other)
+    # the zone and the error of seeing, alternately (each given the other), the second and
+    # third time with the count compared as the segmentation finds it
     want_miss = float(np.mean(~hit_rec))
+    ratio = None
     s["see_sd"] = 0.0
-    for _ in range(2):
-        law = law_for(s["see_sd"])
+    for _ in range(3):
+        law = law_for(s["see_sd"], ratio)
         s["see_sd"] = see_for(law)
+        ratio = detection_ratio({**s, **law})
     s.update(law)
     sim_miss = miss_rate(s["see_sd"], law)
     zd = np.random.default_rng(20140402).standard_normal(x0r.size).clip(-4, 4)
@@ -390,6 +452,10 @@ def calibrate(data) -> dict:
     sim = _simulate_tail(x0r, t0r, Dr, Wr, s, z, zd)
     _, _, _, act = chain(x0r, t0r, Dr, Wr, s, z, 6)
     s["diagnostics"] = {"recorded_corrections_after_first": want,
+                        "detected_over_planned_corrections": {
+                            f"{D_[int(np.flatnonzero(task == g)[0])]:.6g},"
+                            f"{W_[int(np.flatnonzero(task == g)[0])]:.6g}": v
+                            for g, v in ratio.items()},
                         "simulated_corrections_after_first": float(act[1:].sum(axis=0).mean()),
                         "segments": int(dur.size),
                         "recorded_miss_rate": want_miss, "simulated_miss_rate": sim_miss,
