@@ -19,10 +19,14 @@ intended amplitude (target - position at onset) and travelled amplitude.
   speed of one to the onset of the next;
 * ``aim_sd``: robust SD of the final endpoint error in target widths (the spread left when
   the corrections stop);
-* ``accept``: the acceptance zone (in half widths) for which the model, run from the
-  recorded switch positions with the settings above, makes as many submovements after the
-  first as the recording (bisection; common random numbers, so the count is monotone),
-  at most 1 (an endpoint seen outside the target is corrected);
+* ``accept``, ``accept_exp``, ``accept_w_ref``: the acceptance zone as a power law of the
+  target width, by maximum likelihood over all tasks of the recorded number of corrections
+  after the first (each trial) and the final endpoints of the recorded hits, the model run
+  from the recorded switch positions with the settings above (common random numbers); the
+  simulated count is the one the segmentation finds in the simulated trials, so both sides
+  are counted alike; at most the whole target at every recorded width;
+* ``see_sd``: the error of seeing that makes as many selections outside the target as
+  recorded (bisection), alternating with the zone's fit;
 * ``dwell_*``, ``delay_*``: lognormals with the mean and SD of the recorded values;
   ``dwell``: the rest after the end of motion until the trial's end;
 * ``latency_*``: lognormal (mean and SD) of the rest before onset (first sample above 5 % of peak speed)
