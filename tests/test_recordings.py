@@ -189,7 +189,13 @@ def test_recovery_from_a_cursor_log_of_a_known_profile(tmp_path):
     - lam_hat within a factor 1.7 at every task (it absorbs that later k_f as a longer
       ballistic time), and its median over tasks within 35 %;
     - the DNAP within 0.25 RMS of the truth (the split-half RMS of this recording is
-      0.2-0.3)."""
+      0.2-0.3);
+    - the corrector's acceptance zone, as the share of the target accepted at the narrowest
+      and the widest calibrated width, within 0.15 and its exponent above 0.15 (the law is
+      recovered, not one share): refits of 360-540 trials of this profile give 0.61-0.64
+      where the truth is 0.54 at the narrowest (a bias toward a larger zone, the same in
+      every refit, so the bound is about six times their scatter of 0.015 plus that bias)
+      and the whole target at the widest."""
     true = dnapgen.load_profile("default")
     tasks = [tuple(t) for t in true.tasks["calibrated"]]
     pop = dnapgen.generate(true, tasks=tasks, trials=40, seed=5, rate=125.0)
@@ -213,3 +219,11 @@ def test_recovery_from_a_cursor_log_of_a_known_profile(tmp_path):
     assert np.all((rl > 1 / 1.7) & (rl < 1.7)), rl
     assert abs(np.median(rl) - 1) < 0.35, rl
     assert np.sqrt(np.mean((fit.dnap.psi - true.dnap.psi) ** 2)) < 0.25
+    Ws = np.array([min(t[1] for t in tasks), max(t[1] for t in tasks)])
+
+    def share(st):
+        return st["accept"] * (Ws / st["accept_w_ref"]) ** st["accept_exp"]
+
+    got, want = share(fit.corrector["settings"]), share(true.corrector["settings"])
+    assert np.all(np.abs(got - np.minimum(want, 1.0)) < 0.15), (got, want)
+    assert fit.corrector["settings"]["accept_exp"] > 0.15
