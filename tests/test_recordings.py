@@ -194,7 +194,7 @@ def test_recovery_from_a_cursor_log_of_a_known_profile(tmp_path):
       and the widest calibrated width, within 0.15 and its exponent above 0.15 (the law is
       recovered, not one share): refits of 360-540 trials of this profile give 0.61-0.64
       where the truth is 0.54 at the narrowest (a bias toward a larger zone, the same in
-      every refit, so the bound is about six times their scatter of 0.015 plus that bias)
+      every refit: the bound is that bias, 0.08, plus about five times their scatter, 0.015)
       and the whole target at the widest."""
     true = dnapgen.load_profile("default")
     tasks = [tuple(t) for t in true.tasks["calibrated"]]
