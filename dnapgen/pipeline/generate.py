@@ -184,7 +184,7 @@ class Plan:
                  source_options=None):
         from ..units import in_unit
         self.manager = manager or get_manager()
-        self.profile = in_unit(load_profile(profile), unit)
+        self.profile = in_unit(load_profile(profile), unit, self.manager)
         self.trials_per_task = whole(trials, "trials")
         try:
             self.seed = int(seed)
@@ -220,7 +220,7 @@ class Plan:
             self.first_subject = int(self.profile.subject["index"])
         if first_subject is not None:  # the index of subject_profiles[0] in its population
             self.first_subject = whole(first_subject, "first subject", minimum=0)
-        self.subject_profiles = ([in_unit(p, unit) for p in subject_profiles] if subject_profiles
+        self.subject_profiles = ([in_unit(p, unit, self.manager) for p in subject_profiles] if subject_profiles
                                  else [self.profile])
         self.plant_override = (plant, plant_params, allow_plant_mismatch)
         self.corrector_name = corrector

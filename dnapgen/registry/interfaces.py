@@ -136,6 +136,9 @@ class Corrector(Protocol):
         the corrector's fit diagnostics).
     ``latency(plan)``
         Rest (s per trial) before the movement's onset, added to its movement time.
+    ``length_settings`` (class attribute, tuple of setting names)
+        Settings that are lengths in the profile's unit (the others are in target widths or
+        seconds); re-expressing a profile in another unit multiplies them by the same factor.
     """
 
     name: str

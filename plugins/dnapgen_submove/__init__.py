@@ -126,6 +126,7 @@ class SubMove:
 
     name = "submove"
     closed_form = True
+    length_settings = ("accept_w_ref",)  # a width, in the profile's unit
     n_uniforms = 2 + 5 * K_MAX
 
     @staticmethod
