@@ -67,41 +67,16 @@ def _family_names(unit: str) -> str:
 
 def in_unit(profile, unit: str | None, manager=None):
     """``profile`` re-expressed in ``unit`` (itself when ``unit`` is None or its own);
-    the new profile's ``provenance.scale`` follows, so ``recording`` still works. The
-    corrector's settings that it declares as lengths (``length_settings``) are multiplied
-    by the same factor; all its other settings are in target widths or seconds."""
+    the new profile's ``provenance.scale`` follows, so ``recording`` still works."""
     if unit is None or unit == profile.unit:
         return profile
     k = factor(profile, unit)
-    out = profile.rescaled(k, unit)
-    lengths = _corrector_lengths(out, manager)
-    if lengths:
-        import attrs
-        st = dict(out.corrector.get("settings") or {})
-        for key in lengths:
-            if key in st:
-                st[key] = float(st[key]) * k
-        out = attrs.evolve(out, corrector={**out.corrector, "settings": st})
+    out = profile.rescaled(k, unit, manager)
     s = recording_scale(profile)
     if s is not None:
         import attrs
         out = attrs.evolve(out, provenance={**profile.provenance, "scale": s * k})
     return out
-
-
-def _corrector_lengths(profile, manager) -> tuple:
-    """Names of the profile's corrector settings that are lengths in the profile's unit (the
-    corrector factory's optional ``length_settings``); none when it is not registered (the
-    profile's corrector is then refused where it is built)."""
-    from .errors import PluginError
-    from .registry.manager import get_manager
-
-    name = (profile.corrector or {}).get("name")
-    try:
-        factory = (manager or get_manager()).get("corrector", name).obj
-    except PluginError:
-        return ()
-    return tuple(getattr(factory, "length_settings", ()) or ())
 
 
 def unit_hint(profile, D: float) -> str:

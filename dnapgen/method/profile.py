@@ -215,6 +215,21 @@ class Noise:
     independently makes (alpha, lam) pairs the subject never makes."""
 
 
+def _corrector_lengths(corrector: dict, manager) -> tuple:
+    """Names of the corrector's settings that are lengths in the profile's unit (the
+    corrector factory's optional ``length_settings``); none when it is not registered (the
+    profile's corrector is then refused where it is built)."""
+    from ..errors import PluginError
+    from ..registry.manager import get_manager
+
+    name = (corrector or {}).get("name")
+    try:
+        factory = (manager or get_manager()).get("corrector", name).obj
+    except PluginError:
+        return ()
+    return tuple(getattr(factory, "length_settings", ()) or ())
+
+
 @attrs.frozen(kw_only=True)
 class Profile:
     """One subject: plant, DNAP, nominal models, noise, corrector."""
@@ -251,9 +266,12 @@ class Profile:
         return self.lam_model(D, np.log2(2 * D / np.asarray(W, float)))
 
     # -- unit re-expression -------------------------------------------------------------------
-    def rescaled(self, k: float, unit: str) -> "Profile":
+    def rescaled(self, k: float, unit: str, manager=None) -> "Profile":
         """The same subject with displacements expressed in a unit ``k`` times smaller
-        (theta' = k theta). Exact for a linear plant: psi, lam and timing are unchanged."""
+        (theta' = k theta). Exact for a linear plant: psi, lam and timing are unchanged. The
+        corrector's settings that it declares as lengths (``length_settings``; its other
+        settings are in target widths or seconds) are multiplied by ``k``; ``manager`` is
+        the plugin manager that knows the corrector (default: the global one)."""
         if not self.plant.get("linear", False):
             raise ProfileError(f"plant {self.plant.get('name')!r} is not linear; a profile "
                                "through it cannot be re-expressed in another unit")
@@ -263,6 +281,10 @@ class Profile:
         if "D_range" in tasks:
             tasks["D_range"] = [x * k for x in tasks["D_range"]]
         corr = json.loads(json.dumps(self.corrector))
+        st = corr.get("settings") or {}
+        for key in _corrector_lengths(corr, manager):
+            if key in st:
+                st[key] = float(st[key]) * k
         from ..lateral import rescaled as lateral_rescaled
         return attrs.evolve(self, unit=unit, lateral=lateral_rescaled(self.lateral, k),
                             alpha_model=self.alpha_model.rescaled(k),
