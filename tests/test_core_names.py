@@ -34,12 +34,7 @@ COINCIDENCES = {
 
 # Namings the core still has, each with the seam that removes it. The test fails on any
 # naming not listed here, and on a listed one that no longer occurs (then delete the entry).
-KNOWN = {
-    **{("dnapgen/fit/pipeline.py", f"names {k!r}"):
-       "fit's plausibility warning on negative timing intercepts reads these two settings; "
-       "it belongs in the corrector's calibrate() diagnostics"
-       for k in ("mt_a", "sub_a")},
-}
+KNOWN: dict = {}
 
 
 def _builtin_names():

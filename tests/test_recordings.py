@@ -133,25 +133,38 @@ def test_mirrored_and_retimed_variants(tmp_path, default_profile):
 
 def test_warnings_for_implausible_fits():
     diag = {"trials_skipped": 30, "alpha_model": {"r2_odd": -0.2}, "lam_model": {"r2_odd": 0.5},
-            "corrector": {"mt_law_even_fit_r2_odd": 0.3},
+            "corrector": {"warnings": ["the corrector's own line"]},
             "handover_velocity_ratio": {"simulated_median": 0.5, "recorded_median": 0.08,
                                         "recorded_iqr": [0.05, 0.12]},
             "sigma_raw": {"lambda": 0.4}}
-    w = fit_warnings(diag, {"mt_a": -0.14, "sub_a": 0.1}, {"scale": 1.0}, 100, [1 / 30.0],
-                     {"cutoff": 18.0}, 0.4)
+    w = fit_warnings(diag, {"scale": 1.0}, 100, [1 / 30.0], {"cutoff": 18.0}, 0.4)
     text = "\n".join(w)
     assert len(w) == 6, w
     for needle in ("30 of 100 trials skipped", "alpha model: held-out r^2 -0.200",
-                   "selection-time intercept -0.140 s", "simulated median 0.50 outside the recorded interquartile range 0.05-0.12",
+                   "the corrector's own line", "simulated median 0.50 outside the recorded interquartile range 0.05-0.12",
                    "40% of ballistic phases", "sampled at 30 Hz"):
         assert needle in text
     assert all("\n" not in x for x in w)
     clean = fit_warnings({**diag, "trials_skipped": 0, "alpha_model": {"r2_odd": 0.5},
+                          "corrector": {},
                           "handover_velocity_ratio": {"simulated_median": 0.1, "recorded_median": 0.08,
                                                       "recorded_iqr": [0.05, 0.12]}},
-                         {"mt_a": 0.2, "sub_a": 0.1}, {"scale": 1.0}, 100, [0.008],
-                         {"cutoff": 18.0}, 0.01)
+                         {"scale": 1.0}, 100, [0.008], {"cutoff": 18.0}, 0.01)
     assert clean == []
+
+
+def test_minjerk_judges_its_own_calibration():
+    """The selection-time law's warnings come from the corrector that owns those settings."""
+    from dnapgen_minjerk import MT_SIGMA_MAX, calibration_warnings
+    good = {"mt_a": 0.2, "sub_a": 0.1}
+    assert calibration_warnings(good, {"mt_law_even_fit_r2_odd": 0.3}, MT_SIGMA_MAX) == []
+    w = calibration_warnings({"mt_a": -0.14, "sub_a": 0.1}, {"mt_law_even_fit_r2_odd": -0.05},
+                             MT_SIGMA_MAX + 0.01)
+    assert len(w) == 3, w
+    text = "\n".join(w)
+    for needle in ("held-out r^2 -0.050", "selection-time intercept -0.140 s",
+                   f"capped at {MT_SIGMA_MAX:g} (raw {MT_SIGMA_MAX + 0.01:.3f})"):
+        assert needle in text
 
 
 def test_progress_stage_line(tmp_path):

@@ -258,7 +258,7 @@ def fit_profile(recordings, *, plant=None, plant_params=None, scale=1.0, unit=No
     }
     tick("knot statistics")
     knots = fit_knots(psi, P, smoothed, len(per))
-    warnings = fit_warnings(diagnostics, corr_settings, balance, len(per) + len(skipped),
+    warnings = fit_warnings(diagnostics, balance, len(per) + len(skipped),
                             intervals, opts, stall_share)
     tick.done()
     for w in warnings:
@@ -336,7 +336,7 @@ HANDOVER_SLACK = 0.02  # simulated median hand-over ratio this far outside the r
 STALL_WARN = 0.25  # expected stall share (slowest calibrated corner) worth a warning
 
 
-def fit_warnings(diag, corr_settings, balance, n_trials, intervals, opts, stall_share):
+def fit_warnings(diag, balance, n_trials, intervals, opts, stall_share):
     """One line per implausible or unreliable figure of a fit (also kept in the profile's
     ``diagnostics.warnings``): what is wrong, the value, and what it means for the user."""
     out = []
@@ -349,14 +349,8 @@ def fit_warnings(diag, corr_settings, balance, n_trials, intervals, opts, stall_
         if r2 is not None and math.isfinite(r2) and r2 < 0:
             out.append(f"{what}: held-out r^2 {r2:.3f} < 0 (it predicts the odd trials worse "
                        "than their mean)")
-    r2 = diag.get("corrector", {}).get("mt_law_even_fit_r2_odd")
-    if r2 is not None and math.isfinite(r2) and r2 < 0:
-        out.append(f"selection-time law: held-out r^2 {r2:.3f} < 0")
-    for key, what in (("mt_a", "selection-time intercept"), ("sub_a", "submovement-time intercept")):
-        v = corr_settings.get(key)
-        if v is not None and v < 0:
-            out.append(f"{what} {v:.3f} s is negative (implausible: a movement time below zero "
-                       "at low ID); more tasks with low ID would pin it")
+    # the corrector judges its own settings: it names them, the core does not
+    out.extend(str(w) for w in diag.get("corrector", {}).get("warnings", ()))
     h = diag["handover_velocity_ratio"]
     lo, hi = h.get("recorded_iqr", (h["recorded_median"],) * 2)
     if not lo - HANDOVER_SLACK <= h["simulated_median"] <= hi + HANDOVER_SLACK:

@@ -120,7 +120,9 @@ class Corrector(Protocol):
         and ``inf`` (or NaN) where a row never rests.
     ``calibrate(data: CalibrationData) -> dict`` (classmethod or static)
         The corrector's settings (and diagnostics) from recorded trials, used by ``dnapgen
-        fit``; see :class:`CalibrationData`.
+        fit``; see :class:`CalibrationData`. A ``"diagnostics"`` entry's ``"warnings"``
+        (one line each, about this corrector's own settings: implausible or capped values)
+        are printed by ``dnapgen fit`` with its other warnings.
     ``for_subject(*, tempo, timing, aim, timing_max, aim_max)``
         The settings of a synthetic subject derived from this one (used by subject sources):
         every duration multiplied by ``tempo``; the trial-to-trial spreads of the timing

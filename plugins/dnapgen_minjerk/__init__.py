@@ -250,7 +250,7 @@ def calibrate(per, even, odd, durations):
     sub_min = float(max(0.05, np.percentile(ts, 5)))
     aim = np.array([(p["end"] - p["target"]) / p["W"] for p in per])
     settings = {"mt_a": float(coef[0]), "mt_b": float(coef[1]),
-                "mt_sigma": float(min(_robust_sd(rel), 0.4)), "mt_bounds": [-2.0, 2.0],
+                "mt_sigma": float(min(_robust_sd(rel), MT_SIGMA_MAX)), "mt_bounds": [-2.0, 2.0],
                 "sub_a": float(cs[0]), "sub_b": float(cs[1]), "sub_min": sub_min,
                 "aim_sd": float(_robust_sd(aim))}
     diag = {"mt_law_r2_task_means": _r2(tm[:, 2], tm[:, :2] @ coef),
@@ -258,7 +258,31 @@ def calibrate(per, even, odd, durations):
             "mt_law_even_fit_r2_odd": _r2(mt[odd], pred_even[odd]),
             "mt_law_even_fit_median_abs_rel_error_odd": float(np.median(np.abs(mt[odd] / pred_even[odd] - 1))),
             "submovement_law_r2_even": _r2(ts[even], (Xs @ cs)[even])}
+    warnings = calibration_warnings(settings, diag, _robust_sd(rel))
+    if warnings:
+        diag["warnings"] = warnings
     return settings, diag
+
+
+MT_SIGMA_MAX = 0.4  # relative selection-time spread above this is capped (and said so)
+
+
+def calibration_warnings(settings, diag, mt_sigma_raw):
+    """One line per implausible figure of this corrector's calibration (``dnapgen fit``
+    prints them and keeps them in the profile's ``diagnostics.warnings``)."""
+    out = []
+    r2 = diag.get("mt_law_even_fit_r2_odd")
+    if r2 is not None and math.isfinite(r2) and r2 < 0:
+        out.append(f"selection-time law: held-out r^2 {r2:.3f} < 0 (it predicts the odd "
+                   "trials worse than their mean)")
+    for key, what in (("mt_a", "selection-time intercept"), ("sub_a", "submovement-time intercept")):
+        if settings[key] < 0:
+            out.append(f"{what} {settings[key]:.3f} s is negative (implausible: a movement time "
+                       "below zero at low ID); more tasks with low ID would pin it")
+    if mt_sigma_raw > MT_SIGMA_MAX:
+        out.append(f"selection-time spread capped at {MT_SIGMA_MAX:g} (raw {mt_sigma_raw:.3f}): "
+                   "the recorded times vary more than the law's lognormal factor allows")
+    return out
 
 
 @dnapgen.hookimpl
