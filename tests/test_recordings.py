@@ -151,6 +151,13 @@ def test_warnings_for_implausible_fits():
                                                       "recorded_iqr": [0.05, 0.12]}},
                          {"scale": 1.0}, 100, [0.008], {"cutoff": 18.0}, 0.01)
     assert clean == []
+    from dnapgen.fit import RHO_MAX
+    capped = fit_warnings({**diag, "trials_skipped": 0, "alpha_model": {"r2_odd": 0.5}, "corrector": {},
+                           "handover_velocity_ratio": {"simulated_median": 0.1, "recorded_median": 0.08,
+                                                       "recorded_iqr": [0.05, 0.12]},
+                           "sigma_raw": {"lambda": 0.4, "rho_alpha_lambda": -0.97}},
+                          {"scale": 1.0}, 100, [0.008], {"cutoff": 18.0}, 0.01)
+    assert capped == [capped[0]] and f"capped at {-RHO_MAX:g} (raw -0.970)" in capped[0]
 
 
 def test_minjerk_judges_its_own_calibration():

@@ -23,8 +23,8 @@ from ..profile import AlphaModel, LamModel, Noise, Profile
 from ..validate import positive
 from .recipes import DNAP_RECIPES, balance_braking, build_dnap, fit_knots, heldout_rms
 from .recordings import read_recordings
-from .timing import (ALPHA_FLOOR, _fit_model, _normal_score_corr, _r2, _robust_sd, ballistic_time,
-                     match_lambda, stall_lambda, stall_share_for_sigma)
+from .timing import (ALPHA_FLOOR, RHO_MAX, _fit_model, _normal_score_corr, _r2, _robust_sd,
+                     ballistic_time, match_lambda, stall_lambda, stall_share_for_sigma)
 
 DEFAULTS = dict(fs=500.0, order=9, cutoff=18.0, onset_frac=0.05, decel_frac=0.2, L=100,
                 zeta_max=1.5, rules="robust", smooth=6, dnap="knots", balance=True)
@@ -161,7 +161,8 @@ def fit_profile(recordings, *, plant=None, plant_params=None, scale=1.0, unit=No
     res_l = lam / l_pred - 1
     noise0 = Noise()
     sig_a, sig_l = _robust_sd(res_a[even]), _robust_sd(res_l[even])
-    rho_al = _normal_score_corr(res_a[even], res_l[even])
+    rho_raw = _normal_score_corr(res_a[even], res_l[even])
+    rho_al = float(np.clip(rho_raw, -RHO_MAX, RHO_MAX))
     # alpha draws stay above ALPHA_FLOOR alpha_hat: the lower truncation bound (in units of
     # sigma_alpha) moves in for a noisy subject instead of the subject's sigma shrinking
     a_lo = noise0.alpha_bounds[0]
@@ -243,7 +244,7 @@ def fit_profile(recordings, *, plant=None, plant_params=None, scale=1.0, unit=No
                                       (float(np.median(np.abs(T_own / t_b - 1)[np.isfinite(T_own)]))
                                        if np.isfinite(T_own).any() else None),
                                   "heldout": heldout(lmodel_alt)},
-        "sigma_raw": {"alpha": sig_a, "lambda": sig_l, "capped": False,
+        "sigma_raw": {"alpha": sig_a, "lambda": sig_l, "capped": False, "rho_alpha_lambda": rho_raw,
                       "lam_stall": [float(x) for x in lam_stall],
                       "stall_share_worst_task": stall_share},
         "corrector": corr_diag,
@@ -360,6 +361,11 @@ def fit_warnings(diag, balance, n_trials, intervals, opts, stall_share):
     if balance is not None and balance.get("scale") is not None and not 0.25 <= balance["scale"] <= 4:
         out.append(f"braking lobe scaled by {balance['scale']:.2f} to match the recorded "
                    "hand-over; the mean DNAP is far from the trials' energy balance")
+    rho = diag["sigma_raw"].get("rho_alpha_lambda")
+    if rho is not None and abs(rho) > RHO_MAX:
+        out.append(f"correlation of the alpha and lambda noise capped at {math.copysign(RHO_MAX, rho):g} "
+                   f"(raw {rho:.3f}): a subject whose two factors move as one; more trials per "
+                   "task would tell whether it is real")
     if stall_share > STALL_WARN:
         out.append(f"{stall_share:.0%} of ballistic phases are expected to stall at the slowest "
                    "calibrated task (sigma_lambda {:.3f}); they hand over to the corrector "

@@ -101,11 +101,12 @@ RHO_MAX = 0.95  # |correlation| of the noise normals: a degenerate copula is not
 def _normal_score_corr(x, y):
     """Correlation of the normal scores behind ``x`` and ``y`` from Spearman's rank
     correlation (``2 sin(pi r_s / 6)``, exact for a Gaussian copula, robust to the heavy
-    tails of relative residuals); 0 with fewer than 4 pairs."""
+    tails of relative residuals); 0 with fewer than 4 pairs. Not bounded: the fit caps it at
+    ``RHO_MAX`` and says so."""
     x, y = np.asarray(x, float), np.asarray(y, float)
     if x.size < 4 or np.ptp(x) == 0 or np.ptp(y) == 0:
         return 0.0
     rx = np.argsort(np.argsort(x)).astype(float)
     ry = np.argsort(np.argsort(y)).astype(float)
     rs = float(np.corrcoef(rx, ry)[0, 1])
-    return float(np.clip(2.0 * math.sin(math.pi * rs / 6.0), -RHO_MAX, RHO_MAX))
+    return float(2.0 * math.sin(math.pi * rs / 6.0))
