@@ -4,7 +4,7 @@ Every RK4 stage line of ``dnapgen/engine/kernels.py`` (the one RK4 step that the
 time-domain kernel, its refined crossing step, the numpy path of generic plants and the
 feedback path share; the linear acceleration; the zeta-grid kernel) and every coefficient
 line of the correctors' minimum-jerk quintic (``dnapgen/method/submovement.py`` and the compiled
-reference loop of ``plugins/dnapgen_minjerk``) is mutated one token at a time: each binary
+reference loops of ``plugins/dnapgen_minjerk`` and ``plugins/dnapgen_submove``) is mutated one token at a time: each binary
 ``+ - * /`` is swapped (``+`` <-> ``-``, ``*`` <-> ``/``) and each number ``c`` becomes
 ``c + 1``. For each mutant the repository is copied to a temporary directory with the
 mutated file, and the tests of that file's target run against it (a fresh numba cache per
@@ -50,6 +50,9 @@ TARGETS = {
                 CORRECTOR_TESTS),
     "minjerk-loop": ("plugins/dnapgen_minjerk/__init__.py",
                      re.compile(r"^\s*(th|om|ac)\[i\]\s*=\s*(?=c|2)"), CORRECTOR_TESTS),
+    "submove-loop": ("plugins/dnapgen_submove/__init__.py",
+                     re.compile(r"^\s{8,}(x_|v_|a_|x)\s*=\s*(?!0\.0$)(?!e1)"),
+                     ["tests/test_submove.py", "tests/test_engine_perf_invariants.py"]),
 }
 SWAP = {"+": "-", "-": "+", "*": "/", "/": "*"}
 COPY = ("dnapgen", "plugins", "tests", "benchmarks", "profiles", "pyproject.toml")
