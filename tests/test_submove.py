@@ -308,3 +308,30 @@ def test_zone_law_is_recovered_from_simulated_corrections_and_endpoints(accept, 
     assert w_ref == pytest.approx(0.1, rel=1e-12)  # geometric mean of 0.05, 0.1, 0.2
     assert abs(a - accept) < 0.04
     assert abs(q - exp) < 0.08
+
+
+def test_detected_corrections_are_the_ones_the_segmentation_can_see():
+    """Simulated trials drawn on the grid and segmented as a recorded trial: a primary of
+    0.3 in 0.5 s (peak speed 1.125) ends at rest 0.2 short of the target; each submovement
+    then travels half the remaining error in 0.3 s (peak speed 1.875 A / 0.3 s), so the
+    corrections after the first have peak speeds 0.31, 0.16, 0.08, 0.04, 0.02. With 0.3 s
+    delays they are separate, and exactly the two above 10 % of the trial's peak speed
+    (0.11) make peaks of their own; with no delay each starts at the previous one's peak
+    speed, their speeds add up to one falling profile and none is seen."""
+    from dnapgen_submove.calibrate import _detected
+
+    fs = 500.0
+    t = np.arange(int(0.5 * fs) + 1) / fs
+    y = t / 0.5
+    pre = 0.3 * y ** 3 * (10 + y * (-15 + 6 * y))
+    rec = [{"pre": pre[:-1], "base": 0.0, "x0": pre[-1], "t0": 0.5, "D": 0.5, "W": 0.01,
+            "om": 0.0, "ac": 0.0}] * 3
+    s = dict(gain=0.5, speed_sd=0.0, aim_sd=0.0, see_sd=0.0, accept=0.01, dur_a=0.3,
+             dur_b=0.0, dur_sd=0.0, dur_min=0.05, delay_median=0.3, delay_sd=0.0, k_max=K_MAX)
+    z = np.zeros((3, K_MAX, 5))
+    _, _, A, active = chain(np.full(3, pre[-1]), np.full(3, 0.5), np.full(3, 0.5),
+                            np.full(3, 0.01), s, z, K_MAX)
+    assert np.all(active[1:].sum(axis=0) == K_MAX - 1)  # planned: every pass
+    assert np.allclose(A[:, 0], 0.2 * 0.5 ** np.arange(1, K_MAX + 1), rtol=1e-12)
+    assert np.all(_detected(rec, fs, s, z) == 2)
+    assert np.all(_detected(rec, fs, {**s, "delay_median": 0.0}, z) == 0)
