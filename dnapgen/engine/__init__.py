@@ -57,8 +57,7 @@ arrays; generic (non-linear) plants take the numpy RK4 path.
 
 Modules (one concept each):
 
-* :mod:`.grid`: step sizes, block sizes, the output grid (``substeps``, ``count_before``) and
-  the table lookup.
+* :mod:`.grid`: step sizes, block sizes and the output grid (``substeps``, ``count_before``).
 * :mod:`.kernels`: the compiled loops, and the RK4 step and sample-buffer growth that every
   path shares (one copy each).
 * :mod:`.timedomain`: the numpy time-domain path of generic plants.
@@ -72,7 +71,7 @@ from ..dnap import lookup  # noqa: F401  (the table lookup the engine uses)
 from ..errors import DnapgenError
 from ..layout import STATUS  # trial outcomes; the index is the status code
 from .batch import _check_finite, _moving_counts, ballistic, simulate  # noqa: F401
-from .grid import (BLOCK, BLOCK_FWD, BLOCK_REF, DT_NODE_MAX, DZ_MAX, DZ_START, H_MAX, H_SLOW,
+from .grid import (BLOCK_FWD, BLOCK_REF, DT_NODE_MAX, DZ_MAX, DZ_START, H_MAX, H_SLOW,
                    PHASE_BALLISTIC, PHASE_CORRECTIVE, ZETA_START, count_before, substeps)
 from .kernels import k_tlin as _k_tlin, k_zeta as _k_zeta, kernel as _kernel
 from .linear import linear_coefficients, zeta_nodes

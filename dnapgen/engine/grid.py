@@ -1,4 +1,4 @@
-"""The engine's step sizes, output grid and table lookup, shared by every path."""
+"""The engine's step sizes, block sizes and output grid, shared by every path."""
 
 from __future__ import annotations
 
@@ -12,7 +12,6 @@ DZ_MAX = 0.005  # largest zeta step of the zeta-grid (linear plants)
 DZ_START = 0.00125  # largest zeta step below ZETA_START
 ZETA_START = 0.1
 DT_NODE_MAX = 5e-3  # s, a longer node interval sends the trial to the time-domain path
-BLOCK = 8192  # samples per block of the numpy-evaluated ballistic samples (cache-sized)
 BLOCK_REF = 65536  # samples per call of corrector.reference
 BLOCK_FWD = 16384  # samples per call of plant.forward on the ballistic samples
 PHASE_BALLISTIC = 0  # index into layout.PHASES
@@ -24,25 +23,9 @@ def substeps(rate: float, h_max: float | None = None) -> int:
     return max(1, math.ceil(1.0 / (rate * h_max) - 1e-9))
 
 
-def lookup_slopes(psi, dpsi, z):
-    """``dnap.lookup`` (bit-identical) with the table slopes ``dpsi = diff(psi)`` given."""
-    L = psi.size - 1
-    x = np.clip(z, 0.0, 1.0) * L
-    k = x.astype(np.int64)
-    np.minimum(k, L - 1, out=k)
-    return psi[k] + (x - k) * dpsi[k]
-
-
 def count_before(t, rate):
     """Number of grid points ``k / rate`` (k >= 0) strictly before ``t`` (at least 1)."""
     t = np.asarray(t, float)
     nb = np.floor(t * rate).astype(np.int64) + 1
     nb = np.where((nb - 1) / rate >= t, nb - 1, nb)
     return np.maximum(nb, 1)
-
-
-def blocks(n, size=None):
-    """(start, stop) of consecutive blocks of ``size`` (default BLOCK) items out of ``n``."""
-    size = size or BLOCK
-    for a in range(0, n, size):
-        yield a, min(n, a + size)

@@ -236,6 +236,37 @@ def k_node_samples(go, Vt, Tt, last, zs, ps, c_om, c_th, g2, rate, scale, la, ps
             cb0 = cb1
 
 
+def k_put_samples(rows, k, th, om, scale, scaled, base, stride, nbound, th_out, om_out,
+                  tq_out, want_tq, la, psi, dpsi, alpha):
+    """The time-domain grid samples (rows, k, theta, omega) with k < nbound[row] into
+    ``*_out[base[row] + k * stride]``: normalized (``scaled``: theta = scale[row] zeta) or
+    already in the plant's unit; with ``want_tq`` also the DNAP torque ``la[row] psi(zeta)``
+    (:func:`dnapgen.dnap.lookup`, operation for operation)."""
+    L = psi.size - 1
+    for q in range(rows.size):
+        r = rows[q]
+        kq = k[q]
+        if kq >= nbound[r]:
+            continue
+        if scaled:
+            s = scale[r]
+            z = th[q]
+            thq = s * z
+            omq = s * om[q]
+        else:
+            thq = th[q]
+            omq = om[q]
+            z = thq / alpha[r] if want_tq else 0.0
+        p = base[r] + kq * stride
+        th_out[p] = thq
+        om_out[p] = omq
+        if want_tq:
+            zc = min(max(z, 0.0), 1.0) if z == z else z
+            xl = zc * L
+            kk = min(np.int64(xl), L - 1) if xl == xl else 0
+            tq_out[p] = la[r] * (psi[kk] + (xl - kk) * dpsi[kk])
+
+
 def k_assemble(nb, kc, nm, nc, offsets, ts, rate, th_rest, tq_rest, t, theta, omega, accel,
                 tau, phase, trial_local):
     """``t = k / rate`` (the switch: its time), phase and trial of every sample, and the
@@ -403,9 +434,12 @@ def k_tlin(g, c_th, c_om, psi, dpsi, th0, om0, t0, kseg0, one, za, rate, m, t_ma
                                 step = big
                             elif step < -big:
                                 step = -big
-                            s = s - step
-                            s = s if s > 0.0 else 0.0
-                            s = s if s < hd else hd
+                            s1 = s - step
+                            s1 = s1 if s1 > 0.0 else 0.0
+                            s1 = s1 if s1 < hd else hd
+                            if s1 == s:  # a fixed point: every later iteration repeats
+                                break  # this one, so (ths, oms) is already the final step
+                            s = s1
                         if crossed:
                             ths = target
                         else:

@@ -6,8 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .grid import blocks, lookup_slopes
-from .kernels import k_node_samples, kernel
+from .kernels import k_node_samples, k_put_samples, kernel
 
 
 class Samples:
@@ -21,24 +20,12 @@ class Samples:
     def write(self, base, stride, nbound, th_out, om_out, tq_out, la, psi, alpha):
         """Samples with k < nbound[row] into ``*_out[base[row] + k * stride]``; with
         ``tq_out`` also the DNAP torque ``la[row] psi(theta / alpha[row])``."""
-        dpsi = np.diff(psi)
-        for a, b in blocks(self.n):
-            r, k, th, om = self.rows[a:b], self.k[a:b], self.th[a:b], self.om[a:b]
-            keep = k < nbound[r]
-            if not keep.all():
-                r, k, th, om = r[keep], k[keep], th[keep], om[keep]
-            if self.scale is None:
-                z = th / alpha[r] if tq_out is not None else None
-            else:
-                s = self.scale[r]
-                z = th
-                th = s * z
-                om = s * om
-            pos = base[r] + k * stride
-            th_out[pos] = th
-            om_out[pos] = om
-            if tq_out is not None:
-                tq_out[pos] = la[r] * lookup_slopes(psi, dpsi, z)
+        want = tq_out is not None
+        scaled = self.scale is not None
+        kernel(k_put_samples)(self.rows, self.k, self.th, self.om,
+                              self.scale if scaled else alpha, scaled, base, stride, nbound,
+                              th_out, om_out, tq_out if want else th_out, want,
+                              la if want else alpha, psi, np.diff(psi), alpha)
 
 
 class NodeSamples:
