@@ -8,6 +8,8 @@
    library writing the same table: pyarrow ``parquet.write_table`` and ``csv.write_csv`` of
    the finished Arrow tables (built before timing, with the exporters' schemas, labels and
    writer settings: snappy, dictionary phase/status, 2^20-row groups; CSV without quoting),
+   Parquet also with its files fsynced (the exporter's output is durable when it returns:
+   its commit fsyncs every file and directory, which the bare call does not),
    pandas ``to_csv`` for scale,
    ``mcap_protobuf`` ``Writer.write_message`` of the same two messages per sample,
    ``numpy.savetxt`` of the BVH frame matrix) and, for MCAP, the bare ``mcap``
@@ -16,13 +18,15 @@
    use the exporter's timeline, so they are the exporter's own messages: an untimed check
    compares them byte for byte with the exporter's file. Exporter and bare library run
    alternately, ``--repeat`` times each (best wall time of each; the CPU-time ratio is kept
-   too); the slow pandas row runs once.
+   too), each side's previous output removed before its timed call, not inside it; the
+   slow pandas row runs once.
 
 Usage::
 
     python benchmarks/bench_export.py                 # RSS 20k vs 1M trials (~10 min, 20 GB of temporary disk), 1000/task
     python benchmarks/bench_export.py --rss-trials 2000 20000 --throughput-trials 50
     python benchmarks/bench_export.py --skip-rss
+    python benchmarks/bench_export.py --skip-rss --exporters parquet --repeat 5
 
 Outputs go to a temporary directory (``--workdir`` to choose) and are deleted after each
 run; 1,000,000 trials of the default profile at 500 Hz are about 7.9e8 samples (~20 GB of
@@ -34,6 +38,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import shutil
 import statistics
 import subprocess
@@ -77,22 +82,25 @@ def peak_rss(trials: int, workdir: Path) -> dict:
             "command": " ".join(cmd[1:]).replace(str(workdir) + "/", "")}
 
 
-def best(fn, repeat):
+def best(fn, repeat, before=lambda fn: None):
     times = []
     for _ in range(repeat):
+        before(fn)
         t = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t)
     return min(times), statistics.median(times)
 
 
-def best_interleaved(fa, fb, repeat):
+def best_interleaved(fa, fb, repeat, before=lambda fn: None):
     """Best wall and CPU (process) times of ``fa`` and ``fb`` run alternately (a, b, a, b,
-    ...), so that both sides see the same load on a shared machine."""
+    ...), so that both sides see the same load on a shared machine; ``before(fn)`` runs
+    untimed before each call (removing that side's previous output)."""
     wall = {fa: [], fb: []}
     cpu = {fa: [], fb: []}
     for _ in range(repeat):
         for fn in (fa, fb):
+            before(fn)
             t, c = time.perf_counter(), time.process_time()
             fn()
             wall[fn].append(time.perf_counter() - t)
@@ -100,7 +108,7 @@ def best_interleaved(fa, fb, repeat):
     return min(wall[fa]), min(wall[fb]), min(cpu[fa]), min(cpu[fb])
 
 
-def throughput(trials_per_task: int, workdir: Path, repeat: int) -> list[dict]:
+def throughput(trials_per_task: int, workdir: Path, repeat: int, only=None) -> list[dict]:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -122,7 +130,18 @@ def throughput(trials_per_task: int, workdir: Path, repeat: int) -> list[dict]:
         return p
 
     def exporter(name, suffix):
-        return lambda: dnapgen.export(pop, fresh(f"exp{suffix}"), format=name, chunk_size=2000)
+        def run():
+            dnapgen.export(pop, fresh(f"exp{suffix}"), format=name, chunk_size=2000)
+        run.out = f"exp{suffix}"
+        return run
+
+    def before(fn):
+        """Each side's previous output is removed before its timed call, not inside it:
+        removing a file the exporter has made durable (fsynced, so its blocks are allocated
+        and, with ``discard``, trimmed) costs tens of ms, while the bare library's file of
+        the previous call is usually still only in the page cache and goes for free."""
+        if getattr(fn, "out", None):
+            fresh(fn.out)
 
     # the bare libraries get the finished Arrow tables (built before timing, with the
     # exporters' own schemas and labels) and the exporters' own writer settings
@@ -152,6 +171,18 @@ def throughput(trials_per_task: int, workdir: Path, repeat: int) -> list[dict]:
             pq.write_table(tab, d / f"{name}.parquet", row_group_size=ROW_GROUP_ROWS,
                            compression="snappy", use_dictionary=["phase", "status"],
                            write_statistics=True)
+
+    def bare_parquet_durable():
+        """The same files made durable as the exporter's output is when it returns (each
+        file, its directory and the directory's parent fsynced)."""
+        bare_parquet()
+        d = workdir / "bare.parquet"
+        for p in (*d.iterdir(), d, workdir):
+            fd = os.open(p, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
 
     def bare_csv():
         d = fresh("bare.csv")
@@ -265,23 +296,32 @@ def throughput(trials_per_task: int, workdir: Path, repeat: int) -> list[dict]:
         m[:, ELBOW_CHANNEL] = np.degrees(s["theta"].to_numpy()[keep])
         np.savetxt(fresh("bare.bvh"), m, fmt="%.17g")
 
+    for fn, out in ((bare_parquet, "bare.parquet"), (bare_parquet_durable, "bare.parquet"),
+                    (bare_csv, "bare.csv"),
+                    (pandas_csv, "pandas.csv"), (bare_mcap, "bare.mcap"),
+                    (bare_mcap_prebuilt, "prebuilt.mcap"), (bare_bvh, "bare.bvh")):
+        fn.out = out
     cases = [("parquet", ".parquet", bare_parquet, "pyarrow.parquet.write_table"),
+             ("parquet", ".parquet", bare_parquet_durable,
+              "pyarrow.parquet.write_table + fsync (durable)"),
              ("csv", "/", bare_csv, "pyarrow.csv.write_csv"),
              ("csv", "/", pandas_csv, "pandas.DataFrame.to_csv (for scale)"),
              ("bvh", ".bvh", bare_bvh, "numpy.savetxt (15 channels)"),
              ("mcap", ".mcap", bare_mcap, "mcap_protobuf Writer.write_message, 2 msgs/sample"),
              ("mcap", ".mcap", bare_mcap_prebuilt,
               "mcap Writer.add_message of pre-built messages, 2 msgs/sample")]
-    build_messages()
+    cases = [c for c in cases if only is None or c[0] in only]
+    if any(c[0] == "mcap" for c in cases):
+        build_messages()
     for name, suffix, bare, bare_name in cases:
         slow = bare is pandas_csv
         rep = 1 if slow else repeat
         run = exporter(name, suffix if suffix != "/" else ".csvdir")
         if not slow:  # interleaved, best wall time of each side (plus CPU times)
-            e_best, b_best, e_cpu, b_cpu = best_interleaved(run, bare, rep)
+            e_best, b_best, e_cpu, b_cpu = best_interleaved(run, bare, rep, before)
         else:
-            e_best, e_med = best(run, rep)
-            b_best, b_med = best(bare, rep)
+            e_best, e_med = best(run, rep, before)
+            b_best, b_med = best(bare, rep, before)
         rows.append({"exporter": name, "samples": n, "exporter_samples_per_s": n / e_best,
                      "bare": bare_name, "bare_samples_per_s": n / b_best,
                      "ratio": b_best / e_best, "repeats": rep})
@@ -306,6 +346,8 @@ def main(argv=None):
                          "per-file costs of a dataset weigh as in real runs)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--skip-rss", action="store_true")
+    ap.add_argument("--exporters", nargs="+", default=None,
+                    help="throughput of these exporters only (parquet csv bvh mcap)")
     ap.add_argument("--skip-throughput", action="store_true")
     ap.add_argument("--workdir", default=None)
     args = ap.parse_args(argv)
@@ -329,7 +371,8 @@ def main(argv=None):
             print(f"peak RSS ratio {hi['trials']} / {lo['trials']} trials: {ratio:.3f} "
                   f"({'within' if ratio <= 1.5 else 'NOT within'} 1.5x)", flush=True)
         if not args.skip_throughput:
-            result["throughput"] = throughput(args.throughput_trials, workdir, args.repeat)
+            result["throughput"] = throughput(args.throughput_trials, workdir, args.repeat,
+                                              args.exporters)
             print(f"\n{'exporter':<18} {'samples':>9} {'samples/s':>12}   {'bare library':<52}"
                   f"{'samples/s':>12} {'exp/bare speed':>15}")
             for r in result["throughput"]:
