@@ -13,8 +13,8 @@ from ..errors import DnapgenError
 from ..layout import STATUS
 from .feedback import feedback_path
 from .grid import BLOCK_FWD, BLOCK_REF, count_before, substeps
-from .kernels import (k_assemble, k_put_moving, k_runs_fill, k_runs_get, k_runs_put,
-                      kernel)
+from .kernels import (k_assemble, k_moving_times, k_put_moving, k_runs_fill, k_runs_get,
+                      k_runs_put, kernel)
 from .linear import linear_ballistic, linear_coefficients
 from .timedomain import generic_ballistic
 
@@ -185,17 +185,17 @@ def simulate(*, plant, psi, corrector, D, W, alpha, lam, uniforms, rate=500.0, t
     # the moving corrective samples: the reference in blocks of whole trials
     ccum = np.zeros(n + 1, np.int64)
     np.cumsum(nm, out=ccum[1:])
-    put = kernel(k_put_moving)
+    put, times = kernel(k_put_moving), kernel(k_moving_times)
+    size = min(int(ccum[-1]), BLOCK_REF + int(nm.max())) if n_ref else 0
+    rows_buf, tc_buf = np.empty(size, np.int64), np.empty(size)
     i0 = 0
     while i0 < n_ref:
         i1 = int(np.searchsorted(ccum, ccum[i0] + BLOCK_REF, side="right")) - 1
         i1 = min(max(i1, i0 + 1), n)
         c0, c1 = int(ccum[i0]), int(ccum[i1])
         if c1 > c0:
-            rows = np.repeat(np.arange(i0, i1, dtype=np.int64), nm[i0:i1])
-            within = np.arange(c1 - c0, dtype=np.int64)
-            within -= ccum[rows] - c0
-            tc = (kc[rows] + within) / rate
+            rows, tc = rows_buf[:c1 - c0], tc_buf[:c1 - c0]
+            times(i0, i1, nm, kc, float(rate), rows, tc)
             rt, ro, ra = (np.ascontiguousarray(x, float).reshape(-1)
                           for x in corrector.reference(plan, rows, tc))
             tq = np.ascontiguousarray(plant.inverse(rt, ro, ra), float).reshape(-1)

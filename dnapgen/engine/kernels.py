@@ -327,6 +327,17 @@ def k_runs_put(i0, i1, offsets, cnt, r, a):
             q += 1
 
 
+def k_moving_times(i0, i1, nm, kc, rate, rows, tc):
+    """Plan row and time ``(kc[i] + j) / rate`` of the moving corrective samples
+    j < nm[i] of trials i0..i1-1, consecutive (what the corrector's reference is asked)."""
+    q = 0
+    for i in range(i0, i1):
+        for j in range(nm[i]):
+            rows[q] = i
+            tc[q] = (kc[i] + j) / rate
+            q += 1
+
+
 def k_put_moving(i0, i1, nb, nm, offsets, th, om, ac, tq, theta, omega, accel, tau):
     """The moving corrective samples of trials i0..i1-1 (consecutive in th, om, ac, tq) into
     the output columns: trial i's j-th at offsets[i] + nb[i] + 1 + j."""

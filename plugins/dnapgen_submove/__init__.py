@@ -224,35 +224,54 @@ def _reference_numpy(plan, trial, t):
 
 def _reference_loop(t0, S, T, A, coef, e1, trial, t, th, om, ac):
     K = A.shape[0]
+    # the per-trial terms (loads and quotients) once per run of samples of one trial (the
+    # engine asks for whole trials): the same values, so the same bits, as per sample
+    Sk = np.zeros(K)
+    Tk = np.ones(K)
+    Ak = np.zeros(K)
+    AT = np.zeros(K)
+    ATT = np.zeros(K)
+    r_prev = -1
     for i in range(t.size):
         r = trial[i]
-        s = t[i] - t0[r]
-        if s < T[0, r]:
-            sm = s if s >= 0.0 else 0.0
+        if r != r_prev:
+            r_prev = r
+            t0r = t0[r]
+            T0 = T[0, r]
             c0, c1, c2, c3, c4, c5 = (coef[0, r], coef[1, r], coef[2, r], coef[3, r],
                                       coef[4, r], coef[5, r])
+            e1r = e1[r]
+            for k in range(1, K):
+                Ak[k] = A[k, r]
+                Tk[k] = T[k, r]
+                Sk[k] = S[k, r]
+                AT[k] = A[k, r] / T[k, r]
+                ATT[k] = A[k, r] / (T[k, r] * T[k, r])
+        ti = t[i]
+        s = ti - t0r
+        if s < T0:
+            sm = s if s >= 0.0 else 0.0
             x_ = c0 + sm * (c1 + sm * (c2 + sm * (c3 + sm * (c4 + sm * c5))))
             v_ = c1 + sm * (2 * c2 + sm * (3 * c3 + sm * (4 * c4 + sm * 5 * c5)))
             a_ = 2 * c2 + sm * (6 * c3 + sm * (12 * c4 + sm * 20 * c5))
         else:
-            x_ = e1[r]
+            x_ = e1r
             v_ = 0.0
             a_ = 0.0
         for k in range(1, K):
-            Ak = A[k, r]
-            if Ak == 0.0:  # not made: adds (signed) zeros only
+            A_ = Ak[k]
+            if A_ == 0.0:  # not made: adds (signed) zeros only
                 continue
-            Tk = T[k, r]
-            x = (t[i] - S[k, r]) / Tk
+            x = (ti - Sk[k]) / Tk[k]
             if x <= 0.0:  # not started: its terms are (signed) zeros
                 continue
             if x >= 1.0:  # ended: exactly Ak, velocity and acceleration zero
-                x_ = x_ + Ak
+                x_ = x_ + A_
                 continue
             x2 = x * x
-            x_ = x_ + Ak * (x2 * x * (10.0 + x * (-15.0 + x * 6.0)))
-            v_ = v_ + Ak / Tk * (x2 * (30.0 + x * (-60.0 + x * 30.0)))
-            a_ = a_ + Ak / (Tk * Tk) * (x * (60.0 + x * (-180.0 + x * 120.0)))
+            x_ = x_ + A_ * (x2 * x * (10.0 + x * (-15.0 + x * 6.0)))
+            v_ = v_ + AT[k] * (x2 * (30.0 + x * (-60.0 + x * 30.0)))
+            a_ = a_ + ATT[k] * (x * (60.0 + x * (-180.0 + x * 120.0)))
         th[i] = x_
         om[i] = v_
         ac[i] = a_
