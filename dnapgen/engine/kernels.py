@@ -78,23 +78,26 @@ def accel_linear(par, t, th, om):
 
 
 def push_sample(sr, sk, sz, sv, ns, row, k, z, v):
-    """Append the grid sample (row, k, zeta, zeta') at position ``ns`` of the buffers,
-    grown by half when full; returns the buffers (new ones after growth) and ``ns + 1``."""
-    cap = sr.size
-    if ns == cap:
-        cap += cap // 2 + 64
-        sr = np.concatenate((sr[:ns], np.empty(cap - ns, np.int64)))
-        sk = np.concatenate((sk[:ns], np.empty(cap - ns, np.int64)))
-        sz = np.concatenate((sz[:ns], np.empty(cap - ns)))
-        sv = np.concatenate((sv[:ns], np.empty(cap - ns)))
-    sr[ns] = row
-    sk[ns] = k
-    sz[ns] = z
-    sv[ns] = v
-    return sr, sk, sz, sv, ns + 1
+    """Store the grid sample (row, k, zeta, zeta') at position ``ns`` of the buffers if they
+    have room; returns ``ns + 1`` either way (a kernel that counted past its buffers grows
+    them, see :func:`grown`, and takes that row again). The buffers are never replaced in
+    the loops over samples: a buffer reassigned there, or returned on every call, costs
+    reference counting on every sample (about twice the RK4 step itself)."""
+    if ns < sr.size:
+        sr[ns] = row
+        sk[ns] = k
+        sz[ns] = z
+        sv[ns] = v
+    return ns + 1
 
 
-HELPERS = (rk4_step, accel_linear, push_sample)
+def grown(cap, ns):
+    """Buffer size after a row needed ``ns`` samples of buffers of ``cap``: by half, or
+    more."""
+    return max(ns, cap + cap // 2 + 64)
+
+
+HELPERS = (rk4_step, accel_linear, push_sample, grown)
 
 
 def k_zeta(zs, ps, pm, g2, c2, c_th, e0, t0, t_max, dt_max, V, T, last):
@@ -368,7 +371,9 @@ def k_tlin(g, c_th, c_om, psi, dpsi, th0, om0, t0, kseg0, one, za, rate, m, t_ma
     sz = np.empty(cap)
     sv = np.empty(cap)
     ns = 0
-    for i in range(n):
+    i = 0
+    while i < n:
+        ns0 = ns
         th = th0[i]
         om = om0[i]
         t = t0[i]
@@ -392,7 +397,7 @@ def k_tlin(g, c_th, c_om, psi, dpsi, th0, om0, t0, kseg0, one, za, rate, m, t_ma
             hs = k * h - t
             k0 = k - 1
             if t > 0 and k0 % m == 0 and (k0 // m) / rate >= t:
-                sr, sk, sz, sv, ns = push_sample(sr, sk, sz, sv, ns, i, k0 // m, th, om)
+                ns = push_sample(sr, sk, sz, sv, ns, i, k0 // m, th, om)
             if t >= t_max:
                 to = True
                 te = t
@@ -460,7 +465,7 @@ def k_tlin(g, c_th, c_om, psi, dpsi, th0, om0, t0, kseg0, one, za, rate, m, t_ma
                         ve = oms
                         st = not crossed
                         if km == 0 and kq / rate < te and k * h <= t_max:
-                            sr, sk, sz, sv, ns = push_sample(sr, sk, sz, sv, ns, i, kq, ths, oms)
+                            ns = push_sample(sr, sk, sz, sv, ns, i, kq, ths, oms)
                         break
                     if beyond:
                         to = True
@@ -471,7 +476,7 @@ def k_tlin(g, c_th, c_om, psi, dpsi, th0, om0, t0, kseg0, one, za, rate, m, t_ma
                     th = th1
                     om = om1
                     if km == 0:
-                        sr, sk, sz, sv, ns = push_sample(sr, sk, sz, sv, ns, i, kq, th, om)
+                        ns = push_sample(sr, sk, sz, sv, ns, i, kq, th, om)
                     k += 1
                     km += 1
                     if km == m:
@@ -490,6 +495,13 @@ def k_tlin(g, c_th, c_om, psi, dpsi, th0, om0, t0, kseg0, one, za, rate, m, t_ma
             om = ve
             t = te
             kseg += 1
+        if ns > cap:  # this row's samples did not all fit: larger buffers, the row again
+            cap = grown(cap, ns)
+            sr = np.concatenate((sr[:ns0], np.empty(cap - ns0, np.int64)))
+            sk = np.concatenate((sk[:ns0], np.empty(cap - ns0, np.int64)))
+            sz = np.concatenate((sz[:ns0], np.empty(cap - ns0)))
+            sv = np.concatenate((sv[:ns0], np.empty(cap - ns0)))
+            ns = ns0
+            continue
+        i += 1
     return sr[:ns], sk[:ns], sz[:ns], sv[:ns]
-
-

@@ -123,10 +123,13 @@ def _zeta_grid(go, g, c_th, c_om, psi, L, rate, t_max, t_sw, z_sw, v_sw, stalled
         kseg = np.clip(np.floor(z0 / np.ones(ns) * L + 1e-9).astype(np.int64), 0, L - 1)
         te, ze, ve = np.empty(ns), np.empty(ns), np.empty(ns)
         st, to = np.empty(ns, bool), np.empty(ns, bool)
+        # buffer estimate: up to 1 s of samples per row (a slow trial's remaining motion is
+        # typically shorter; the kernel grows its buffers when it is not)
+        cap = 64 + ns * int(rate * min(t_max, 1.0))
         r, kk, zz, vv = kernel(k_tlin)(g[rows], float(c_th), float(c_om), psi, np.diff(psi),
                                          z0, Vt[slow, jl], Tt[slow, jl], kseg, False, 0.0,
                                          float(rate), ms, float(t_max), te, ze, ve, st, to,
-                                         64 + 32 * ns)
+                                         cap)
         if r.size:
             sources.append(Samples(rows[r], kk, zz, vv, scale=alpha))
         t_sw[rows] = te
