@@ -63,8 +63,10 @@ last. The serial writer is these two calls inside an :class:`~dnapgen.outputs.Ou
 
 from __future__ import annotations
 
+import io
 import json
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -201,10 +203,62 @@ def trials_table(chunk, extra=()):
 
 def _write_atomic(table, final: Path, compression: str, page_checksum: bool):
     pq = _arrow()["pq"]
-    write_file_atomic(final, lambda tmp: pq.write_table(
-        table, tmp, row_group_size=ROW_GROUP_ROWS, compression=compression,
-        use_dictionary=["phase", "status"], write_statistics=True,
-        write_page_checksum=page_checksum))
+
+    def write(tmp):
+        with _WritebackFile(tmp) as f:
+            pq.write_table(table, f, row_group_size=ROW_GROUP_ROWS, compression=compression,
+                           use_dictionary=["phase", "status"], write_statistics=True,
+                           write_page_checksum=page_checksum)
+    write_file_atomic(final, write)
+
+
+WRITEBACK_BYTES = 8 << 20
+"""The part file is handed to the disk every this many bytes while it is written."""
+
+
+def _sync_file_range():
+    """libc's ``sync_file_range`` (Linux), or None."""
+    if "sync_file_range" not in _ARROW:
+        fn = None
+        if sys.platform.startswith("linux"):
+            try:
+                import ctypes
+                fn = ctypes.CDLL(None, use_errno=True).sync_file_range
+                fn.argtypes = (ctypes.c_int, ctypes.c_int64, ctypes.c_int64, ctypes.c_uint)
+                fn.restype = ctypes.c_int
+            except (OSError, AttributeError):
+                fn = None
+        _ARROW["sync_file_range"] = fn
+    return _ARROW["sync_file_range"]
+
+
+class _WritebackFile(io.FileIO):
+    """A file that starts the disk writing what it holds every :data:`WRITEBACK_BYTES`
+    (``sync_file_range``, asynchronous: it does not wait for the disk), so that the disk
+    works while the rest of the file is encoded and the output's closing fsync, which makes
+    the dataset durable, finds most of it written. Elsewhere than on Linux, a plain file."""
+
+    def __init__(self, path):
+        super().__init__(path, "wb")
+        self._start = _sync_file_range()
+        self._done = 0  # bytes handed to the disk
+        self._size = 0
+
+    def write(self, b):
+        n = super().write(b)
+        self._size += n
+        if self._start is not None and self._size - self._done >= WRITEBACK_BYTES:
+            self._writeback()
+        return n
+
+    def _writeback(self):
+        self._start(self.fileno(), self._done, self._size - self._done, 2)  # ..._WRITE
+        self._done = self._size
+
+    def close(self):
+        if not self.closed and self._start is not None and self._size > self._done:
+            self._writeback()
+        super().close()
 
 
 def owns(path) -> bool:
