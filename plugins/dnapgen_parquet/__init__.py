@@ -32,7 +32,9 @@ renamed). Row groups hold at most :data:`ROW_GROUP_ROWS` rows (about 50 MB of sa
 uncompressed); compression is Snappy by default (option ``compression`` =
 ``snappy``, ``zstd``, ``gzip``, ``lz4``, ``brotli`` or ``none``, e.g. ``--exporter-option
 compression=zstd``). Float values are stored as IEEE doubles, so the dataset round-trips
-exactly.
+exactly. Part files are handed to the disk while they are written (on Linux every
+:data:`WRITEBACK_BYTES`), so the closing fsync that makes the dataset durable waits for
+little.
 
 Extra columns: a manifest that lists ``extra_sample_columns`` / ``extra_trial_columns`` (2-D
 pointing: ``x``, ``y``, ``along``, ``perp`` in the output unit and the task geometry per trial;
