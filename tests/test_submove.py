@@ -1,5 +1,5 @@
 """The submove corrector: superposed submovements, exact rest, continuity, the stop rule,
-Meyer's speed-proportional noise, the first submovement's carried momentum, latency in MT, determinism, and the calibration seam."""
+Meyer's amplitude-proportional noise, latency in MT, determinism, and the calibration seam."""
 
 import textwrap
 
@@ -98,9 +98,10 @@ def test_corrections_stop_inside_the_acceptance_zone_or_at_k_max(corr):
         assert np.all(S[k, on] > S[k - 1, on] + T[k - 1, on] / 2)
 
 
-def test_endpoint_noise_is_proportional_to_the_submovements_own_speed():
-    """Meyer et al. (1988): endpoint SD = speed_sd x planned amplitude / duration of the
-    submovement itself, for the first as for later ones."""
+def test_endpoint_noise_is_proportional_to_the_speed_of_the_movement_completed():
+    """Meyer et al. (1988): endpoint SD = speed_sd x distance / time of the movement the
+    submovement completes; the first completes the primary (from onset at 0, the switch at
+    t0 and E0, to its own end)."""
     s = dict(gain=1.0, speed_sd=0.1, aim_sd=0.0, see_sd=0.0, accept=1.0, dur_a=0.3, dur_b=0.0,
              dur_sd=0.0, dur_min=0.05, delay_median=0.1, delay_sd=0.0)
     n = 20000
@@ -109,66 +110,20 @@ def test_endpoint_noise_is_proportional_to_the_submovements_own_speed():
     for D, t0 in ((1.0, 0.4), (0.25, 0.4), (1.0, 0.9)):
         E0 = np.full(n, 0.7 * D)
         _, T, A, _ = chain(E0, np.full(n, t0), np.full(n, D), W, s, z, 1)
-        want = 0.1 * 0.3 * D / 0.3  # plan 0.3 D in 0.3 s; the time before the switch is not in it
+        want = 0.1 * D / (t0 + 0.3)  # the plan reaches D exactly, in 0.3 s
         assert np.all(T[0] == 0.3)
         sd = np.std(E0 + A[0] - D)
         assert sd == pytest.approx(want, rel=4 / np.sqrt(2 * n))  # SE of an SD: sd / sqrt(2n)
-    # a later submovement: its own planned amplitude over its own duration
+    # a later submovement: its own amplitude over its own duration
     _, T, A, act = chain(np.full(n, 0.0), np.zeros(n), np.full(n, 1.0), W,
                          {**s, "speed_sd": 0.0, "gain": 0.5}, z, 2)
     assert np.all(act[1])  # half way: always outside the target
     _, _, A2, _ = chain(np.full(n, 0.0), np.zeros(n), np.full(n, 1.0), W,
                         {**s, "gain": 0.5}, z[:, :, :], 2)
+    # second plan 0.5 x (1 - E1); E1 = 0.5 + noise1, so the second's own speed varies slightly
     plan2 = 0.5 * (1.0 - A2[0])
     resid = A2[1] - plan2
     np.testing.assert_allclose(np.std(resid / (np.abs(plan2) / 0.3)), 0.1, rtol=4 / np.sqrt(2 * n))
-
-
-def test_first_submovement_carries_the_switch_speed_on_and_its_duration_counts_both_legs():
-    """plan_1 = gain1 (aim - E0) + carry_s v0; its duration law is read at |gain1 (aim - E0)|
-    + carry_s |v0|; later submovements keep gain x (aim - E). Without v0 (or gain1) the
-    first is planned like the others."""
-    from dnapgen_submove.model import first_path, first_plan
-    s = dict(gain=0.8, gain1=0.5, carry_s=0.1, speed_sd=0.0, aim_sd=0.0, see_sd=0.0,
-             accept=0.0, dur_a=0.2, dur_b=0.1, dur_sd=0.0, dur_min=0.05, delay_median=0.1,
-             delay_sd=0.0)
-    n = 4
-    z = np.zeros((n, K_MAX, 5))
-    D, W = np.full(n, 0.5), np.full(n, 0.05)
-    E0 = np.array([0.3, 0.3, 0.6, 0.6])
-    v0 = np.array([0.4, -0.4, 0.4, 0.0])
-    _, T, A, act = chain(E0, np.full(n, 0.4), D, W, s, z, 2, v0=v0)
-    want1 = 0.5 * (0.5 - E0) + 0.1 * v0
-    np.testing.assert_allclose(A[0], want1, rtol=0, atol=1e-15)
-    path = 0.5 * np.abs(0.5 - E0) + 0.1 * np.abs(v0)
-    np.testing.assert_allclose(T[0], 0.2 + 0.1 * np.log2(1 + path / 0.05), rtol=1e-15)
-    # carried past the target (E0 0.6 moving on at 0.4): the net plan is 0.5 x -0.1 + 0.04 =
-    # -0.01, but the duration covers braking 0.04 and the 0.05 back, so it is longer than
-    # the law of the net amplitude
-    assert T[0, 2] > 0.2 + 0.1 * np.log2(1 + 0.01 / 0.05) + 0.1
-    assert np.all(act[1])
-    np.testing.assert_allclose(A[1], 0.8 * (0.5 - E0 - A[0]), rtol=0, atol=1e-15)
-    _, T0, A0, _ = chain(E0, np.full(n, 0.4), D, W, s, z, 2)
-    np.testing.assert_allclose(A0[0], 0.8 * (0.5 - E0), rtol=0, atol=1e-15)
-    assert first_plan(np.ones(2), None, s).tolist() == [0.8, 0.8]
-    assert first_path(-np.ones(2), np.ones(2), {**s, "gain1": None}).tolist() == [0.8, 0.8]
-
-
-def test_first_plan_fit_recovers_gain1_and_carry_from_synthetic_segments():
-    from dnapgen_submove.calibrate import _first_plan_fit
-    rng = np.random.default_rng(8)
-    n = 3000
-    intended = rng.uniform(-0.05, 0.3, n)
-    v0 = rng.uniform(-0.2, 1.5, n)
-    noise = 0.01
-    travelled = 0.45 * intended + 0.12 * v0 + noise * rng.standard_normal(n)
-    g1, c = _first_plan_fit(intended, travelled, v0)
-    X = np.c_[intended, v0]
-    se = noise * np.sqrt(np.diag(np.linalg.inv(X.T @ X)))  # least-squares standard errors
-    assert g1 == pytest.approx(0.45, abs=4 * se[0])
-    assert c == pytest.approx(0.12, abs=4 * se[1])
-    assert _first_plan_fit(intended[:3], travelled[:3], v0[:3]) == (None, None)
-    assert _first_plan_fit(intended[:10], travelled[:10], 2 * intended[:10]) == (None, None)
 
 
 def test_seen_endpoint_decides_and_misses_follow_from_it():

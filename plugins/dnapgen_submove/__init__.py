@@ -99,14 +99,6 @@ class SubMove:
     """Shortest submovement, s."""
     gain: float = attrs.field(default=1.0, converter=float, validator=_nonneg)
     """Mean travelled / intended amplitude of a submovement."""
-    gain1: float | None = attrs.field(default=None, converter=attrs.converters.optional(float),
-                                      validator=attrs.validators.optional(_nonneg))
-    """The first submovement's share of the distance left at the switch (None: ``gain``);
-    its plan is ``gain1 x intended + carry_s x omega_switch``."""
-    carry_s: float | None = attrs.field(default=None, converter=attrs.converters.optional(float),
-                                        validator=attrs.validators.optional(_finite))
-    """How far the first submovement carries the speed at the switch on, s (distance per
-    unit of speed)."""
     speed_sd: float = attrs.field(default=0.05, converter=float, validator=_nonneg)
     """Execution noise, s: the SD of a submovement's endpoint is ``speed_sd`` times the mean
     speed of the movement it completes (Meyer et al. 1988)."""
@@ -137,8 +129,7 @@ class SubMove:
         return calibrate(data)
 
     def settings(self):
-        # unset optional laws are left out, so a profile without them reads back the same
-        return {k: v for k, v in attrs.asdict(self).items() if v is not None}
+        return attrs.asdict(self)
 
     def for_subject(self, *, tempo, timing, aim, timing_max, aim_max):
         """Settings of a synthetic subject: every duration (latency, the dwell's mean, the duration
@@ -148,9 +139,8 @@ class SubMove:
         a relative SD, not a log-SD); ``aim_sd`` through ``aim`` below ``aim_max``.
         Truncated laws (:class:`dnapgen.rng.LognormalSpread`): no subject sits on a bound."""
         st = self.settings()
-        for key in ("latency_median", "dur_a", "dur_b", "dur_min", "delay_median", "carry_s"):
-            if key in st:  # carry_s is optional
-                st[key] = float(st[key] * tempo)
+        for key in ("latency_median", "dur_a", "dur_b", "dur_min", "delay_median"):
+            st[key] = float(st[key] * tempo)
         st["dwell_a"] = float(st["dwell_a"] + math.log(tempo))  # the dwell's mean times tempo
         for key in ("latency_sd", "dwell_sd", "dur_sd", "delay_sd"):
             st[key] = float(timing(st[key], hi=10.0))
@@ -168,8 +158,7 @@ class SubMove:
         sd = self.dwell_sd
         dwell = _lognormal(uniforms[:, 1], np.exp(self.dwell_a + self.dwell_b * ID - 0.5 * sd * sd),
                            sd)
-        S, T, A, active = chain(theta, t_switch, D, W, attrs.asdict(self), z, self.k_max,
-                                  v0=omega)
+        S, T, A, active = chain(theta, t_switch, D, W, attrs.asdict(self), z, self.k_max)
         # the first submovement carries the switch state: its quintic ends at e_1 at rest
         e1 = theta + A[0]
         coef = quintic(theta, omega, accel, e1, T[0])

@@ -11,12 +11,8 @@ intended amplitude (target - position at onset) and travelled amplitude.
 * ``gain``, ``amp_sd``: median and robust SD of travelled / intended amplitude (over
   submovements with an intended amplitude of at least W / 4, where the ratio is defined
   well);
-* ``gain1``, ``carry_s``: least squares of the first submovements' travelled amplitude on
-  the distance left at the switch and the velocity there (the first completes the primary
-  and carries its momentum on);
-* ``dur_a``, ``dur_b``, ``dur_sd``: least squares of duration on log2(1 + |A| / W), ``A``
-  the amplitude the model plans (for the first, the distance it covers plus the momentum it
-  brakes), log-SD of the residual ratio; ``dur_min``: the 2nd percentile of durations; segments shorter
+* ``dur_a``, ``dur_b``, ``dur_sd``: least squares of duration on log2(1 + |A| / W), log-SD
+  of the residual ratio; ``dur_min``: the 2nd percentile of durations; segments shorter
   than half a period of the 10 Hz low-pass (a switch right beside a dip) are not
   resolved and left out;
 * ``delay_median``, ``delay_sd``: from successive submovements, the time from the peak
@@ -42,7 +38,7 @@ import math
 import numpy as np
 from dnapgen import motion
 
-from .model import chain, first_path, first_plan
+from .model import chain
 
 ONSET = motion.ONSET_FRAC
 MIN_SEGMENT = 0.5 / motion.PEAK_CUTOFF  # s: half a period of the 10 Hz low-pass
@@ -137,35 +133,6 @@ def segments(x, fs, i_kf, peak_frac=motion.PEAK_FRAC, dip_frac=motion.DIP_FRAC):
     return [(bounds[k], peaks[k], bounds[k + 1]) for k in range(len(peaks))], end
 
 
-def _duration_fit(path, W, dur):
-    """(dur_a, dur_b) by least squares of ``dur`` on log2(1 + path / W), and the law's
-    prediction. ``path`` is what the model reads its law at (its plan, see
-    :func:`dnapgen_submove.model.first_path`), not the amplitude travelled: the execution
-    noise is drawn after the duration is chosen, so a law of the travelled amplitude would
-    be read by the model at a different quantity than it was fitted on."""
-    X = np.c_[np.ones_like(path), np.log2(1 + np.asarray(path, float) / W)]
-    (da, db), *_ = np.linalg.lstsq(X, dur, rcond=None)
-    return float(da), float(db), np.maximum(X @ [da, db], 1e-3)
-
-
-def _first_plan_fit(intended, travelled, v0):
-    """(gain1, carry_s): least squares, without intercept, of the first submovements'
-    travelled amplitude on the distance left at the switch and the speed there:
-    ``travelled = gain1 intended + carry_s v0``. The first submovement completes the primary,
-    so what it covers depends on the momentum the primary carries past the switch as well as
-    on the distance left; one gain for both makes a slow hand-over travel as far as a fast
-    one. With fewer than 4 first submovements or a singular design: (None, None), the
-    first submovement then takes ``gain`` like the others."""
-    I, tr, v = (np.asarray(x, float) for x in (intended, travelled, v0))
-    if I.size < 4:
-        return None, None
-    X = np.c_[I, v]
-    if np.linalg.matrix_rank(X) < 2:
-        return None, None
-    g1, c = np.linalg.lstsq(X, tr, rcond=None)[0]
-    return float(max(g1, 0.0)), float(c)
-
-
 def _tail(A, T, v):
     """Time before the end of a minimum-jerk submovement of amplitude ``A`` and duration
     ``T`` during which its speed 30 A / T s^2 (1 - s)^2 stays below ``v``."""
@@ -191,17 +158,16 @@ def _time_to_onset(data):
     return np.where(ok, first, np.nan)
 
 
-def _simulate_count(x0, t0, D, W, s, accept, z, k_max, v0):
-    """Mean number of submovements after the first, from switch positions ``x0`` (speeds
-    ``v0``)."""
-    _, _, _, active = chain(x0, t0, D, W, {**s, "accept": accept}, z, k_max, v0)
+def _simulate_count(x0, t0, D, W, s, accept, z, k_max):
+    """Mean number of submovements after the first, from switch positions ``x0``."""
+    _, _, _, active = chain(x0, t0, D, W, {**s, "accept": accept}, z, k_max)
     return float(active[1:].sum(axis=0).mean())
 
 
-def _simulate_tail(x0, t0, D, W, s, z, zd, v0):
-    """Per trial, the simulated time (s) from the switch at ``x0`` (speed ``v0``) to the
-    selection: the submovements, then the dwell (normals ``zd``)."""
-    S, T, _, active = chain(x0, t0, D, W, s, z, s["k_max"], v0)
+def _simulate_tail(x0, t0, D, W, s, z, zd):
+    """Per trial, the simulated time (s) from the switch at ``x0`` to the selection: the
+    submovements, then the dwell (normals ``zd``)."""
+    S, T, _, active = chain(x0, t0, D, W, s, z, s["k_max"])
     ends = np.where(active, S + T, -np.inf).max(axis=0) - t0
     sd = s["dwell_sd"]
     ID = np.log2(2 * D / W)
@@ -222,7 +188,7 @@ def _within_sd(x, groups):
 def calibrate(data) -> dict:
     """Settings of ``submove`` from a :class:`dnapgen.interfaces.CalibrationData`."""
     fs = float(data.fs)
-    ratio, dur, delays, n_after, x_switch, first_, v_switch = [], [], [], [], [], [], []
+    ratio, amp_w, dur, delays, n_after, x_switch = [], [], [], [], [], []
     intended_, travelled_, seg_W_, ID_, speed_, t_switch = [], [], [], [], [], []
     rest_after, rest_before, D_, W_, T_, err, tail_T = [], [], [], [], [], [], []
     for p in data.trials:
@@ -235,9 +201,6 @@ def calibrate(data) -> dict:
         n_after.append(len(segs) - 1)
         x_switch.append(x[i_kf] - x[i_on])
         t_switch.append((i_kf - i_on) / fs)
-        # signed velocity toward the target (the axis runs from the start to the target)
-        v_switch.append(float(np.gradient(motion.lowpass(x[None, :], motion.CUTOFF, fs)[0],
-                                          1.0 / fs)[i_kf]))
         for k, (a, m, b) in enumerate(segs):
             intended = target - x[a]
             travelled = x[b] - x[a]
@@ -248,10 +211,11 @@ def calibrate(data) -> dict:
             intended_.append(intended)
             travelled_.append(travelled)
             seg_W_.append(W)
-            # the submovement's own mean speed (its execution noise grows with it)
-            speed_.append(abs(travelled) / ((b - a) / fs))
+            # the speed of the movement this one completes (the primary for the first)
+            speed_.append(abs(x[b] - x[i_on]) / ((b - i_on) / fs) if k == 0
+                          else abs(travelled) / ((b - a) / fs))
+            amp_w.append(math.log2(1 + abs(travelled) / W))
             dur.append((b - a) / fs)
-            first_.append(v_switch[-1] if k == 0 else np.nan)
             if k + 1 < len(segs):
                 delays.append((segs[k + 1][0] - m) / fs)
         S = motion.speed(motion.lowpass(x[None, :], motion.CUTOFF, fs), fs)[0]
@@ -269,23 +233,16 @@ def calibrate(data) -> dict:
         ID_.append(math.log2(2 * p["D"] / W))
         T_.append(target - x[i_on])
         err.append((x[-1] - target) / W)
-    ratio, dur = np.array(ratio), np.array(dur)
+    ratio, dur, amp_w = np.array(ratio), np.array(dur), np.array(amp_w)
     intended, travelled, seg_W = np.array(intended_), np.array(travelled_), np.array(seg_W_)
     speed = np.array(speed_)
+    X = np.c_[np.ones_like(amp_w), amp_w]
+    (da, db), *_ = np.linalg.lstsq(X, dur, rcond=None)
+    pred = np.maximum(X @ [da, db], 1e-3)
     gain = float(np.median(ratio)) if ratio.size else 1.0
-    v1 = np.array(first_)
-    first = np.isfinite(v1)
-    gain1, carry_s = _first_plan_fit(intended[first], travelled[first], v1[first])
-    # the model's plan and the distance its duration law is read at, per segment
-    law = {"gain": gain, "gain1": gain1, "carry_s": carry_s}
-    planned, path = gain * intended, np.abs(gain * intended)
-    planned[first] = first_plan(intended[first], v1[first], law)
-    path[first] = first_path(intended[first], v1[first], law)
-    da, db, pred = _duration_fit(path, seg_W, dur)
-    aim_sd, speed_sd = _noise_fit(travelled - planned, speed, seg_W)
-    s = {"gain": gain, **({} if gain1 is None else {"gain1": gain1, "carry_s": carry_s}),
-         "speed_sd": speed_sd, "aim_sd": aim_sd,
-         "dur_a": da, "dur_b": db,
+    aim_sd, speed_sd = _noise_fit(travelled - gain * intended, speed, seg_W)
+    s = {"gain": gain, "speed_sd": speed_sd, "aim_sd": aim_sd,
+         "dur_a": float(da), "dur_b": float(db),
          "dur_sd": float(_robust_sd(np.log(dur / pred))),
          "dur_min": float(max(np.percentile(dur, 2), MIN_SEGMENT))}
     if len(delays) >= 3:
@@ -305,8 +262,7 @@ def calibrate(data) -> dict:
     reps = 50
     # common random numbers (a fixed stream: the calibration is deterministic)
     z = np.random.default_rng(20140401).standard_normal((reps * x0.size, 6, 5)).clip(-4, 4)
-    x0r, t0r, Dr, Wr, v0r = (np.tile(v, reps) for v in (x0, np.array(t_switch), Tg, Wg,
-                                                       np.array(v_switch)))
+    x0r, t0r, Dr, Wr = (np.tile(v, reps) for v in (x0, np.array(t_switch), Tg, Wg))
     want = float(np.mean(n_after))
     s["k_max"] = 6
 
@@ -317,7 +273,7 @@ def calibrate(data) -> dict:
         lo, hi = 0.0, 10.0
         for _ in range(30):
             mid = 0.5 * (lo + hi)
-            if _simulate_count(x0r, t0r, Dr, Wr, {**s, "see_sd": see_sd}, mid, z, 6, v0r) > want:
+            if _simulate_count(x0r, t0r, Dr, Wr, {**s, "see_sd": see_sd}, mid, z, 6) > want:
                 lo = mid
             else:
                 hi = mid
@@ -325,7 +281,7 @@ def calibrate(data) -> dict:
 
     def miss_rate(see_sd):
         acc = accept_for(see_sd)
-        _, _, A, _ = chain(x0r, t0r, Dr, Wr, {**s, "see_sd": see_sd, "accept": acc}, z, 6, v0r)
+        _, _, A, _ = chain(x0r, t0r, Dr, Wr, {**s, "see_sd": see_sd, "accept": acc}, z, 6)
         return float(np.mean(np.abs(x0r + A.sum(axis=0) - Dr) > Wr / 2)), acc
 
     # the error of seeing: as many selections outside the target as recorded
@@ -355,7 +311,7 @@ def calibrate(data) -> dict:
 
     def spread(c):
         s.update(dur_sd=c * sd0[0], delay_sd=c * sd0[1])
-        return _within_sd(_simulate_tail(x0r, t0r, Dr, Wr, s, z, zd, v0r), taskr)
+        return _within_sd(_simulate_tail(x0r, t0r, Dr, Wr, s, z, zd), taskr)
 
     lo, hi = 0.0, 1.0
     if spread(hi) <= rec_sd:
@@ -370,7 +326,7 @@ def calibrate(data) -> dict:
             lo = mid
     c = 0.5 * (lo + hi)
     s.update(dur_sd=c * sd0[0], delay_sd=c * sd0[1])
-    sim = _simulate_tail(x0r, t0r, Dr, Wr, s, z, zd, v0r)
+    sim = _simulate_tail(x0r, t0r, Dr, Wr, s, z, zd)
     s["diagnostics"] = {"recorded_corrections_after_first": want, "segments": int(dur.size),
                         "recorded_miss_rate": want_miss, "simulated_miss_rate": sim_miss,
                         "recorded_within_task_sd_switch_to_end_s":
