@@ -78,23 +78,26 @@ def accel_linear(par, t, th, om):
 
 
 def push_sample(sr, sk, sz, sv, ns, row, k, z, v):
-    """Append the grid sample (row, k, zeta, zeta') at position ``ns`` of the buffers,
-    grown by half when full; returns the buffers (new ones after growth) and ``ns + 1``."""
-    cap = sr.size
-    if ns == cap:
-        cap += cap // 2 + 64
-        sr = np.concatenate((sr[:ns], np.empty(cap - ns, np.int64)))
-        sk = np.concatenate((sk[:ns], np.empty(cap - ns, np.int64)))
-        sz = np.concatenate((sz[:ns], np.empty(cap - ns)))
-        sv = np.concatenate((sv[:ns], np.empty(cap - ns)))
-    sr[ns] = row
-    sk[ns] = k
-    sz[ns] = z
-    sv[ns] = v
-    return sr, sk, sz, sv, ns + 1
+    """Store the grid sample (row, k, zeta, zeta') at position ``ns`` of the buffers if they
+    have room; returns ``ns + 1`` either way (a kernel that counted past its buffers grows
+    them, see :func:`grown`, and takes that row again). The buffers are never replaced in
+    the loops over samples: a buffer reassigned there, or returned on every call, costs
+    reference counting on every sample (about twice the RK4 step itself)."""
+    if ns < sr.size:
+        sr[ns] = row
+        sk[ns] = k
+        sz[ns] = z
+        sv[ns] = v
+    return ns + 1
 
 
-HELPERS = (rk4_step, accel_linear, push_sample)
+def grown(cap, ns):
+    """Buffer size after a row needed ``ns`` samples of buffers of ``cap``: by half, or
+    more."""
+    return max(ns, cap + cap // 2 + 64)
+
+
+HELPERS = (rk4_step, accel_linear, push_sample, grown)
 
 
 def k_zeta(zs, ps, pm, g2, c2, c_th, e0, t0, t_max, dt_max, V, T, last):
@@ -236,6 +239,37 @@ def k_node_samples(go, Vt, Tt, last, zs, ps, c_om, c_th, g2, rate, scale, la, ps
             cb0 = cb1
 
 
+def k_put_samples(rows, k, th, om, scale, scaled, base, stride, nbound, th_out, om_out,
+                  tq_out, want_tq, la, psi, dpsi, alpha):
+    """The time-domain grid samples (rows, k, theta, omega) with k < nbound[row] into
+    ``*_out[base[row] + k * stride]``: normalized (``scaled``: theta = scale[row] zeta) or
+    already in the plant's unit; with ``want_tq`` also the DNAP torque ``la[row] psi(zeta)``
+    (:func:`dnapgen.dnap.lookup`, operation for operation)."""
+    L = psi.size - 1
+    for q in range(rows.size):
+        r = rows[q]
+        kq = k[q]
+        if kq >= nbound[r]:
+            continue
+        if scaled:
+            s = scale[r]
+            z = th[q]
+            thq = s * z
+            omq = s * om[q]
+        else:
+            thq = th[q]
+            omq = om[q]
+            z = thq / alpha[r] if want_tq else 0.0
+        p = base[r] + kq * stride
+        th_out[p] = thq
+        om_out[p] = omq
+        if want_tq:
+            zc = min(max(z, 0.0), 1.0) if z == z else z
+            xl = zc * L
+            kk = min(np.int64(xl), L - 1) if xl == xl else 0
+            tq_out[p] = la[r] * (psi[kk] + (xl - kk) * dpsi[kk])
+
+
 def k_assemble(nb, kc, nm, nc, offsets, ts, rate, th_rest, tq_rest, t, theta, omega, accel,
                 tau, phase, trial_local):
     """``t = k / rate`` (the switch: its time), phase and trial of every sample, and the
@@ -296,6 +330,17 @@ def k_runs_put(i0, i1, offsets, cnt, r, a):
             q += 1
 
 
+def k_moving_times(i0, i1, nm, kc, rate, rows, tc):
+    """Plan row and time ``(kc[i] + j) / rate`` of the moving corrective samples
+    j < nm[i] of trials i0..i1-1, consecutive (what the corrector's reference is asked)."""
+    q = 0
+    for i in range(i0, i1):
+        for j in range(nm[i]):
+            rows[q] = i
+            tc[q] = (kc[i] + j) / rate
+            q += 1
+
+
 def k_put_moving(i0, i1, nb, nm, offsets, th, om, ac, tq, theta, omega, accel, tau):
     """The moving corrective samples of trials i0..i1-1 (consecutive in th, om, ac, tq) into
     the output columns: trial i's j-th at offsets[i] + nb[i] + 1 + j."""
@@ -326,7 +371,9 @@ def k_tlin(g, c_th, c_om, psi, dpsi, th0, om0, t0, kseg0, one, za, rate, m, t_ma
     sz = np.empty(cap)
     sv = np.empty(cap)
     ns = 0
-    for i in range(n):
+    i = 0
+    while i < n:
+        ns0 = ns
         th = th0[i]
         om = om0[i]
         t = t0[i]
@@ -350,7 +397,7 @@ def k_tlin(g, c_th, c_om, psi, dpsi, th0, om0, t0, kseg0, one, za, rate, m, t_ma
             hs = k * h - t
             k0 = k - 1
             if t > 0 and k0 % m == 0 and (k0 // m) / rate >= t:
-                sr, sk, sz, sv, ns = push_sample(sr, sk, sz, sv, ns, i, k0 // m, th, om)
+                ns = push_sample(sr, sk, sz, sv, ns, i, k0 // m, th, om)
             if t >= t_max:
                 to = True
                 te = t
@@ -403,9 +450,12 @@ def k_tlin(g, c_th, c_om, psi, dpsi, th0, om0, t0, kseg0, one, za, rate, m, t_ma
                                 step = big
                             elif step < -big:
                                 step = -big
-                            s = s - step
-                            s = s if s > 0.0 else 0.0
-                            s = s if s < hd else hd
+                            s1 = s - step
+                            s1 = s1 if s1 > 0.0 else 0.0
+                            s1 = s1 if s1 < hd else hd
+                            if s1 == s:  # a fixed point: every later iteration repeats
+                                break  # this one, so (ths, oms) is already the final step
+                            s = s1
                         if crossed:
                             ths = target
                         else:
@@ -415,7 +465,7 @@ def k_tlin(g, c_th, c_om, psi, dpsi, th0, om0, t0, kseg0, one, za, rate, m, t_ma
                         ve = oms
                         st = not crossed
                         if km == 0 and kq / rate < te and k * h <= t_max:
-                            sr, sk, sz, sv, ns = push_sample(sr, sk, sz, sv, ns, i, kq, ths, oms)
+                            ns = push_sample(sr, sk, sz, sv, ns, i, kq, ths, oms)
                         break
                     if beyond:
                         to = True
@@ -426,7 +476,7 @@ def k_tlin(g, c_th, c_om, psi, dpsi, th0, om0, t0, kseg0, one, za, rate, m, t_ma
                     th = th1
                     om = om1
                     if km == 0:
-                        sr, sk, sz, sv, ns = push_sample(sr, sk, sz, sv, ns, i, kq, th, om)
+                        ns = push_sample(sr, sk, sz, sv, ns, i, kq, th, om)
                     k += 1
                     km += 1
                     if km == m:
@@ -445,6 +495,13 @@ def k_tlin(g, c_th, c_om, psi, dpsi, th0, om0, t0, kseg0, one, za, rate, m, t_ma
             om = ve
             t = te
             kseg += 1
+        if ns > cap:  # this row's samples did not all fit: larger buffers, the row again
+            cap = grown(cap, ns)
+            sr = np.concatenate((sr[:ns0], np.empty(cap - ns0, np.int64)))
+            sk = np.concatenate((sk[:ns0], np.empty(cap - ns0, np.int64)))
+            sz = np.concatenate((sz[:ns0], np.empty(cap - ns0)))
+            sv = np.concatenate((sv[:ns0], np.empty(cap - ns0)))
+            ns = ns0
+            continue
+        i += 1
     return sr[:ns], sk[:ns], sz[:ns], sv[:ns]
-
-
