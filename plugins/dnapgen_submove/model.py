@@ -30,62 +30,39 @@ def _quintic_shape(A, v0, a0, T):
     return qmin, gmax, tol
 
 
-def carry_feasible(A, v0, a0, T):
+def one_way(A, v0, a0, T):
     """Whether the first submovement over ``T`` (s), a quintic from the switch state ``(0,
-    v0, a0)`` to rest at ``A``, makes one movement (bool, broadcast): it moves one way
-    (no reversal), and its speed never rises again beyond what a positive inherited
-    acceleration makes at the start: the same quintic with only the braking part
-    ``min(a0, 0)`` of ``a0`` has a speed that never rises (:func:`_quintic_shape`)."""
-    qmin, _, tq = _quintic_shape(A, v0, a0, T)
-    _, gmax, tg = _quintic_shape(A, v0, np.minimum(a0, 0.0), T)
-    return (qmin >= -tq) & (gmax <= tg)
+    v0, a0)`` to rest at ``A``, moves one way: its velocity has no interior zero, so it
+    does not overshoot its endpoint and come back (bool, broadcast;
+    :func:`_quintic_shape`)."""
+    qmin, _, tol = _quintic_shape(A, v0, a0, T)
+    return qmin >= -tol
 
 
-CARRY_GRID = np.geomspace(0.05, 20.0, 96)  # durations scanned, in units of A / v0
-CARRY_STEPS = 30  # bisection halvings refining each end of the window
-
-
-def carry_window(A, v0, a0):
-    """(lo, hi), s: the durations for which the first submovement, a quintic from the
-    switch state ``(v0, a0)`` to rest at ``A`` ahead, makes one movement
-    (:func:`carry_feasible`). NaN where there is none (the endpoint behind the switch, the
-    hand at rest, or too little distance left for the speed carried). In units of ``A /
-    v0`` the window depends on ``a0 A / v0^2`` alone; with ``a0 = 0`` it is [5/3, 5/2]
-    ``A / v0``: a submovement whose mean speed is that of the speed carried. Scanned on :data:`CARRY_GRID`, each end refined by
-    bisection; vectorised over trials."""
-    A, v0, a0 = np.broadcast_arrays(*(np.asarray(x, float) for x in (A, v0, a0)))
-    ok = (A > 0) & (v0 > 0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        unit = np.where(ok, A / v0, 1.0)[..., None]
-    Tg = CARRY_GRID * unit
-    f = carry_feasible(A[..., None], v0[..., None], a0[..., None], Tg)
-    ok &= f.any(axis=-1)
-    first = np.argmax(f, axis=-1)
-    last = f.shape[-1] - 1 - np.argmax(f[..., ::-1], axis=-1)
-    take = lambda i: np.take_along_axis(Tg, np.clip(i, 0, Tg.shape[-1] - 1)[..., None], -1)[..., 0]
-    ends = []
-    for inside, outside in ((take(first), np.where(first > 0, take(first - 1), 0.0)),
-                            (take(last), take(last + 1))):
-        for _ in range(CARRY_STEPS):
-            mid = 0.5 * (inside + outside)
-            m = carry_feasible(A, v0, a0, mid)
-            inside, outside = np.where(m, mid, inside), np.where(m, outside, mid)
-        ends.append(inside)
-    lo, hi = ends
-    hi = np.where(last == f.shape[-1] - 1, np.inf, hi)  # feasible to the scan's end
-    return np.where(ok, lo, np.nan), np.where(ok, hi, np.nan)
+CARRY_STEPS = 40  # bisection halvings of the duration bracket
 
 
 def carry_duration(A, v0, a0, T):
-    """The first submovement's duration: the law's ``T`` (s) brought into
-    :func:`carry_window`. A hand still moving at the switch that is given the duration of a
-    movement from rest over the distance left either brakes to a stop and comes back (too
-    long for the speed carried) or re-accelerates into a second speed peak (too short); the
-    window is where the carried speed and the distance left make one movement. Where there
-    is no window the law's ``T`` stays (that submovement overshoots and returns)."""
-    lo, hi = carry_window(A, v0, a0)
-    T = np.asarray(T, float)
-    return np.where(np.isnan(lo), T, np.clip(T, lo, hi))
+    """The first submovement's duration: the law's ``T`` (s) where its quintic from the
+    switch state ``(v0, a0)`` to rest at ``A`` moves one way (:func:`one_way`), else the
+    longest shorter duration for which it does. The law gives the duration of a movement
+    from rest over the distance left; a hand still moving at the switch, given that long,
+    carries its speed past the endpoint and comes back: two speed peaks from one planned
+    movement. The one-way durations form an interval from zero (for ``A > 0``, a short
+    quintic is dominated by its ``30 A u^2`` term), so its upper end is found by bisection,
+    vectorised. Where no duration is one way (the endpoint behind the switch) the law's
+    ``T`` stays: that submovement reverses by plan."""
+    A, v0, a0, T = np.broadcast_arrays(*(np.asarray(x, float) for x in (A, v0, a0, T)))
+    ok = one_way(A, v0, a0, T)
+    lo = T * 2.0 ** -CARRY_STEPS
+    cap = ~ok & one_way(A, v0, a0, lo)
+    hi = T.copy()
+    for _ in range(CARRY_STEPS):
+        mid = 0.5 * (lo + hi)
+        f = one_way(A, v0, a0, mid)
+        lo = np.where(f, mid, lo)
+        hi = np.where(f, hi, mid)
+    return np.where(cap, lo, T)
 
 
 def chain(E0, t0, D, W, s, z, k_max, omega0=None, accel0=None):
