@@ -166,8 +166,7 @@ class SubMove:
         sd = self.dwell_sd
         dwell = _lognormal(uniforms[:, 1], np.exp(self.dwell_a + self.dwell_b * ID - 0.5 * sd * sd),
                            sd)
-        S, T, A, active = chain(theta, t_switch, D, W, attrs.asdict(self), z, self.k_max,
-                                 omega, accel)
+        S, T, A, active = chain(theta, t_switch, D, W, attrs.asdict(self), z, self.k_max)
         # the first submovement carries the switch state: its quintic ends at e_1 at rest
         e1 = theta + A[0]
         coef = quintic(theta, omega, accel, e1, T[0])

@@ -162,11 +162,10 @@ def _time_to_onset(data):
     return np.where(ok, first, np.nan)
 
 
-def _simulate_tail(x0, t0, D, W, s, z, zd, om=None, ac=None):
-    """Per trial, the simulated time (s) from the switch at ``x0`` (velocity ``om``,
-    acceleration ``ac``) to the selection: the submovements, then the dwell (normals
-    ``zd``)."""
-    S, T, _, active = chain(x0, t0, D, W, s, z, s["k_max"], om, ac)
+def _simulate_tail(x0, t0, D, W, s, z, zd):
+    """Per trial, the simulated time (s) from the switch at ``x0`` to the selection: the
+    submovements, then the dwell (normals ``zd``)."""
+    S, T, _, active = chain(x0, t0, D, W, s, z, s["k_max"])
     ends = np.where(active, S + T, -np.inf).max(axis=0) - t0
     sd = s["dwell_sd"]
     ID = np.log2(2 * D / W)
@@ -188,11 +187,10 @@ def _detected(rec, fs, s, z):
     t0 = np.array([r["t0"] for r in rec])
     D = np.array([r["D"] for r in rec])
     W = np.array([r["W"] for r in rec])
-    om = np.array([r["om"] for r in rec])
-    ac = np.array([r["ac"] for r in rec])
-    S, T, A, active = chain(x0, t0, D, W, s, z, s["k_max"], om, ac)
+    S, T, A, active = chain(x0, t0, D, W, s, z, s["k_max"])
     e1 = x0 + A[0]
-    coef = quintic(x0, om, ac, e1, T[0])
+    coef = quintic(x0, np.array([r["om"] for r in rec]), np.array([r["ac"] for r in rec]),
+                   e1, T[0])
     ends = np.where(active, S + T, -np.inf).max(axis=0)
     out = np.empty(len(rec))
     for i, r in enumerate(rec):
@@ -209,15 +207,14 @@ def _detected(rec, fs, s, z):
     return out
 
 
-def _zone_nll(x0, t0, D, W, s, z, task, n_rec, task_rec, e_hit, task_hit, ratio=None,
-              om=None, ac=None):
+def _zone_nll(x0, t0, D, W, s, z, task, n_rec, task_rec, e_hit, task_hit, ratio=None):
     """Negative log-likelihood of the recorded corrective behaviour under the model run from
     the recorded switches with settings ``s``, summed over tasks: the number of corrections
     after the first of every recorded trial (Poisson about the task's simulated mean) and the
     final endpoint of every recorded hit, in target widths (normal about the task's simulated
     hits' mean and SD). Misses are left to the error of seeing: one gross miss would
     otherwise set a task's spread."""
-    _, _, A, active = chain(x0, t0, D, W, s, z, s["k_max"], om, ac)
+    _, _, A, active = chain(x0, t0, D, W, s, z, s["k_max"])
     n = active[1:].sum(axis=0)
     e = (x0 + A.sum(axis=0) - D) / W
     hit = np.abs(e) <= 0.5
@@ -235,8 +232,7 @@ def _zone_nll(x0, t0, D, W, s, z, task, n_rec, task_rec, e_hit, task_hit, ratio=
     return nll
 
 
-def _zone_law(x0, t0, D, W, s, z, task, n_rec, task_rec, e_hit, task_hit, ratio=None,
-              om=None, ac=None):
+def _zone_law(x0, t0, D, W, s, z, task, n_rec, task_rec, e_hit, task_hit, ratio=None):
     """(accept, accept_exp, accept_w_ref): the acceptance zone as a power law of the target
     width, by maximum likelihood (:func:`_zone_nll`) over all tasks jointly. Parametrised by
     the accepted share at the smallest and at the largest recorded width, each at most the
@@ -258,7 +254,7 @@ def _zone_law(x0, t0, D, W, s, z, task, n_rec, task_rec, e_hit, task_hit, ratio=
         a, q = law(p)
         return _zone_nll(x0, t0, D, W, {**s, "accept": a, "accept_exp": q,
                                          "accept_w_ref": w_ref},
-                         z, task, n_rec, task_rec, e_hit, task_hit, ratio, om, ac)
+                         z, task, n_rec, task_rec, e_hit, task_hit, ratio)
 
     # a grid, then a finer one about its best (under common random numbers the likelihood
     # is a step function of the zone, on which a simplex search stalls)
@@ -367,10 +363,7 @@ def calibrate(data) -> dict:
     reps = 50
     # common random numbers (a fixed stream: the calibration is deterministic)
     z = np.random.default_rng(20140401).standard_normal((reps * x0.size, 6, 5)).clip(-4, 4)
-    om_s = np.array([r["om"] for r in rec])
-    ac_s = np.array([r["ac"] for r in rec])
-    x0r, t0r, Dr, Wr, omr, acr = (np.tile(v, reps) for v in (x0, np.array(t_switch), Tg, Wg,
-                                                              om_s, ac_s))
+    x0r, t0r, Dr, Wr = (np.tile(v, reps) for v in (x0, np.array(t_switch), Tg, Wg))
     want = float(np.mean(n_after))
     s["k_max"] = 6
     task = np.unique(np.c_[D_, W_], axis=0, return_inverse=True)[1].ravel()
@@ -382,7 +375,7 @@ def calibrate(data) -> dict:
         """The acceptance zone's law fitted with this error of seeing and these detection
         ratios."""
         a, q, w_ref = _zone_law(x0r, t0r, Dr, Wr, {**s, "see_sd": see_sd}, z, taskr, n_rec,
-                                task, e_rec[hit_rec], task[hit_rec], ratio, omr, acr)
+                                task, e_rec[hit_rec], task[hit_rec], ratio)
         return {"accept": a, "accept_exp": q, "accept_w_ref": w_ref}
 
     reps_det = 8
@@ -395,8 +388,7 @@ def calibrate(data) -> dict:
         model planned (the same draws), 1 where none were planned."""
         found = _detected(rec * reps_det, fs, st, z_det)
         _, _, _, act = chain(np.tile(x0, reps_det), np.tile(np.array(t_switch), reps_det),
-                             np.tile(Tg, reps_det), np.tile(Wg, reps_det), st, z_det, 6,
-                             np.tile(om_s, reps_det), np.tile(ac_s, reps_det))
+                             np.tile(Tg, reps_det), np.tile(Wg, reps_det), st, z_det, 6)
         planned = act[1:].sum(axis=0)
         out = {}
         for g in np.unique(task):
@@ -405,7 +397,7 @@ def calibrate(data) -> dict:
         return out
 
     def miss_rate(see_sd, law):
-        _, _, A, _ = chain(x0r, t0r, Dr, Wr, {**s, **law, "see_sd": see_sd}, z, 6, omr, acr)
+        _, _, A, _ = chain(x0r, t0r, Dr, Wr, {**s, **law, "see_sd": see_sd}, z, 6)
         return float(np.mean(np.abs(x0r + A.sum(axis=0) - Dr) > Wr / 2))
 
     def see_for(law):
@@ -446,7 +438,7 @@ def calibrate(data) -> dict:
 
     def spread(c):
         s.update(dur_sd=c * sd0[0], delay_sd=c * sd0[1])
-        return _within_sd(_simulate_tail(x0r, t0r, Dr, Wr, s, z, zd, omr, acr), taskr)
+        return _within_sd(_simulate_tail(x0r, t0r, Dr, Wr, s, z, zd), taskr)
 
     lo, hi = 0.0, 1.0
     if spread(hi) <= rec_sd:
@@ -461,8 +453,8 @@ def calibrate(data) -> dict:
             lo = mid
     c = 0.5 * (lo + hi)
     s.update(dur_sd=c * sd0[0], delay_sd=c * sd0[1])
-    sim = _simulate_tail(x0r, t0r, Dr, Wr, s, z, zd, omr, acr)
-    _, _, _, act = chain(x0r, t0r, Dr, Wr, s, z, 6, omr, acr)
+    sim = _simulate_tail(x0r, t0r, Dr, Wr, s, z, zd)
+    _, _, _, act = chain(x0r, t0r, Dr, Wr, s, z, 6)
     s["diagnostics"] = {"recorded_corrections_after_first": want,
                         "detected_over_planned_corrections": {
                             f"{D_[int(np.flatnonzero(task == g)[0])]:.6g},"
