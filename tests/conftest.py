@@ -15,6 +15,16 @@ def sd3():
 
 
 @pytest.fixture(scope="session")
+def sd3_third(tmp_path_factory):
+    """Every third trial of the example recording (27 trials, 3 per task), as a GoFitts file:
+    enough for tests of plumbing (a custom plant fitted and generated) at a third of a
+    fit's cost through a generic plant's numpy path."""
+    from tests.variants import p50_trials, write_sd3
+    path = tmp_path_factory.mktemp("sd3") / "p50-third.sd3"
+    return write_sd3(p50_trials(SD3)[::3], path)
+
+
+@pytest.fixture(scope="session")
 def default_profile():
     import dnapgen
     return dnapgen.load_profile("default")

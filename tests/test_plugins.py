@@ -46,13 +46,13 @@ def test_builtins_come_through_entry_points():
     assert desc["rotary"]["version"] == dnapgen.__version__
 
 
-def test_custom_plant_from_plugins_dir_fit_and_generate(tmp_path, sd3):
+def test_custom_plant_from_plugins_dir_fit_and_generate(tmp_path, sd3_third):
     d = tmp_path / "plugins"
     d.mkdir()
     (d / "gravity.py").write_text(GRAVITY_PLANT)
     m = Manager(d)
     assert "gravity" in m.components["plant"]
-    prof = dnapgen.fit_profile([sd3], plant="gravity", scale=0.0025, unit="rad", name="grav",
+    prof = dnapgen.fit_profile([sd3_third], plant="gravity", scale=0.0025, unit="rad", name="grav",
                                manager=m)
     assert prof.plant["name"] == "gravity" and prof.plant["linear"] is False
     pop = dnapgen.generate(prof, tasks=[(0.5, 0.1), (1.0, 0.05)], trials=20, seed=1, manager=m)
@@ -66,7 +66,7 @@ def test_custom_plant_from_plugins_dir_fit_and_generate(tmp_path, sd3):
         dnapgen.generate(prof, tasks=[(0.5, 0.1)], trials=2, seed=1, plant="rotary", manager=m)
 
 
-def test_custom_plant_installed_package_via_cli(tmp_path, sd3):
+def test_custom_plant_installed_package_via_cli(tmp_path, sd3_third):
     site = _install_fake_dist(tmp_path)
     env = {**os.environ, "PYTHONPATH": str(site)}
     env.pop("DNAPGEN_PLUGINS_DIR", None)
@@ -76,7 +76,7 @@ def test_custom_plant_installed_package_via_cli(tmp_path, sd3):
     assert desc["gravity"]["provides"] == {"plant": ["gravity"]}
     assert desc["gravity"]["version"] == "0.1"
     prof = tmp_path / "grav.json"
-    subprocess.run([sys.executable, "-m", "dnapgen.cli", "fit", str(sd3), "--plant", "gravity",
+    subprocess.run([sys.executable, "-m", "dnapgen.cli", "fit", str(sd3_third), "--plant", "gravity",
                     "--scale", "0.0025", "--unit", "rad", "--out", str(prof)], env=env,
                    capture_output=True, text=True, check=True)
     run = tmp_path / "run"

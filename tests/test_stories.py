@@ -547,11 +547,11 @@ def test_a_plant_not_at_rest_at_zero_and_a_stalling_profile_are_warned_about():
 
 
 @pytest.mark.slow
-def test_fit_through_a_stalling_plant_warns(tmp_path, sd3):
+def test_fit_through_a_stalling_plant_warns(tmp_path, sd3_third):
     (tmp_path / "plugs").mkdir()
     (tmp_path / "plugs" / "spring.py").write_text(SPRING_FILE)
     with pytest.warns(UserWarning) as rec:
-        assert main(["--plugins-dir", str(tmp_path / "plugs"), "fit", str(sd3), "--plant",
+        assert main(["--plugins-dir", str(tmp_path / "plugs"), "fit", str(sd3_third), "--plant",
                      "spring", "--scale", "0.0025", "--unit", "rad", "--quiet",
                      "--out", str(tmp_path / "s.json")]) == 0
     msgs = [str(w.message) for w in rec]
