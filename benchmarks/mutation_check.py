@@ -51,7 +51,7 @@ TARGETS = {
     "minjerk-loop": ("plugins/dnapgen_minjerk/__init__.py",
                      re.compile(r"^\s*(th|om|ac)\[i\]\s*=\s*(?=c|2)"), CORRECTOR_TESTS),
     "submove-loop": ("plugins/dnapgen_submove/__init__.py",
-                     re.compile(r"^\s{8,}(x_|v_|a_|x)\s*=\s*(?!0\.0$)(?!e1)"),
+                     re.compile(r"^\s{8,}(x_|v_|a_|x|s|AT\[k\]|ATT\[k\])\s*=\s*(?!0\.0$)(?!e1)"),
                      ["tests/test_submove.py", "tests/test_engine_perf_invariants.py"]),
 }
 SWAP = {"+": "-", "-": "+", "*": "/", "/": "*"}
