@@ -174,14 +174,23 @@ def _simulate_tail(x0, t0, D, W, s, z, zd):
 
 def _detected(rec, fs, s, z):
     """Corrections after the first that the segmentation finds in simulated trials, per
-    simulated trial: each recorded trial (``rec``: grid displacement, onset and switch
-    indices, target and switch state) continued after its switch by the model (the first
-    submovement a quintic from the recorded switch state, then the superposed minimum-jerk
-    corrections), on the recording's grid, then segmented exactly as a recorded trial is.
-    Submovements that overlap, or are slower than 10 % of the trial's peak speed, make no
-    peak of their own, so the model's planned count and the count measured on a recording
-    are not the same quantity; the likelihood compares like with like through this."""
-    from dnapgen.method.submovement import quintic, quintic_eval
+    simulated trial (:func:`_detected_and_planned`)."""
+    return _detected_and_planned(rec, fs, s, z)[0]
+
+
+def _detected_and_planned(rec, fs, s, z):
+    """``(found, planned)`` per simulated trial: the corrections after the first that the
+    segmentation finds, and those the model planned. Each recorded trial (``rec``: grid
+    displacement, onset and switch indices, target and switch state) is continued after its
+    switch by the corrector's own reference (the first submovement a quintic from the
+    recorded switch state, then the superposed minimum-jerk corrections), on the
+    recording's grid, then segmented exactly as a recorded trial is. Submovements that
+    overlap, or are slower than 10 % of the trial's peak speed, make no peak of their own,
+    so the model's planned count and the count measured on a recording are not the same
+    quantity; the likelihood compares like with like through this."""
+    from dnapgen.method.submovement import quintic
+
+    from . import _reference_numpy
 
     x0 = np.array([r["x0"] for r in rec])
     t0 = np.array([r["t0"] for r in rec])
@@ -192,19 +201,16 @@ def _detected(rec, fs, s, z):
     coef = quintic(x0, np.array([r["om"] for r in rec]), np.array([r["ac"] for r in rec]),
                    e1, T[0])
     ends = np.where(active, S + T, -np.inf).max(axis=0)
-    out = np.empty(len(rec))
-    for i, r in enumerate(rec):
-        n = int(math.ceil((ends[i] - t0[i]) * fs)) + int(0.2 * fs) + 1
-        t = t0[i] + np.arange(n) / fs
-        u = np.minimum(t - t0[i], T[0, i])
-        th = quintic_eval(coef[:, i], u)[0]
-        for k in range(1, A.shape[0]):
-            if active[k, i]:
-                y = np.clip((t - S[k, i]) / T[k, i], 0.0, 1.0)
-                th = th + A[k, i] * y ** 3 * (10.0 + y * (-15.0 + 6.0 * y))
-        x = np.r_[r["pre"], th + r["base"]]
-        out[i] = len(segments(x, fs, r["pre"].size)[0]) - 1
-    return out
+    # every trial's samples from its switch to 0.2 s after its last submovement, in one call
+    n = np.ceil((ends - t0) * fs).astype(int) + int(0.2 * fs) + 1
+    trial = np.repeat(np.arange(len(rec)), n)
+    start = np.cumsum(n) - n
+    t = t0[trial] + (np.arange(trial.size) - start[trial]) / fs
+    plan = {"t0": t0, "S": S, "T": T, "A": A, "coef": coef, "e1": e1}
+    th = np.split(_reference_numpy(plan, trial, t)[0], np.cumsum(n)[:-1])
+    found = np.array([len(segments(np.r_[r["pre"], th_i + r["base"]], fs, r["pre"].size)[0]) - 1
+                      for r, th_i in zip(rec, th)], float)
+    return found, active[1:].sum(axis=0)
 
 
 def _zone_nll(x0, t0, D, W, s, z, task, n_rec, task_rec, e_hit, task_hit, ratio=None):
@@ -386,10 +392,7 @@ def calibrate(data) -> dict:
     def detection_ratio(st):
         """Per task: corrections the segmentation finds in simulated trials over those the
         model planned (the same draws), 1 where none were planned."""
-        found = _detected(rec * reps_det, fs, st, z_det)
-        _, _, _, act = chain(np.tile(x0, reps_det), np.tile(np.array(t_switch), reps_det),
-                             np.tile(Tg, reps_det), np.tile(Wg, reps_det), st, z_det, 6)
-        planned = act[1:].sum(axis=0)
+        found, planned = _detected_and_planned(rec * reps_det, fs, st, z_det)
         out = {}
         for g in np.unique(task):
             sel = task_det == g
