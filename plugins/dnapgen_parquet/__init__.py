@@ -65,6 +65,7 @@ last. The serial writer is these two calls inside an :class:`~dnapgen.outputs.Ou
 
 from __future__ import annotations
 
+import functools
 import io
 import json
 import os
@@ -218,20 +219,22 @@ WRITEBACK_BYTES = 8 << 20
 """The part file is handed to the disk every this many bytes while it is written."""
 
 
+SYNC_FILE_RANGE_WRITE = 2  # <linux/fs.h>: start writeback, do not wait for it
+
+
+@functools.lru_cache(maxsize=None)
 def _sync_file_range():
     """libc's ``sync_file_range`` (Linux), or None."""
-    if "sync_file_range" not in _ARROW:
-        fn = None
-        if sys.platform.startswith("linux"):
-            try:
-                import ctypes
-                fn = ctypes.CDLL(None, use_errno=True).sync_file_range
-                fn.argtypes = (ctypes.c_int, ctypes.c_int64, ctypes.c_int64, ctypes.c_uint)
-                fn.restype = ctypes.c_int
-            except (OSError, AttributeError):
-                fn = None
-        _ARROW["sync_file_range"] = fn
-    return _ARROW["sync_file_range"]
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        import ctypes
+        fn = ctypes.CDLL(None, use_errno=True).sync_file_range
+    except (OSError, AttributeError):
+        return None
+    fn.argtypes = (ctypes.c_int, ctypes.c_int64, ctypes.c_int64, ctypes.c_uint)
+    fn.restype = ctypes.c_int
+    return fn
 
 
 class _WritebackFile(io.FileIO):
@@ -254,7 +257,7 @@ class _WritebackFile(io.FileIO):
         return n
 
     def _writeback(self):
-        self._start(self.fileno(), self._done, self._size - self._done, 2)  # ..._WRITE
+        self._start(self.fileno(), self._done, self._size - self._done, SYNC_FILE_RANGE_WRITE)
         self._done = self._size
 
     def close(self):
