@@ -349,11 +349,14 @@ def main(argv=None):
     ap.add_argument("--exporters", nargs="+", default=None,
                     help="throughput of these exporters only (parquet csv bvh mcap)")
     ap.add_argument("--skip-throughput", action="store_true")
-    ap.add_argument("--workdir", default=None)
+    ap.add_argument("--workdir", default=None,
+                    help="where the benchmark makes its own temporary directory (default: "
+                         "the system's); only that directory is written and removed")
     args = ap.parse_args(argv)
-    own = args.workdir is None
-    workdir = Path(args.workdir or tempfile.mkdtemp(prefix="bench_export-"))
-    workdir.mkdir(parents=True, exist_ok=True)
+    if args.workdir:
+        Path(args.workdir).mkdir(parents=True, exist_ok=True)
+    # every output, and every removal, stays inside a directory this run created
+    workdir = Path(tempfile.mkdtemp(prefix="bench_export-", dir=args.workdir))
     result = {}
     try:
         if not args.skip_rss:
@@ -389,8 +392,7 @@ def main(argv=None):
                           f"chunk compression {'/'.join(c['compression'])} "
                           f"{'on both sides' if c['same_compression'] else 'DIFFERS'}")
     finally:
-        if own:
-            shutil.rmtree(workdir, ignore_errors=True)
+        shutil.rmtree(workdir, ignore_errors=True)
     print("\n" + json.dumps(result, indent=1, default=float))
     return result
 
