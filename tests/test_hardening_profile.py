@@ -207,12 +207,13 @@ def test_profiles_command_survives_unreadable_profile(tmp_path, capsys, monkeypa
 
 
 def test_overflowing_profile_is_a_one_line_error():
-    """Found by the fuzz test above: J = 1e308 with lam_model.d = 1e308 overflows the torque
+    """Found by the fuzz test above: J = 1e308 with a huge lam_model.d overflows the torque
     of the corrective phase to -inf; the engine names it instead of returning it."""
     d = copy.deepcopy(BASE)
     d["plant"]["params"]["J"] = 1e308
-    d["lam_model"]["d"] = 1e308
-    d["lam_model"]["e"] = -0.5  # ID**e < 1: lam stays finite, the torque is what overflows
+    d["lam_model"]["d"] = 1e307
+    d["lam_model"]["e"] = -0.5  # ID**e < 1 and exp(eps) < 4: lam stays finite, the torque
+    # (J times the acceleration) is what overflows
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         plan = Plan(_check_loads_or_names_field(d, ["plant", "lam_model"]), None, 1, 3)

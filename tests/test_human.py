@@ -97,7 +97,6 @@ def test_handover_velocity_is_human(default_profile):
     assert lo <= np.median(ratio) <= hi
 
 
-@pytest.mark.xfail(strict=True, reason="with submove MT comes out of the simulated movement: at D 1, W 0.05 it is 2.61 s against the recorded 2.24 s (+16 %; the model's number of corrections grows with D, the recording's does not); every other task is within 15 % (D 0.25, W 0.05: -13 %)")
 def test_default_profile_reproduces_its_subject(default_profile):
     pop = dnapgen.generate("default", trials=300, seed=7)
     rec = default_profile.diagnostics["recorded_mt_per_task"]

@@ -205,7 +205,7 @@ def test_tasks_beyond_the_calibrated_range_warn_and_generate(D, W):
     id_lo, id_hi = prof.tasks["ID_range"]
     De = min(max(D, lo), hi)
     IDe = min(max(np.log2(2 * D / W), id_lo), id_hi)
-    np.testing.assert_allclose(tr.lam / (1 + tr.eps_lambda), prof.lam_model(De, IDe), rtol=1e-12)
+    np.testing.assert_allclose(tr.lam / prof.noise.lam_factor(tr.eps_lambda), prof.lam_model(De, IDe), rtol=1e-12)
     # so the ballistic timing (a linear plant's depends on lam alone) and the stalls are
     # those of the edge task, trial for trial: no extra stalls from the extrapolation
     edge = dnapgen.generate(prof, tasks=[(De, 2 * De / 2**IDe)], trials=200, seed=2).trials

@@ -26,6 +26,8 @@ from .recordings import read_recordings
 from .timing import (ALPHA_FLOOR, RHO_MAX, _fit_model, _normal_score_corr, _r2, _robust_sd,
                      ballistic_time, match_lambda, stall_lambda, stall_share_for_sigma)
 
+LAMBDA_LAW = "log"  # how the fitted sigma_lambda scales lam_hat (dnapgen.profile.Noise)
+
 DEFAULTS = dict(fs=500.0, order=9, cutoff=18.0, onset_frac=0.05, decel_frac=0.2, L=100,
                 zeta_max=1.5, rules="robust", smooth=6, dnap="knots", balance=True)
 
@@ -158,8 +160,9 @@ def fit_profile(recordings, *, plant=None, plant_params=None, scale=1.0, unit=No
     a_pred = amodel(D, ID)
     l_pred = lmodel(D, ID)
     res_a = alpha / a_pred - 1
-    res_l = lam / l_pred - 1
-    noise0 = Noise()
+    # lam's residuals under the law it is drawn with (Noise.lambda_law)
+    noise0 = Noise(lambda_law=LAMBDA_LAW)
+    res_l = noise0.residual(lam, l_pred)
     sig_a, sig_l = _robust_sd(res_a[even]), _robust_sd(res_l[even])
     rho_raw = _normal_score_corr(res_a[even], res_l[even])
     rho_al = float(np.clip(rho_raw, -RHO_MAX, RHO_MAX))
@@ -176,7 +179,7 @@ def fit_profile(recordings, *, plant=None, plant_params=None, scale=1.0, unit=No
     tD, tID = tk[:, 0], np.log2(2 * tk[:, 0] / tk[:, 1])
     lam_stall = stall_lambda(plant_obj, psi, amodel(tD, tID))
     ratio = float(np.min(lmodel(tD, tID) / lam_stall))
-    stall_share = stall_share_for_sigma(ratio, *noise0.lambda_bounds, sig_l)
+    stall_share = stall_share_for_sigma(ratio, *noise0.lambda_bounds, sig_l, LAMBDA_LAW)
     tick("noise model")
 
     # held-out reproduction of the ballistic duration by each lam definition
@@ -236,7 +239,7 @@ def fit_profile(recordings, *, plant=None, plant_params=None, scale=1.0, unit=No
         "lam_model": {"definition": "duration-matched",
                       "r2_even": _r2(np.log(lam[even]), np.log(l_pred[even])),
                       "r2_odd": _r2(np.log(lam[odd]), np.log(l_pred[odd])),
-                      "median_abs_rel_error_odd": float(np.median(np.abs(res_l[odd]))),
+                      "median_abs_rel_error_odd": float(np.median(np.abs(lam[odd] / l_pred[odd] - 1))),
                       "heldout": heldout(lmodel)},
         "lam_model_alternative": {"definition": "max tau_j / alpha_j",
                                   "d": lmodel_alt.d, "e": lmodel_alt.e, "f": lmodel_alt.f,
@@ -286,7 +289,8 @@ def fit_profile(recordings, *, plant=None, plant_params=None, scale=1.0, unit=No
         plant={"name": plant, "params": plant_obj.params(), "linear": lin},
         dnap=DNAP(psi=psi), alpha_model=amodel, lam_model=lmodel,
         noise=Noise(sigma_alpha=sig_a, sigma_lambda=sig_l,
-                    alpha_bounds=(float(a_lo), noise0.alpha_bounds[1]), rho_alpha_lambda=rho_al),
+                    alpha_bounds=(float(a_lo), noise0.alpha_bounds[1]), rho_alpha_lambda=rho_al,
+                    lambda_law=LAMBDA_LAW),
         corrector={"name": corrector, "settings": corr_settings},
         tasks={"calibrated": [list(t) for t in tasks],
                "D_range": [min(t[0] for t in tasks), max(t[0] for t in tasks)],

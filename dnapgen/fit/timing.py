@@ -34,14 +34,15 @@ def stall_lambda(plant, psi, alpha, iters=40):
 ALPHA_FLOOR = 0.2  # smallest alpha / alpha_hat a draw may give
 
 
-def stall_share_for_sigma(ratio, lo, hi, sigma):
+def stall_share_for_sigma(ratio, lo, hi, sigma, law="relative"):
     """Share of ballistic phases that stall when lam_hat = ``ratio`` x lam_stall and
     eps_lambda is a normal of SD ``sigma`` truncated to [lo, hi] sigma: the probability that
-    eps falls below ``1 / ratio - 1``."""
+    eps falls below the stall threshold (``1 / ratio - 1`` under the relative law,
+    ``-log(ratio)`` under the log law: :class:`dnapgen.profile.Noise`)."""
     from scipy import special
     if ratio <= 0:
         return 1.0
-    e_s = 1.0 / ratio - 1.0
+    e_s = -math.log(ratio) if law == "log" else 1.0 / ratio - 1.0
     if not sigma > 0:
         return float(e_s >= 0)
     a, b = special.ndtr(lo), special.ndtr(hi)

@@ -44,7 +44,7 @@ CLOSED_FIELDS = {
     "alpha_model": {"form", "a", "b", "c"},
     "lam_model": {"form", "d", "e", "f"},
     "noise": {"sigma_alpha", "alpha_bounds", "sigma_lambda", "lambda_bounds",
-              "rho_alpha_lambda"},
+              "rho_alpha_lambda", "lambda_law"},
     "corrector": {"name", "settings"},
     "tasks": {"calibrated", "D_range", "ID_range"},
 }
@@ -198,6 +198,9 @@ class LamModel:
         return LamModel(d=self.d, e=self.e, f=self.f / k)
 
 
+LAMBDA_LAWS = ("relative", "log")
+
+
 @attrs.frozen(kw_only=True)
 class Noise:
     """Trial-to-trial noise: ``x' = x_hat (1 + eps)``, eps truncated normal."""
@@ -208,11 +211,33 @@ class Noise:
     sigma_lambda: float = 0.27
     lambda_bounds: tuple[float, float] = (-1.5, 2.5)
     """Truncation of eps_lambda, in units of sigma_lambda."""
+    lambda_law: str = "relative"
+    """How eps_lambda scales lam_hat: ``"relative"``, ``lam = lam_hat (1 + eps)`` (the paper's
+    form), or ``"log"``, ``lam = lam_hat exp(eps)``. lam is a positive gain whose recorded
+    spread is skewed: above lam_hat it reaches several times lam_hat, below it stops where
+    the DNAP no longer reaches alpha. A symmetric relative law with the subject's SD puts the
+    lower tail under that stall threshold far more often than the subject ever is; the log
+    law is symmetric where the lam model is fitted (log residuals) and keeps the skew."""
     rho_alpha_lambda: float = 0.0
     """Correlation of the normals behind eps_alpha and eps_lambda (a Gaussian copula: each
     marginal stays the truncated normal above). A subject who hands over early does so on a
     fast primary movement, so the recorded residuals are correlated; drawing them
     independently makes (alpha, lam) pairs the subject never makes."""
+
+    def lam_factor(self, eps):
+        """lam / lam_hat for the draws ``eps`` under :attr:`lambda_law`."""
+        return np.exp(eps) if self.lambda_law == "log" else 1 + np.asarray(eps)
+
+    def residual(self, lam, lam_hat):
+        """The eps_lambda of ``lam`` about ``lam_hat`` under :attr:`lambda_law` (the inverse
+        of :meth:`lam_factor`)."""
+        q = np.asarray(lam, float) / np.asarray(lam_hat, float)
+        return np.log(q) if self.lambda_law == "log" else q - 1
+
+    def stall_eps(self, ratio):
+        """The eps_lambda below which a ballistic phase stalls when lam_hat is ``ratio`` times
+        the stall threshold (the inverse of :meth:`lam_factor` at ``1 / ratio``)."""
+        return -math.log(ratio) if self.lambda_law == "log" else 1.0 / ratio - 1.0
 
 
 def _corrector_lengths(corrector: dict, manager) -> tuple:
@@ -307,7 +332,9 @@ class Profile:
                       "sigma_lambda": self.noise.sigma_lambda,
                       "lambda_bounds": list(self.noise.lambda_bounds),
                       **({"rho_alpha_lambda": self.noise.rho_alpha_lambda}
-                         if self.noise.rho_alpha_lambda else {})},
+                         if self.noise.rho_alpha_lambda else {}),
+                      **({"lambda_law": self.noise.lambda_law}
+                         if self.noise.lambda_law != "relative" else {})},
             "corrector": self.corrector,
             "tasks": self.tasks,
             "max_duration": self.max_duration,
@@ -416,6 +443,11 @@ class Profile:
                 raise ProfileError(f"{where}: field noise.rho_alpha_lambda must be between -1 "
                                    f"and 1 (exclusive), got {v}")
             noise_kw["rho_alpha_lambda"] = v
+        if "lambda_law" in nz:
+            if nz["lambda_law"] not in LAMBDA_LAWS:
+                raise ProfileError(f"{where}: field noise.lambda_law must be one of "
+                                   f"{', '.join(LAMBDA_LAWS)}, got {nz['lambda_law']!r}")
+            noise_kw["lambda_law"] = nz["lambda_law"]
         nz_full = Noise(**noise_kw)
         for n in ("sigma_alpha", "sigma_lambda"):
             if getattr(nz_full, n) > 1.0:

@@ -307,7 +307,7 @@ class Plan:
         eps_l = truncnorm_from_uniform(correlated_uniform(u[:, 0], u[:, 1], nz.rho_alpha_lambda),
                                        nz.sigma_lambda, *nz.lambda_bounds)
         alpha = alpha_hat * (1 + eps_a)
-        lam = lam_hat * (1 + eps_l)
+        lam = lam_hat * nz.lam_factor(eps_l)
         _check_range(prof, plant, alpha, lam, self.rate)
         tr, sa = simulate(plant=plant, psi=prof.dnap.psi, corrector=corr, D=D, W=W, alpha=alpha,
                           lam=lam, uniforms=u[:, N_OWN_UNIFORMS:], rate=self.rate,

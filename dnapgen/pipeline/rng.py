@@ -69,15 +69,16 @@ def truncnorm_moments(sigma: float, lo: float, hi: float) -> tuple[float, float]
     return float(d.mean()), float(d.std())
 
 
-def sigma_for_stall_share(ratio, lo, hi, share):
-    """Largest sigma such that a truncated normal eps on [lo sigma, hi sigma] falls below
-    ``1 / ratio - 1`` (the stall threshold for lam_hat = ratio * lam_stall) with probability
-    at most ``share`` (used by synthetic-subject sources that bound their stall share)."""
+def sigma_for_stall_share(ratio, lo, hi, share, law="relative"):
+    """Largest sigma such that a truncated normal eps on [lo sigma, hi sigma] falls below the
+    stall threshold for lam_hat = ratio * lam_stall (``1 / ratio - 1`` under the relative
+    law of eps_lambda, ``-log(ratio)`` under the log law) with probability at most ``share``
+    (used by synthetic-subject sources that bound their stall share)."""
     from scipy import special
 
     if ratio <= 1.0:
         return 0.0
-    e_s = 1.0 / ratio - 1.0
+    e_s = -math.log(ratio) if law == "log" else 1.0 / ratio - 1.0
     def p(sig):
         a, b = special.ndtr(lo), special.ndtr(hi)
         return (special.ndtr(max(e_s / sig, lo)) - a) / (b - a)

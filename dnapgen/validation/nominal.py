@@ -39,7 +39,7 @@ def eps_traces(profile, plant, corrector, task, n=10, rate=RATE):
     el = np.clip(z * nz.sigma_lambda, nz.lambda_bounds[0] * nz.sigma_lambda, nz.lambda_bounds[1] * nz.sigma_lambda)
     Dv, Wv = np.full(n, D), np.full(n, W)
     alpha = profile.alpha_hat(Dv, Wv) * (1 + ea)
-    lam = profile.lam_hat(Dv, Wv) * (1 + el)
+    lam = profile.lam_hat(Dv, Wv) * nz.lam_factor(el)
     u = np.full((n, getattr(corrector, "n_uniforms", 4)), 0.5)
     _, sa = simulate(plant=plant, psi=profile.dnap.psi, corrector=corrector, D=Dv, W=Wv,
                      alpha=alpha, lam=lam, uniforms=u, rate=rate, t_max=profile.max_duration)

@@ -70,7 +70,7 @@ import dnapgen
 from dnapgen import knots as knotlib
 from dnapgen.dnap import DNAP
 from dnapgen.errors import DnapgenError, ProfileError
-from dnapgen.profile import LamModel, Noise
+from dnapgen.profile import LamModel
 from dnapgen.rng import LognormalSpread, lognormal_within, subject_key
 
 __version__ = dnapgen.__version__
@@ -239,7 +239,8 @@ class Spline8Source:
         m = rel * ratio / ratio_parent
         nz = profile.noise
         sa = lognormal_within(nz.sigma_alpha, o["sigma_sd"], U[:, 1], hi=o["sigma_alpha_max"])
-        sl_cap = np.array([sigma_for_stall_share(r, *nz.lambda_bounds, o["stall_share"]) for r in ratio])
+        sl_cap = np.array([sigma_for_stall_share(r, *nz.lambda_bounds, o["stall_share"],
+                                                 nz.lambda_law) for r in ratio])
         sl = lognormal_within(nz.sigma_lambda, o["sigma_sd"], U[:, 2], hi=sl_cap)
         amp = np.exp(o["amplitude_sd"] * ndtri(U[:, 5]))
         from dnapgen import lateral
@@ -281,9 +282,7 @@ class Spline8Source:
                 lam_model=LamModel(d=lm.d * float(m[j]), e=lm.e, f=lm.f * float(m[j])),
                 alpha_model=attrs.evolve(profile.alpha_model, a=profile.alpha_model.a * float(amp[j]),
                                          c=profile.alpha_model.c * float(amp[j])),
-                noise=Noise(sigma_alpha=float(sa[j]), alpha_bounds=nz.alpha_bounds,
-                            sigma_lambda=float(sl[j]), lambda_bounds=nz.lambda_bounds,
-                            rho_alpha_lambda=nz.rho_alpha_lambda),
+                noise=attrs.evolve(nz, sigma_alpha=float(sa[j]), sigma_lambda=float(sl[j])),
                 corrector={"name": profile.corrector["name"], "settings": st},
                 provenance={"source": "spline8", "dnapgen_version": dnapgen.__version__,
                             "parent_provenance": profile.provenance},
