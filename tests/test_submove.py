@@ -335,3 +335,14 @@ def test_detected_corrections_are_the_ones_the_segmentation_can_see():
     assert np.allclose(A[:, 0], 0.2 * 0.5 ** np.arange(1, K_MAX + 1), rtol=1e-12)
     assert np.all(_detected(rec, fs, s, z) == 2)
     assert np.all(_detected(rec, fs, {**s, "delay_median": 0.0}, z) == 0)
+
+
+def test_timing_noise_scaled_far_down_is_a_warning_with_the_raw_values():
+    from dnapgen_submove.calibrate import TIMING_FACTOR_LOW, calibration_warnings
+
+    assert calibration_warnings(TIMING_FACTOR_LOW, (0.5, 0.6), 0.40, 0.41) == []
+    (w,) = calibration_warnings(0.0, (0.532, 0.634), 0.410, 0.371)
+    assert "dur_sd 0.000, raw 0.532" in w and "delay_sd 0.000, raw 0.634" in w
+    assert "0.410 s within tasks against the recorded 0.371 s even with none" in w
+    (w,) = calibration_warnings(0.2, (0.5, 0.25), 0.3, 0.3)
+    assert "scaled to 0.20" in w and "dur_sd 0.100" in w and "even with none" not in w
