@@ -82,8 +82,9 @@ def _print_fit(p, manager):
     print(f"  lam_hat   = {p.lam_model.d:.4g} ID^{p.lam_model.e:.4g} + {p.lam_model.f:.4g} D"
           f"   held-out t_ballistic error {_err(d['lam_model']['heldout'])}"
           f" (max tau / alpha: {_err(d['lam_model_alternative']['heldout'])})")
+    law = "lam_hat exp(eps)" if p.noise.lambda_law == "log" else "lam_hat (1 + eps)"
     print(f"  sigma_alpha {p.noise.sigma_alpha:.3f}  sigma_lambda {p.noise.sigma_lambda:.3f}"
-          f"  (the subject's; {len(d.get('warnings', []))} warning(s) on stderr)")
+          f" (lam = {law})  (the subject's; {len(d.get('warnings', []))} warning(s) on stderr)")
     corrector = make_corrector(manager, p.corrector["name"], p.corrector["settings"])
     summary = optional(corrector, "summary")
     if summary is not None:
