@@ -106,8 +106,9 @@ class SubMove:
     aim_sd: float = attrs.field(default=0.2, converter=float, validator=_nonneg)
     """SD of each submovement's aim point, in target widths."""
     accept: float = attrs.field(default=1.0, converter=float, validator=_nonneg)
-    """A further submovement is made while the planned endpoint is more than accept * W / 2
-    from the target centre."""
+    """Accepted share of the target at the width ``accept_w_ref``: a further submovement is
+    made while the endpoint as seen is farther from the target centre than the zone's
+    half-width ``accept W / 2 (W / accept_w_ref) ^ accept_exp``."""
     accept_exp: float = attrs.field(default=0.0, converter=float, validator=_finite)
     """Exponent of the zone's law of the target width: the zone's half-width is ``accept W / 2
     (W / accept_w_ref) ^ accept_exp`` (> 0: a smaller share of a smaller target is

@@ -8,17 +8,17 @@ the smaller one) are its submovements, bounded by the switch, the dips and the e
 motion. Each submovement gives its onset (its start bound), duration (bound to bound),
 intended amplitude (target - position at onset) and travelled amplitude.
 
-* ``gain``, ``amp_sd``: median and robust SD of travelled / intended amplitude (over
-  submovements with an intended amplitude of at least W / 4, where the ratio is defined
-  well);
+* ``gain``: median of travelled / intended amplitude (over submovements with an intended
+  amplitude of at least W / 4, where the ratio is defined well);
+* ``aim_sd``, ``speed_sd``: maximum likelihood of the residuals travelled - gain x intended
+  of all resolved submovements, an aim spread in target widths plus motor noise
+  proportional to the speed of the movement each completes (:func:`_noise_fit`);
 * ``dur_a``, ``dur_b``, ``dur_sd``: least squares of duration on log2(1 + |A| / W), log-SD
   of the residual ratio; ``dur_min``: the 2nd percentile of durations; segments shorter
   than half a period of the 10 Hz low-pass (a switch right beside a dip) are not
   resolved and left out;
 * ``delay_median``, ``delay_sd``: from successive submovements, the time from the peak
   speed of one to the onset of the next;
-* ``aim_sd``: robust SD of the final endpoint error in target widths (the spread left when
-  the corrections stop);
 * ``accept``, ``accept_exp``, ``accept_w_ref``: the acceptance zone as a power law of the
   target width, by maximum likelihood over all tasks of the recorded number of corrections
   after the first (each trial) and the final endpoints of the recorded hits, the model run
@@ -27,8 +27,15 @@ intended amplitude (target - position at onset) and travelled amplitude.
   are counted alike; at most the whole target at every recorded width;
 * ``see_sd``: the error of seeing that makes as many selections outside the target as
   recorded (bisection), alternating with the zone's fit;
-* ``dwell_*``, ``delay_*``: lognormals with the mean and SD of the recorded values;
-  ``dwell``: the rest after the end of motion until the trial's end;
+* ``delay_*``: lognormal with the mean and SD of the recorded delays;
+* ``dwell_*``: the rest after the end of motion until the trial's end (less the tail of the
+  last submovement below 5 % of peak speed), its mean ``exp(dwell_a + dwell_b ID)`` by
+  Poisson quasi-likelihood and ``dwell_sd`` from the spread of rest / mean
+  (:func:`_dwell_fit`);
+* ``dur_sd`` and ``delay_sd`` are then scaled by one factor (at most 1) so that the
+  simulated time from the recorded switches to the selection spreads within tasks as the
+  recorded one (:func:`calibration_warnings` says when that factor falls below
+  :data:`TIMING_FACTOR_LOW`);
 * ``latency_*``: lognormal (mean and SD) of the rest before onset (first sample above 5 % of peak speed)
   less the time the simulated ballistic phase of the same trial takes to pass 5 % of its
   peak speed (the engine starts at the DNAP's onset); 0 when the recording shows no rest
@@ -64,8 +71,8 @@ def _lognormal_fit(x, floor):
 
 def _noise_fit(r, speed, W):
     """(aim_sd, speed_sd) by maximum likelihood from the residuals ``r`` = travelled -
-    gain x intended of recorded submovements: the model's endpoint of a submovement is
-    normal about its plan with variance ``(gain aim_sd W)^2 + (speed_sd v)^2``, ``v`` the
+    gain x intended of recorded submovements: the endpoint of a submovement is taken normal
+    about its plan with variance ``(aim_sd W)^2 + (speed_sd v)^2``, ``v`` the
     mean speed of the movement it completes: an aim spread in target widths plus motor noise
     proportional to speed (Meyer et al. 1988). Estimating the two together keeps each out of
     the other (the residual of a small, slow submovement is mostly aim spread)."""

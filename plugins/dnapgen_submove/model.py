@@ -24,7 +24,8 @@ def chain(E0, t0, D, W, s, z, k_max):
     movements of their own (amplitude / duration).
 
     The next submovement is made when the endpoint, as seen (off by ``see_sd`` target widths,
-    a normal error), lies outside ``accept`` half widths of the target centre: a subject
+    a normal error), lies outside the acceptance zone of the target centre (:func:`zone`,
+    ``accept`` half widths at the width ``accept_w_ref``, a power law of W): a subject
     who sees the cursor inside selects, so an endpoint just outside is sometimes selected
     (a miss) and one just inside sometimes corrected."""
     half_zone = zone(W, s)
