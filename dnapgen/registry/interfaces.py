@@ -84,7 +84,7 @@ PLANT_DEFAULTS = {"linear": False, "dof": 1}
 
 @runtime_checkable
 class Corrector(Protocol):
-    """The feedback controller of the corrective phase.
+    """The controller of the corrective phase: a closed-form reference or a feedback law.
 
     Required:
 
@@ -101,7 +101,7 @@ class Corrector(Protocol):
     ``torque(plan, trial, t, theta_obs, omega_obs)`` (``closed_form = False``)
         A feedback law: the actuation of plan rows ``trial`` at times ``t`` from the state
         observed ``delay`` s earlier (attribute, default 0), which the engine integrates with
-        the plant from the switch state until ``end_time`` (where the engine supports it).
+        the plant from the switch state until ``end_time`` (:mod:`dnapgen.engine.feedback`).
     ``end_time(plan)``
         The time (s) at which each trial's movement ends.
     ``settings()``
