@@ -94,7 +94,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "default: the profile's calibrated tasks")
     g.add_argument("--unit", default=None,
                    help="displacement unit of --task and of the output: the profile's own "
-                        "(default; rad for the shipped default), deg, mrad, m, cm, mm, or "
+                        "(default; rad for the shipped default), another of its family "
+                        "(angles rad, deg, mrad, turn; lengths m, cm, mm), or "
                         "'recording' (the unit the profile was fitted from, e.g. pixels); "
                         "conversions are exact")
     g.add_argument("--trials", type=_posint, default=10, help="trials per task (default 10)")
@@ -148,9 +149,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--reader", default=None, help="reader name (default: by file suffix)")
     f.add_argument("--rules", choices=("robust", "literal"), default="robust",
                    help="onset and k_f detection rules (default robust)")
-    f.add_argument("--cutoff", type=float, default=18.0, help="low-pass cut-off, Hz")
-    f.add_argument("--order", type=int, default=9, help="Butterworth order")
-    f.add_argument("--onset-frac", type=float, default=0.05, help="onset threshold / peak accel")
+    f.add_argument("--cutoff", type=float, default=18.0, help="low-pass cut-off, Hz (default 18)")
+    f.add_argument("--order", type=int, default=9, help="Butterworth order (default 9)")
+    f.add_argument("--onset-frac", type=float, default=0.05, help="onset threshold, share of the peak acceleration (default 0.05)")
     f.add_argument("--dnap", choices=("knots", "mean"), default="knots",
                    help="DNAP recipe: the eight-knot spline through the landmarks of the "
                         "smoothed mean (default) or the smoothed mean itself")

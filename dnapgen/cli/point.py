@@ -42,7 +42,7 @@ def add_point_parser(sub, task_type, posint, nonneg, rate_type, subject_args):
                    "or vertical")
     g.add_argument("--bvh-takes", default="hold", help="hold (one take, blended hold frames "
                    "between trials; default) or trial (one file per trial)")
-    g.add_argument("--bvh-hold", type=float, default=0.25, help="hold between trials, s")
+    g.add_argument("--bvh-hold", type=float, default=0.25, help="hold between trials, s (default 0.25)")
     g.add_argument("--out", required=True, help="output path (its suffix names the format)")
     g.add_argument("--format", help="exporter name, overriding the --out suffix")
     g.add_argument("--force", action="store_true", help="replace an existing output")

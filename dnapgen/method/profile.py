@@ -203,7 +203,9 @@ LAMBDA_LAWS = ("relative", "log")
 
 @attrs.frozen(kw_only=True)
 class Noise:
-    """Trial-to-trial noise: ``x' = x_hat (1 + eps)``, eps truncated normal."""
+    """Trial-to-trial noise of the two factors: ``alpha = alpha_hat (1 + eps_alpha)`` and
+    ``lam`` from ``lam_hat`` and eps_lambda by :attr:`lambda_law`; each eps a truncated
+    normal, the two joined by a Gaussian copula of correlation :attr:`rho_alpha_lambda`."""
 
     sigma_alpha: float = 0.07
     alpha_bounds: tuple[float, float] = (-2.0, 2.0)
