@@ -41,10 +41,11 @@ def _no_partials(d):
     ("--scale", "nan", "scale must be a positive number"),
     ("--scale", "-1", "scale must be a positive number"),
     ("--rules", "fuzzy", "invalid choice"),
-    ("--plant-param", "beta=1e308", "too stiff"),  # was "psi has non-finite values"
+    ("--plant-param", "beta=1e308", "too stiff"),  # named before the DNAP turns non-finite
 ])
 def test_fit_hostile_options(tmp_path, capsys, sd3, opt, value, needle):
-    """Found by fuzzing: --cutoff >= fs/2, 0 or NaN and --order <= 0 crashed inside scipy."""
+    """Hostile filter and plant options (--cutoff >= fs/2, 0 or NaN, --order <= 0, ...) are
+    one-line errors naming the option, not failures inside scipy."""
     out = tmp_path / "p.json"
     code, line = _run(["fit", str(sd3), opt, value, "--out", str(out)], capsys)
     assert code == 2 and needle in line, line
@@ -91,7 +92,8 @@ def _damaged(tmp_path, good_run, how):
 @pytest.mark.parametrize("how", ["truncated", "nan", "extra_row", "dropped_trial", "no_column",
                                  "bad_manifest", "no_samples"])
 def test_report_on_damaged_population(tmp_path, capsys, good_run, how):
-    """Found by fuzzing: an extra malformed row in trials.csv crashed the energy metric."""
+    """A damaged population (an extra malformed row in trials.csv, NaN, a missing column or
+    file, ...) is a one-line error from report, not a failure inside a metric."""
     run = _damaged(tmp_path, good_run, how)
     out = tmp_path / "rep"
     code, line = _run(["report", str(run), "--out", str(out)], capsys)

@@ -146,7 +146,8 @@ def test_generate_summary_counts_statuses(tmp_path, capsys):
 
 
 def test_out_of_range_trial_factors_are_a_clear_error():
-    """Models that overflow the integrator (found by fuzzing: IndexError in the engine)."""
+    """Models that overflow the integrator are a one-line error naming the range, not an
+    exception inside the engine."""
     prof = _profile_with(lam_model=LamModel(d=1e200, e=0.0, f=0.0))
     with pytest.raises(DnapgenError, match="outside the range the integrator can represent"):
         Plan(prof, [(0.5, 0.1)], 2, 0).chunk(0, 2)

@@ -100,9 +100,10 @@ def test_cursor_log_errors_name_the_header(tmp_path):
 
 
 def test_strong_braking_variant_fits_with_the_subjects_sigmas(tmp_path):
-    """Strong braking (the deceleration of every trial 0.6 x as long) used to give a mean DNAP
-    with more braking than driving area: onset detection stopped inside the movement and
-    left its kinetic energy out of the work balance. It fits now, and no sigma is capped."""
+    """Strong braking (the deceleration of every trial 0.6 x as long) fits, and the noise SDs
+    are the subject's own: an onset detection that stopped inside the movement would leave
+    its kinetic energy out of the work balance and make a mean DNAP with more braking than
+    driving area."""
     prof = dnapgen.fit_profile([V.braking(tmp_path / "b.sd3", 0.6)], scale=SCALE, unit="rad",
                                progress=False)
     d = prof.diagnostics
