@@ -3,7 +3,7 @@
 ``samples.csv``: ``trial, t, theta, omega, accel, torque, phase`` (SI units: s, rad, rad/s,
 rad/s^2, N m for the rotary default; phase ``ballistic`` or ``corrective``).
 ``trials.csv``: ``trial, subject, task, D, W, ID, alpha, lam, eps_alpha, eps_lambda,
-t_ballistic, mt, theta_end, hit, status`` (``hit`` is ``true``/``false``). Floats are written
+t_ballistic, latency, mt, theta_end, hit, status`` (``hit`` is ``true``/``false``). Floats are written
 with the shortest text that round-trips exactly (pyarrow's CSV writer, streamed chunk by
 chunk). ``manifest.json`` is the population manifest plus ``"dataset": {"format":
 "dnapgen-csv", "format_version": 1}``, which is how ``--force`` recognises a directory this

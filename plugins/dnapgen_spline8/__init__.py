@@ -53,8 +53,8 @@ Perpendicular channel (a parent with a ``lateral`` block, :mod:`dnapgen.lateral`
 
 Seeds: subject ``k`` of population ``seed`` uses ``SeedSequence(subject_key(seed, k))``
 (:func:`dnapgen.rng.subject_key`, the key its trials use too), spawned into one Generator
-for its knots and one for its six uniforms (tempo, sigma_alpha, sigma_lambda, timing, aim,
-amplitude); so subject ``k`` is identical whether drawn alone
+for its knots and one for its seven uniforms (tempo, sigma_alpha, sigma_lambda, timing, aim,
+amplitude, lateral shape); so subject ``k`` is identical whether drawn alone
 (``first=k, n=1``) or among N. Knot candidates of all subjects are transformed and checked
 in one vectorised call per round (:func:`dnapgen.knots.draw_streams`).
 """
