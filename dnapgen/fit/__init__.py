@@ -4,7 +4,9 @@ Per trial: resample to a uniform grid (``fs`` Hz), zero-phase Butterworth low-pa
 (``order``, ``cutoff``), velocity (fused with integrated acceleration when recorded),
 movement onset and end of the ballistic phase ``k_f``, torque through the plant's inverse
 dynamics (eq. 2), normalized actuation (eq. 3) against normalized displacement (eq. 4) on a
-uniform zeta grid (eq. 5). Across trials: mean, peak rescaled to 1 -> the DNAP.
+uniform zeta grid (eq. 5). Across trials: mean, peak rescaled to 1, smoothed in zeta; the
+DNAP is the eight-knot spline through that mean's landmarks (``dnap="knots"``, the default)
+or the smoothed mean itself (``dnap="mean"``; :mod:`.recipes`).
 
 Detection rules: :mod:`dnapgen.method.signal`, the signal chain the report shares.
 
@@ -12,7 +14,10 @@ Per-trial factors: ``alpha_j = theta(k_f) - theta(onset)``; ``lam_j`` duration-m
 DNAP-driven simulation of trial j reaches ``alpha_j`` after exactly the trial's onset-to-k_f
 time; monotone in lam, vectorised bisection). The alternative ``lam_j = max tau_j / alpha_j``
 is computed and its held-out error reported. Nominal models are fitted on even trials and
-validated on odd ones.
+validated on odd ones. Noise: ``sigma_alpha`` the robust SD of the relative residuals of
+alpha, ``sigma_lambda`` that of the log residuals of lam (the profile's ``noise.lambda_law``
+``"log"``), ``rho_alpha_lambda`` the correlation of their normal scores (Gaussian copula;
+held within +-0.95, with a warning, as a degenerate copula is not a subject); no SD is capped, the expected stall share is a diagnostic and, when large, a warning.
 
 Modules: ``recordings`` (reading through the reader components), ``recipes`` (the DNAP),
 ``timing`` (lam and the timing models), ``pipeline`` (:func:`fit_profile` and its warnings);
