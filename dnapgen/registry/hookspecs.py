@@ -90,11 +90,13 @@ def dnapgen_register_correctors(register) -> None:
     """Register correctors (the controller that takes over at the end of the ballistic phase).
 
     Call ``register.corrector(name, factory, default=False)``; ``factory(**settings)``
-    returns an object following :class:`dnapgen.interfaces.Corrector`. Its ``reference`` is
-    evaluated in numpy-vectorised blocks of samples; an optional ``rest(plan)`` (the time
-    from which the reference is at rest, and where) lets the engine fill those samples
-    without calling it; optional ``calibrate``, ``for_subject`` and ``summary`` serve
-    ``dnapgen fit`` and subject sources.
+    returns an object following :class:`dnapgen.interfaces.Corrector`: a closed-form
+    ``reference`` (``closed_form = True``), evaluated in numpy-vectorised blocks of samples,
+    or a feedback law ``torque`` on the delayed observed state (``closed_form = False``),
+    integrated with the plant. An optional ``rest(plan)`` (the time from which the reference
+    is at rest, and where) lets the engine fill those samples without calling it; an
+    optional ``latency(plan)`` is rest before onset; optional ``calibrate``,
+    ``for_subject`` and ``summary`` serve ``dnapgen fit`` and subject sources.
 
     :param register: the :class:`dnapgen.plugins.Register` of this load.
     """
