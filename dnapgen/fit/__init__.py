@@ -17,7 +17,8 @@ is computed and its held-out error reported. Nominal models are fitted on even t
 validated on odd ones. Noise: ``sigma_alpha`` the robust SD of the relative residuals of
 alpha, ``sigma_lambda`` that of the log residuals of lam (the profile's ``noise.lambda_law``
 ``"log"``), ``rho_alpha_lambda`` the correlation of their normal scores (Gaussian copula;
-held within +-0.95, with a warning, as a degenerate copula is not a subject); no SD is capped, the expected stall share is a diagnostic and, when large, a warning.
+held within +-0.95, with a warning, as a degenerate copula is not a subject); no SD is
+capped, the expected stall share is a diagnostic and, when large, a warning.
 
 Modules: ``recordings`` (reading through the reader components), ``recipes`` (the DNAP),
 ``timing`` (lam and the timing models), ``pipeline`` (:func:`fit_profile` and its warnings);
