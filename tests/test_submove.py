@@ -337,7 +337,7 @@ def test_detected_corrections_are_the_ones_the_segmentation_can_see():
     assert np.all(_detected(rec, fs, {**s, "delay_median": 0.0}, z) == 0)
 
 
-def test_timing_noise_scaled_far_down_is_a_warning_with_the_raw_values():
+def test_calibration_warnings_name_the_scaled_and_the_raw_values():
     from dnapgen_submove.calibrate import TIMING_FACTOR_LOW, calibration_warnings
 
     assert calibration_warnings(TIMING_FACTOR_LOW, (0.5, 0.6), 0.40, 0.41) == []
@@ -346,3 +346,8 @@ def test_timing_noise_scaled_far_down_is_a_warning_with_the_raw_values():
     assert "0.410 s within tasks against the recorded 0.371 s even with none" in w
     (w,) = calibration_warnings(0.2, (0.5, 0.25), 0.3, 0.3)
     assert "scaled to 0.20" in w and "dur_sd 0.100" in w and "even with none" not in w
+    # a recorded miss rate out of reach of the error of seeing
+    assert calibration_warnings(0.5, (0.5, 0.5), 0.3, 0.3, 0.05, 0.025, 2.0) == []
+    (w,) = calibration_warnings(0.5, (0.5, 0.5), 0.3, 0.3, 0.05, 0.02, 2.0)
+    assert "miss rate 0.020 against the recorded 0.050" in w and "2.00 target widths" in w
+    assert calibration_warnings(0.5, (0.5, 0.5), 0.3, 0.3, 0.0, 0.0, 0.0) == []

@@ -472,7 +472,8 @@ def calibrate(data) -> dict:
                         "timing_sd_factor": c,
                         "recorded_mean_switch_to_end_s": float(np.mean(tail_T)),
                         "simulated_mean_switch_to_end_s": float(np.mean(sim))}
-    warnings = calibration_warnings(c, sd0, _within_sd(sim, taskr), rec_sd)
+    warnings = calibration_warnings(c, sd0, _within_sd(sim, taskr), rec_sd, want_miss,
+                                    sim_miss, s["see_sd"])
     if warnings:
         s["diagnostics"]["warnings"] = warnings
     return s
@@ -481,17 +482,27 @@ def calibrate(data) -> dict:
 TIMING_FACTOR_LOW = 0.25  # below this share of the measured timing log-SDs, say so
 
 
-def calibration_warnings(c, sd0, sim_sd, rec_sd):
+def calibration_warnings(c, sd0, sim_sd, rec_sd, want_miss=0.0, sim_miss=0.0, see_sd=0.0):
     """One line per figure of this calibration a user should know of (``dnapgen fit``
-    prints them and keeps them in the profile's ``diagnostics.warnings``): the timing
-    log-SDs scaled far below what the segments measure, with the measured values beside
-    them. That happens when the corrections the model makes already spread the time from
-    switch to selection as much as (or more than) the recording's, so the subject's own
-    variability of submovement durations and delays is mostly not in the profile."""
-    if c >= TIMING_FACTOR_LOW:
-        return []
-    return [f"submovement timing noise scaled to {c:.2f} of what the recording's segments "
-            f"measure (dur_sd {c * sd0[0]:.3f}, raw {sd0[0]:.3f}; delay_sd {c * sd0[1]:.3f}, "
-            f"raw {sd0[1]:.3f}): the simulated time from switch to selection spreads "
-            f"{sim_sd:.3f} s within tasks against the recorded {rec_sd:.3f} s"
-            + (" even with none" if c == 0 else "")]
+    prints them and keeps them in the profile's ``diagnostics.warnings``):
+
+    * the timing log-SDs scaled far below what the segments measure, with the measured
+      values beside them. That happens when the corrections the model makes already spread
+      the time from switch to selection as much as (or more than) the recording's, so the
+      subject's own variability of submovement durations and delays is mostly not in the
+      profile;
+    * a recorded miss rate the error of seeing cannot reach (it stops at its bound of two
+      target widths): the profile then misses less often than its subject."""
+    out = []
+    if c < TIMING_FACTOR_LOW:
+        out.append(f"submovement timing noise scaled to {c:.2f} of what the recording's "
+                   f"segments measure (dur_sd {c * sd0[0]:.3f}, raw {sd0[0]:.3f}; delay_sd "
+                   f"{c * sd0[1]:.3f}, raw {sd0[1]:.3f}): the simulated time from switch to "
+                   f"selection spreads {sim_sd:.3f} s within tasks against the recorded "
+                   f"{rec_sd:.3f} s" + (" even with none" if c == 0 else ""))
+    if want_miss > 0 and sim_miss < 0.5 * want_miss:
+        out.append(f"miss rate {sim_miss:.3f} against the recorded {want_miss:.3f} with the "
+                   f"error of seeing at its bound ({see_sd:.2f} target widths): the recorded "
+                   "misses are farther outside the target than a subject who corrects what "
+                   "it sees would leave them")
+    return out
