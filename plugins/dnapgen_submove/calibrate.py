@@ -28,7 +28,9 @@ intended amplitude (target - position at onset) and travelled amplitude.
 * ``see_sd``: the error of seeing that makes as many selections outside the target as
   recorded (bisection), alternating with the zone's fit;
 * ``dwell_*``, ``delay_*``: lognormals with the mean and SD of the recorded values;
-  ``dwell``: the rest after the end of motion until the trial's end;
+  ``dwell``: the rest after the end of motion until the trial's end, less the part of it
+  the model's own last submovements fill (their slow end below 5 % of peak speed,
+  measured on the model's continuation of each recorded trial after its switch);
 * ``latency_*``: lognormal (mean and SD) of the rest before onset (first sample above 5 % of peak speed)
   less the time the simulated ballistic phase of the same trial takes to pass 5 % of its
   peak speed (the engine starts at the DNAP's onset); 0 when the recording shows no rest
@@ -137,15 +139,6 @@ def segments(x, fs, i_kf, peak_frac=motion.PEAK_FRAC, dip_frac=motion.DIP_FRAC):
     return [(bounds[k], peaks[k], bounds[k + 1]) for k in range(len(peaks))], end
 
 
-def _tail(A, T, v):
-    """Time before the end of a minimum-jerk submovement of amplitude ``A`` and duration
-    ``T`` during which its speed 30 A / T s^2 (1 - s)^2 stays below ``v``."""
-    if A <= 0 or T <= 0:
-        return 0.0
-    c = min(v * T / A, 1.875) / 30.0  # s (1 - s) = sqrt(c), smaller root
-    return float(T * 0.5 * (1.0 - math.sqrt(max(1.0 - 4.0 * math.sqrt(c), 0.0))))
-
-
 def _time_to_onset(data):
     """Per trial, the time (s) the simulated ballistic phase (recorded alpha, fitted lam)
     takes to pass 5 % of its peak speed; None without the DNAP and lam."""
@@ -178,16 +171,13 @@ def _detected(rec, fs, s, z):
     return _detected_and_planned(rec, fs, s, z)[0]
 
 
-def _detected_and_planned(rec, fs, s, z):
-    """``(found, planned)`` per simulated trial: the corrections after the first that the
-    segmentation finds, and those the model planned. Each recorded trial (``rec``: grid
-    displacement, onset and switch indices, target and switch state) is continued after its
-    switch by the corrector's own reference (the first submovement a quintic from the
-    recorded switch state, then the superposed minimum-jerk corrections), on the
-    recording's grid, then segmented exactly as a recorded trial is. Submovements that
-    overlap, or are slower than 10 % of the trial's peak speed, make no peak of their own,
-    so the model's planned count and the count measured on a recording are not the same
-    quantity; the likelihood compares like with like through this."""
+def _continued(rec, fs, s, z):
+    """Each recorded trial (``rec``: grid displacement, onset and switch indices, target and
+    switch state) continued after its switch by the corrector's own reference (the first
+    submovement a quintic from the recorded switch state, then the superposed minimum-jerk
+    corrections), on the recording's grid, to 0.2 s after its last submovement: ``(x,
+    i_end, active)``, the whole trials' displacement from their first sample (list), the
+    grid index where the last submovement ends, and the model's ``active`` submovements."""
     from dnapgen.method.submovement import quintic
 
     from . import _reference_numpy
@@ -208,9 +198,37 @@ def _detected_and_planned(rec, fs, s, z):
     t = t0[trial] + (np.arange(trial.size) - start[trial]) / fs
     plan = {"t0": t0, "S": S, "T": T, "A": A, "coef": coef, "e1": e1}
     th = np.split(_reference_numpy(plan, trial, t)[0], np.cumsum(n)[:-1])
-    found = np.array([len(segments(np.r_[r["pre"], th_i + r["base"]], fs, r["pre"].size)[0]) - 1
-                      for r, th_i in zip(rec, th)], float)
+    x = [np.r_[r["pre"], th_i + r["base"]] for r, th_i in zip(rec, th)]
+    i_end = np.array([r["pre"].size for r in rec]) + np.round((ends - t0) * fs).astype(int)
+    return x, i_end, active
+
+
+def _detected_and_planned(rec, fs, s, z):
+    """``(found, planned)`` per simulated trial (:func:`_continued`): the corrections after
+    the first that the segmentation finds, and those the model planned. Each continued
+    trial is segmented exactly as a recorded trial is. Submovements that overlap, or are
+    slower than 10 % of the trial's peak speed, make no peak of their own, so the model's
+    planned count and the count measured on a recording are not the same quantity; the
+    likelihood compares like with like through this."""
+    x, _, active = _continued(rec, fs, s, z)
+    found = np.array([len(segments(x_i, fs, r["pre"].size)[0]) - 1
+                      for r, x_i in zip(rec, x)], float)
     return found, active[1:].sum(axis=0)
+
+
+def _still_before_rest(rec, fs, s, z):
+    """Per simulated trial (:func:`_continued`), the time (s) from where its speed (18 Hz,
+    as the motion metrics measure it) last exceeds 5 % of its peak to where its last
+    submovement ends: what the measured rest after the motion holds before the dwell
+    starts (the slow end of the last submovement, and whole corrections too slow to pass
+    the threshold)."""
+    x, i_end, _ = _continued(rec, fs, s, z)
+    out = np.empty(len(x))
+    for k, x_i in enumerate(x):  # a calibration of a few hundred trials, not a hot path
+        S = motion.speed(motion.lowpass(x_i[None, :], motion.CUTOFF, fs), fs)[0]
+        fast = np.flatnonzero(S > ONSET * S.max())
+        out[k] = max(i_end[k] - (fast[-1] if fast.size else i_end[k]), 0) / fs
+    return out
 
 
 def _zone_nll(x0, t0, D, W, s, z, task, n_rec, task_rec, e_hit, task_hit, ratio=None):
@@ -327,12 +345,8 @@ def calibrate(data) -> dict:
                 delays.append((segs[k + 1][0] - m) / fs)
         S = motion.speed(motion.lowpass(x[None, :], motion.CUTOFF, fs), fs)[0]
         fast = np.flatnonzero(S > ONSET * S.max())
-        # the dwell starts where the last (minimum-jerk) submovement ends exactly; the
-        # recorded rest starts where speed falls below 5 % of peak, the tail of that
-        # submovement earlier
-        a, _, b = segs[-1]
-        rest_after.append((x.size - 1 - fast[-1]) / fs
-                          - _tail(abs(x[b] - x[a]), (b - a) / fs, ONSET * S.max()))
+        # the measured rest: from where speed last exceeds 5 % of peak to the trial's end
+        rest_after.append((x.size - 1 - fast[-1]) / fs)
         rest_before.append(fast[0] / fs)
         tail_T.append((x.size - 1 - i_kf) / fs)
         D_.append(p["D"])
@@ -356,7 +370,6 @@ def calibrate(data) -> dict:
         s["delay_median"], s["delay_sd"] = _lognormal_fit(delays, 1.0 / fs)
     else:
         s["delay_median"], s["delay_sd"] = float(np.median(dur)) / 2, 0.3
-    s["dwell_a"], s["dwell_b"], s["dwell_sd"] = _dwell_fit(np.maximum(rest_after, 0.0), ID_)
     t5 = _time_to_onset(data)
     lat = np.array(rest_before) - (np.nan_to_num(t5, nan=0.0) if t5 is not None else 0.0)
     if np.median(lat) > 1.0 / fs:
@@ -430,6 +443,12 @@ def calibrate(data) -> dict:
         ratio = detection_ratio({**s, **law})
     s.update(law)
     sim_miss = miss_rate(s["see_sd"], law)
+    # the dwell starts where the last submovement ends; the measured rest starts earlier,
+    # where speed falls below 5 % of peak: the dwell is the recorded rest less that part,
+    # taken from the model's own continuation of each recorded trial (its mean over draws)
+    still = _still_before_rest(rec * reps_det, fs, s, z_det).reshape(reps_det, -1).mean(axis=0)
+    s["dwell_a"], s["dwell_b"], s["dwell_sd"] = _dwell_fit(
+        np.maximum(np.array(rest_after) - still, 0.0), ID_)
     zd = np.random.default_rng(20140402).standard_normal(x0r.size).clip(-4, 4)
     # timing noise: the spread of segment durations and delays measured bound to bound
     # overstates it (neighbouring segments share a boundary, so an error in where the speed
