@@ -28,10 +28,11 @@ intended amplitude (target - position at onset) and travelled amplitude.
 * ``see_sd``: the error of seeing that makes as many selections outside the target as
   recorded (bisection), alternating with the zone's fit;
 * ``delay_*``: lognormal with the mean and SD of the recorded delays;
-* ``dwell_*``: the rest after the end of motion until the trial's end (less the tail of the
-  last submovement below 5 % of peak speed), its mean ``exp(dwell_a + dwell_b ID)`` by
-  Poisson quasi-likelihood and ``dwell_sd`` from the spread of rest / mean
-  (:func:`_dwell_fit`);
+* ``dwell_*``: the rest after the end of motion until the trial's end, less the part of it
+  the model's own last submovements fill (their slow end below 5 % of peak speed,
+  measured on the model's continuation of each recorded trial after its switch); its mean
+  ``exp(dwell_a + dwell_b ID)`` by Poisson quasi-likelihood and ``dwell_sd`` from the
+  spread of rest / mean (:func:`_dwell_fit`);
 * ``dur_sd`` and ``delay_sd`` are then scaled by one factor (at most 1) so that the
   simulated time from the recorded switches to the selection spreads within tasks as the
   recorded one (:func:`calibration_warnings` says when that factor falls below
@@ -144,15 +145,6 @@ def segments(x, fs, i_kf, peak_frac=motion.PEAK_FRAC, dip_frac=motion.DIP_FRAC):
     return [(bounds[k], peaks[k], bounds[k + 1]) for k in range(len(peaks))], end
 
 
-def _tail(A, T, v):
-    """Time before the end of a minimum-jerk submovement of amplitude ``A`` and duration
-    ``T`` during which its speed 30 A / T s^2 (1 - s)^2 stays below ``v``."""
-    if A <= 0 or T <= 0:
-        return 0.0
-    c = min(v * T / A, 1.875) / 30.0  # s (1 - s) = sqrt(c), smaller root
-    return float(T * 0.5 * (1.0 - math.sqrt(max(1.0 - 4.0 * math.sqrt(c), 0.0))))
-
-
 def _time_to_onset(data):
     """Per trial, the time (s) the simulated ballistic phase (recorded alpha, fitted lam)
     takes to pass 5 % of its peak speed; None without the DNAP and lam."""
@@ -185,16 +177,13 @@ def _detected(rec, fs, s, z):
     return _detected_and_planned(rec, fs, s, z)[0]
 
 
-def _detected_and_planned(rec, fs, s, z):
-    """``(found, planned)`` per simulated trial: the corrections after the first that the
-    segmentation finds, and those the model planned. Each recorded trial (``rec``: grid
-    displacement, onset and switch indices, target and switch state) is continued after its
-    switch by the corrector's own reference (the first submovement a quintic from the
-    recorded switch state, then the superposed minimum-jerk corrections), on the
-    recording's grid, then segmented exactly as a recorded trial is. Submovements that
-    overlap, or are slower than 10 % of the trial's peak speed, make no peak of their own,
-    so the model's planned count and the count measured on a recording are not the same
-    quantity; the likelihood compares like with like through this."""
+def _continued(rec, fs, s, z):
+    """Each recorded trial (``rec``: grid displacement, onset and switch indices, target and
+    switch state) continued after its switch by the corrector's own reference (the first
+    submovement a quintic from the recorded switch state, then the superposed minimum-jerk
+    corrections), on the recording's grid, to 0.2 s after its last submovement: ``(x,
+    i_end, active)``, the whole trials' displacement from their first sample (list), the
+    grid index where the last submovement ends, and the model's ``active`` submovements."""
     from dnapgen.method.submovement import quintic
 
     from . import _reference_numpy
@@ -215,9 +204,37 @@ def _detected_and_planned(rec, fs, s, z):
     t = t0[trial] + (np.arange(trial.size) - start[trial]) / fs
     plan = {"t0": t0, "S": S, "T": T, "A": A, "coef": coef, "e1": e1}
     th = np.split(_reference_numpy(plan, trial, t)[0], np.cumsum(n)[:-1])
-    found = np.array([len(segments(np.r_[r["pre"], th_i + r["base"]], fs, r["pre"].size)[0]) - 1
-                      for r, th_i in zip(rec, th)], float)
+    x = [np.r_[r["pre"], th_i + r["base"]] for r, th_i in zip(rec, th)]
+    i_end = np.array([r["pre"].size for r in rec]) + np.round((ends - t0) * fs).astype(int)
+    return x, i_end, active
+
+
+def _detected_and_planned(rec, fs, s, z):
+    """``(found, planned)`` per simulated trial (:func:`_continued`): the corrections after
+    the first that the segmentation finds, and those the model planned. Each continued
+    trial is segmented exactly as a recorded trial is. Submovements that overlap, or are
+    slower than 10 % of the trial's peak speed, make no peak of their own, so the model's
+    planned count and the count measured on a recording are not the same quantity; the
+    likelihood compares like with like through this."""
+    x, _, active = _continued(rec, fs, s, z)
+    found = np.array([len(segments(x_i, fs, r["pre"].size)[0]) - 1
+                      for r, x_i in zip(rec, x)], float)
     return found, active[1:].sum(axis=0)
+
+
+def _still_before_rest(rec, fs, s, z):
+    """Per simulated trial (:func:`_continued`), the time (s) from where its speed (18 Hz,
+    as the motion metrics measure it) last exceeds 5 % of its peak to where its last
+    submovement ends: what the measured rest after the motion holds before the dwell
+    starts (the slow end of the last submovement, and whole corrections too slow to pass
+    the threshold)."""
+    x, i_end, _ = _continued(rec, fs, s, z)
+    out = np.empty(len(x))
+    for k, x_i in enumerate(x):  # a calibration of a few hundred trials, not a hot path
+        S = motion.speed(motion.lowpass(x_i[None, :], motion.CUTOFF, fs), fs)[0]
+        fast = np.flatnonzero(S > ONSET * S.max())
+        out[k] = max(i_end[k] - (fast[-1] if fast.size else i_end[k]), 0) / fs
+    return out
 
 
 def _zone_nll(x0, t0, D, W, s, z, task, n_rec, task_rec, e_hit, task_hit, ratio=None):
@@ -334,12 +351,8 @@ def calibrate(data) -> dict:
                 delays.append((segs[k + 1][0] - m) / fs)
         S = motion.speed(motion.lowpass(x[None, :], motion.CUTOFF, fs), fs)[0]
         fast = np.flatnonzero(S > ONSET * S.max())
-        # the dwell starts where the last (minimum-jerk) submovement ends exactly; the
-        # recorded rest starts where speed falls below 5 % of peak, the tail of that
-        # submovement earlier
-        a, _, b = segs[-1]
-        rest_after.append((x.size - 1 - fast[-1]) / fs
-                          - _tail(abs(x[b] - x[a]), (b - a) / fs, ONSET * S.max()))
+        # the measured rest: from where speed last exceeds 5 % of peak to the trial's end
+        rest_after.append((x.size - 1 - fast[-1]) / fs)
         rest_before.append(fast[0] / fs)
         tail_T.append((x.size - 1 - i_kf) / fs)
         D_.append(p["D"])
@@ -363,7 +376,6 @@ def calibrate(data) -> dict:
         s["delay_median"], s["delay_sd"] = _lognormal_fit(delays, 1.0 / fs)
     else:
         s["delay_median"], s["delay_sd"] = float(np.median(dur)) / 2, 0.3
-    s["dwell_a"], s["dwell_b"], s["dwell_sd"] = _dwell_fit(np.maximum(rest_after, 0.0), ID_)
     t5 = _time_to_onset(data)
     lat = np.array(rest_before) - (np.nan_to_num(t5, nan=0.0) if t5 is not None else 0.0)
     if np.median(lat) > 1.0 / fs:
@@ -437,6 +449,12 @@ def calibrate(data) -> dict:
         ratio = detection_ratio({**s, **law})
     s.update(law)
     sim_miss = miss_rate(s["see_sd"], law)
+    # the dwell starts where the last submovement ends; the measured rest starts earlier,
+    # where speed falls below 5 % of peak: the dwell is the recorded rest less that part,
+    # taken from the model's own continuation of each recorded trial (its mean over draws)
+    still = _still_before_rest(rec * reps_det, fs, s, z_det).reshape(reps_det, -1).mean(axis=0)
+    s["dwell_a"], s["dwell_b"], s["dwell_sd"] = _dwell_fit(
+        np.maximum(np.array(rest_after) - still, 0.0), ID_)
     zd = np.random.default_rng(20140402).standard_normal(x0r.size).clip(-4, 4)
     # timing noise: the spread of segment durations and delays measured bound to bound
     # overstates it (neighbouring segments share a boundary, so an error in where the speed
@@ -479,7 +497,8 @@ def calibrate(data) -> dict:
                         "timing_sd_factor": c,
                         "recorded_mean_switch_to_end_s": float(np.mean(tail_T)),
                         "simulated_mean_switch_to_end_s": float(np.mean(sim))}
-    warnings = calibration_warnings(c, sd0, _within_sd(sim, taskr), rec_sd)
+    warnings = calibration_warnings(c, sd0, _within_sd(sim, taskr), rec_sd, want_miss,
+                                    sim_miss, s["see_sd"])
     if warnings:
         s["diagnostics"]["warnings"] = warnings
     return s
@@ -488,17 +507,27 @@ def calibrate(data) -> dict:
 TIMING_FACTOR_LOW = 0.25  # below this share of the measured timing log-SDs, say so
 
 
-def calibration_warnings(c, sd0, sim_sd, rec_sd):
+def calibration_warnings(c, sd0, sim_sd, rec_sd, want_miss=0.0, sim_miss=0.0, see_sd=0.0):
     """One line per figure of this calibration a user should know of (``dnapgen fit``
-    prints them and keeps them in the profile's ``diagnostics.warnings``): the timing
-    log-SDs scaled far below what the segments measure, with the measured values beside
-    them. That happens when the corrections the model makes already spread the time from
-    switch to selection as much as (or more than) the recording's, so the subject's own
-    variability of submovement durations and delays is mostly not in the profile."""
-    if c >= TIMING_FACTOR_LOW:
-        return []
-    return [f"submovement timing noise scaled to {c:.2f} of what the recording's segments "
-            f"measure (dur_sd {c * sd0[0]:.3f}, raw {sd0[0]:.3f}; delay_sd {c * sd0[1]:.3f}, "
-            f"raw {sd0[1]:.3f}): the simulated time from switch to selection spreads "
-            f"{sim_sd:.3f} s within tasks against the recorded {rec_sd:.3f} s"
-            + (" even with none" if c == 0 else "")]
+    prints them and keeps them in the profile's ``diagnostics.warnings``):
+
+    * the timing log-SDs scaled far below what the segments measure, with the measured
+      values beside them. That happens when the corrections the model makes already spread
+      the time from switch to selection as much as (or more than) the recording's, so the
+      subject's own variability of submovement durations and delays is mostly not in the
+      profile;
+    * a recorded miss rate the error of seeing cannot reach (it stops at its bound of two
+      target widths): the profile then misses less often than its subject."""
+    out = []
+    if c < TIMING_FACTOR_LOW:
+        out.append(f"submovement timing noise scaled to {c:.2f} of what the recording's "
+                   f"segments measure (dur_sd {c * sd0[0]:.3f}, raw {sd0[0]:.3f}; delay_sd "
+                   f"{c * sd0[1]:.3f}, raw {sd0[1]:.3f}): the simulated time from switch to "
+                   f"selection spreads {sim_sd:.3f} s within tasks against the recorded "
+                   f"{rec_sd:.3f} s" + (" even with none" if c == 0 else ""))
+    if want_miss > 0 and sim_miss < 0.5 * want_miss:
+        out.append(f"miss rate {sim_miss:.3f} against the recorded {want_miss:.3f} with the "
+                   f"error of seeing at its bound ({see_sd:.2f} target widths): the recorded "
+                   "misses are farther outside the target than a subject who corrects what "
+                   "it sees would leave them")
+    return out
