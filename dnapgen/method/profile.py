@@ -1,6 +1,6 @@
 """Subject profiles: everything needed to generate one subject's movements.
 
-A profile is a JSON document (see README, "Profile format"); :func:`load_profile` reads one
+A profile is a JSON document (docs/formats.md, "Profile format"; docs/profile.schema.json); :func:`load_profile` reads one
 by name (shipped ``profiles/``) or path and validates every field, naming the field on error.
 """
 

@@ -201,7 +201,7 @@ NANNY_ENV = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
 """Dask's nannies set MALLOC_TRIM_THRESHOLD_=65536 in their workers, which switches off
 glibc's dynamic mmap threshold: every chunk's large arrays are then mmapped and page-faulted
 afresh (about 15 % more CPU per trial measured here). dnapgen's local clusters leave it unset;
-for ``dask worker`` set it in a Dask config file (see README)."""
+for ``dask worker`` set it in a Dask config file (see docs/dask.md)."""
 
 
 def local_cluster(distributed, workers: int):
