@@ -1,7 +1,8 @@
 """Subject profiles: everything needed to generate one subject's movements.
 
-A profile is a JSON document (docs/formats.md, "Profile format"; docs/profile.schema.json); :func:`load_profile` reads one
-by name (shipped ``profiles/``) or path and validates every field, naming the field on error.
+A profile is a JSON document (docs/formats.md, "Profile format"; docs/profile.schema.json);
+:func:`load_profile` reads one by name (shipped ``profiles/``) or path and validates every
+field, naming the field on error.
 """
 
 from __future__ import annotations
