@@ -65,7 +65,8 @@ def fit_profile(recordings, *, plant=None, plant_params=None, scale=1.0, unit=No
     """Fit a subject profile from recording files (see module docstring).
 
     ``scale`` multiplies recorded displacements (e.g. px -> rad) and ``unit`` names the
-    result's unit. ``plant`` and ``corrector`` default to the registry's defaults
+    result's unit (without it: ``"rad"`` when ``scale != 1``, else ``"recording unit"``;
+    ``dnapgen fit`` names the latter ``"recording"``). ``plant`` and ``corrector`` default to the registry's defaults
     (:meth:`dnapgen.plugins.Manager.default`). Returns a :class:`~dnapgen.profile.Profile`.
     """
     manager = manager or get_manager()
