@@ -19,8 +19,10 @@ Frames are the samples on the grid k / rate (the off-grid hand-over sample dropp
 1-DOF exporter does). ``takes = "hold"``: one file; between consecutive trials ``hold_s``
 seconds of frames move every channel from the last pose of one trial to the first of the
 next by a minimum-jerk blend (no jump). ``takes = "trial"``: the output is a directory with
-one file per trial. Beside the output a sidecar ``<name>.trials.json`` lists, per trial,
-its first frame, frame count, task (from, to, width) and status.
+one file per trial (``trial_NNNNNNN.bvh``). A trial list gives, per trial, its first frame,
+frame count, task (from, to, width) and status: with ``"hold"`` the sidecar
+``<name>.trials.json`` beside the output, with ``"trial"`` ``trials.json`` inside the
+directory (each entry also naming its file).
 """
 
 from __future__ import annotations
