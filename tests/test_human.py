@@ -97,7 +97,6 @@ def test_handover_velocity_is_human(default_profile):
     assert lo <= np.median(ratio) <= hi
 
 
-@pytest.mark.xfail(strict=True, reason="MT at D 0.25, W 0.05 is 1.53 s against the recorded 1.81 s (-15.5 % over 4000 trials; the recorded mean of 9 trials is itself uncertain by +-11 %): the subject's first submovement there lasts 0.69 s where the duration law fitted over all tasks gives 0.47 s; every other task is within 15 % (D 1, W 0.05: +5 %) and the Fitts slope within 2 %")
 def test_default_profile_reproduces_its_subject(default_profile):
     pop = dnapgen.generate("default", trials=300, seed=7)
     rec = default_profile.diagnostics["recorded_mt_per_task"]

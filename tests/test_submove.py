@@ -139,13 +139,13 @@ def test_seen_endpoint_decides_and_misses_follow_from_it():
     D, W = np.full(n, 0.5), np.full(n, 0.05)
     E0 = np.full(n, 0.35)
     out = {}
-    for see in (0.0, 0.3):
+    for see in (0.0, 0.015):  # 0.3 of the target's width, in the unit of D
         _, _, A, act = chain(E0, np.full(n, 0.4), D, W, {**base, "see_sd": see}, z, K_MAX)
         final = E0 + A.sum(axis=0)
         stopped = act.sum(axis=0) < K_MAX
         out[see] = np.mean(np.abs(final[stopped] - 0.5) > 0.025)
     assert out[0.0] == 0.0
-    assert out[0.3] > 10 / n  # misses happen, and the count is far from zero
+    assert out[0.015] > 10 / n  # misses happen, and the count is far from zero
 
 
 def test_dwell_mean_grows_with_the_task_difficulty():
@@ -295,7 +295,7 @@ def test_zone_law_is_recovered_from_simulated_corrections_and_endpoints(accept, 
     D, W, task = np.repeat(D, n), np.repeat(W, n), np.repeat(np.arange(9), n)
     x0 = D - np.abs(rng.normal(0.0, 2.0, D.size)) * W  # primaries that stop short
     t0 = np.full(D.size, 0.5)
-    truth = {**st, "accept": accept, "accept_exp": exp, "accept_w_ref": 0.1, "see_sd": 0.05}
+    truth = {**st, "accept": accept, "accept_exp": exp, "accept_w_ref": 0.1, "see_sd": 0.005}
     z = rng.standard_normal((D.size, K_MAX, 5)).clip(-4, 4)
     _, _, A, active = chain(x0, t0, D, W, truth, z, K_MAX)
     n_rec = active[1:].sum(axis=0).astype(float)
@@ -351,3 +351,21 @@ def test_calibration_warnings_name_the_scaled_and_the_raw_values():
     (w,) = calibration_warnings(0.5, (0.5, 0.5), 0.3, 0.3, 0.05, 0.02, 2.0)
     assert "miss rate 0.020 against the recorded 0.050" in w and "2.00 target widths" in w
     assert calibration_warnings(0.5, (0.5, 0.5), 0.3, 0.3, 0.0, 0.0, 0.0) == []
+
+
+def test_the_error_of_seeing_does_not_grow_with_the_target():
+    """Endpoints that scatter in proportion to the target (aim spread in widths, no motor
+    noise) and one error of seeing in the unit of D: the edge of a wide target is seen as
+    well as a narrow one's, so the wide target is missed less often. An error of seeing in
+    target widths would miss both alike."""
+    base = dict(gain=1.0, speed_sd=0.0, aim_sd=0.4, accept=1.0, dur_a=0.2, dur_b=0.1,
+                dur_sd=0.0, dur_min=0.05, delay_median=0.1, delay_sd=0.0, see_sd=0.006)
+    n = 200000
+    z = np.random.default_rng(3).standard_normal((n, K_MAX, 5))
+    miss = {}
+    for W in (0.05, 0.2):
+        E0 = np.full(n, 0.5 - 2 * W)
+        _, _, A, _ = chain(E0, np.full(n, 0.4), np.full(n, 0.5), np.full(n, W), base, z, K_MAX)
+        miss[W] = float(np.mean(np.abs(E0 + A.sum(axis=0) - 0.5) > W / 2))
+    assert miss[0.05] > 100 / n
+    assert miss[0.2] < 0.5 * miss[0.05]

@@ -10,9 +10,11 @@ After the ballistic (DNAP) phase, the corrective phase is a superposition of up 
   (``E_k``) is predictable, at the peak speed of submovement ``k`` (``T_k / 2`` after its
   onset), and starts a visual-feedback and planning delay ``delta`` later (lognormal,
   ``delay_median`` s, log-SD ``delay_sd``): ``s_{k+1} = s_k + T_k / 2 + delta``. It is
-  made only when ``E_k`` is seen outside the acceptance zone: ``|E_k + see_sd W z - D| >
-  accept * W / 2 * (W / accept_w_ref) ** accept_exp`` (a normal error of seeing, in target
-  widths; the accepted share of the target is a power law of its width);
+  made only when ``E_k`` is seen outside the acceptance zone: ``|E_k + see_sd z - D| >
+  accept * W / 2 * (W / accept_w_ref) ** accept_exp`` (a normal error of seeing, in the
+  profile's unit: the eye's resolution does not grow with the target, so a wide target's
+  edge is seen as well as a narrow one's; the accepted share of the target is a power law
+  of its width);
 * every submovement aims at a point drawn in the target (``D + aim_sd * W * z``), is planned
   to travel ``gain * (aim - E_k)`` and misses that plan by motor noise of SD ``speed_sd``
   times the mean speed of the movement it completes (Meyer et al. 1988: distance / time;
@@ -115,7 +117,7 @@ class SubMove:
     accept_w_ref: float = attrs.field(default=1.0, converter=float, validator=_pos)
     """Target width at which ``accept`` is the accepted share, in the profile's unit."""
     see_sd: float = attrs.field(default=0.0, converter=float, validator=_nonneg)
-    """SD of the error with which a submovement's endpoint is seen, in target widths (the
+    """SD of the error with which a submovement's endpoint is seen, in the profile's unit (the
     decision to correct is made on the seen endpoint)."""
     delay_median: float = attrs.field(default=0.15, converter=float, validator=_nonneg)
     """Median delay from the previous submovement's peak speed to the next onset, s."""
@@ -126,7 +128,7 @@ class SubMove:
 
     name = "submove"
     closed_form = True
-    length_settings = ("accept_w_ref",)  # a width, in the profile's unit
+    length_settings = ("accept_w_ref", "see_sd")  # lengths, in the profile's unit
     n_uniforms = 2 + 5 * K_MAX
 
     @staticmethod

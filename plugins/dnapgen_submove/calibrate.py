@@ -418,8 +418,8 @@ def calibrate(data) -> dict:
 
     def see_for(law):
         """The error of seeing that selects outside the target as often as recorded
-        (bisection; 0 when the recording never misses)."""
-        lo, hi = 0.0, 2.0
+        (bisection, up to twice the widest target; 0 when the recording never misses)."""
+        lo, hi = 0.0, 2.0 * float(Wg.max())
         if want_miss == 0:
             return 0.0
         if miss_rate(hi, law) <= want_miss:

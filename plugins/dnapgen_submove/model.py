@@ -23,8 +23,9 @@ def chain(E0, t0, D, W, s, z, k_max):
     that of the whole primary (from onset to the first submovement's end); later ones are
     movements of their own (amplitude / duration).
 
-    The next submovement is made when the endpoint, as seen (off by ``see_sd`` target widths,
-    a normal error), lies outside ``accept`` half widths of the target centre: a subject
+    The next submovement is made when the endpoint, as seen (off by a normal error of SD
+    ``see_sd``, in the unit of ``D``: what the eye can tell of where the cursor is does not
+    grow with the target), lies outside ``accept`` half widths of the target centre: a subject
     who sees the cursor inside selects, so an endpoint just outside is sometimes selected
     (a miss) and one just inside sometimes corrected."""
     half_zone = zone(W, s)
@@ -39,7 +40,7 @@ def chain(E0, t0, D, W, s, z, k_max):
     half = np.zeros(n)
     for k in range(K):
         if k > 0:
-            seen = E + s["see_sd"] * W * z[:, k - 1, 4]
+            seen = E + s["see_sd"] * z[:, k - 1, 4]
             on &= np.abs(seen - D) > half_zone
             if k >= k_max:
                 on[:] = False
