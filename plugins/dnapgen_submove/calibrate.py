@@ -424,8 +424,8 @@ def calibrate(data) -> dict:
 
     def see_for(law):
         """The error of seeing that selects outside the target as often as recorded
-        (bisection; 0 when the recording never misses)."""
-        lo, hi = 0.0, 2.0
+        (bisection, up to twice the widest target; 0 when the recording never misses)."""
+        lo, hi = 0.0, 2.0 * float(Wg.max())
         if want_miss == 0:
             return 0.0
         if miss_rate(hi, law) <= want_miss:
@@ -516,8 +516,8 @@ def calibration_warnings(c, sd0, sim_sd, rec_sd, want_miss=0.0, sim_miss=0.0, se
       the time from switch to selection as much as (or more than) the recording's, so the
       subject's own variability of submovement durations and delays is mostly not in the
       profile;
-    * a recorded miss rate the error of seeing cannot reach (it stops at its bound of two
-      target widths): the profile then misses less often than its subject."""
+    * a recorded miss rate the error of seeing cannot reach (it stops at its bound, twice the
+      widest recorded target width): the profile then misses less often than its subject."""
     out = []
     if c < TIMING_FACTOR_LOW:
         out.append(f"submovement timing noise scaled to {c:.2f} of what the recording's "
@@ -527,7 +527,7 @@ def calibration_warnings(c, sd0, sim_sd, rec_sd, want_miss=0.0, sim_miss=0.0, se
                    f"{rec_sd:.3f} s" + (" even with none" if c == 0 else ""))
     if want_miss > 0 and sim_miss < 0.5 * want_miss:
         out.append(f"miss rate {sim_miss:.3f} against the recorded {want_miss:.3f} with the "
-                   f"error of seeing at its bound ({see_sd:.2f} target widths): the recorded "
+                   f"error of seeing at its bound ({see_sd:.3g}, twice the widest target): the recorded "
                    "misses are farther outside the target than a subject who corrects what "
                    "it sees would leave them")
     return out
