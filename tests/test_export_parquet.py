@@ -212,3 +212,18 @@ def test_serial_writer_checksums(pop, tmp_path):
         dnapgen.export(pop, tmp_path / "x.parquet", format="parquet",
                        options={"checksum": "maybe"})
     assert not (tmp_path / "x.parquet").exists()
+
+
+@pytest.mark.parametrize("code", [-1, 2, 127])
+def test_label_codes_outside_the_dictionary_refused(pop, tmp_path, code):
+    """The dictionary columns are built without pyarrow's own index check: the exporter's
+    range check is what keeps a bad code out of the file."""
+    from dnapgen.population import Chunk
+
+    chunk = next(pop.chunks(len(pop.trials)))
+    phase = np.array(chunk.samples["phase"], np.int8)
+    phase[len(phase) // 2] = code
+    bad = Chunk(dict(chunk.trials), {**chunk.samples, "phase": phase})
+    with pytest.raises(DnapgenError, match=r"phase code out of range 0\.\.1"):
+        ParquetExporter.write_partition(tmp_path, 0, bad)
+    assert not list(tmp_path.rglob("*.parquet"))

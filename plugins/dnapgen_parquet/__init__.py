@@ -173,9 +173,13 @@ def _chunk_table(columns, schema, coded, labels, dictionary):
     dictionary column over ``labels``."""
     pa = _arrow()["pa"]
     cols = [_column(columns[f.name], f.type, f.name) for f in schema if f.name != coded]
-    # the dictionary column keeps its place in the schema (last of the fixed columns)
+    # the dictionary column keeps its place in the schema (last of the fixed columns);
+    # label_codes has checked every code against labels (the dictionary), so pyarrow's
+    # second pass over the indices (safe=True) is skipped
+    assert len(dictionary) == len(labels)
     cols.insert(schema.get_field_index(coded), pa.DictionaryArray.from_arrays(
-        pa.array(label_codes(columns[coded], labels, coded), pa.int8()), dictionary))
+        pa.array(label_codes(columns[coded], labels, coded), pa.int8()), dictionary,
+        safe=False))
     return pa.Table.from_arrays(cols, schema=schema)
 
 
