@@ -9,7 +9,8 @@
    the finished Arrow tables (built before timing, with the exporters' schemas, labels and
    writer settings: snappy, dictionary phase/status, 2^20-row groups; CSV without quoting),
    Parquet also with its files fsynced (the exporter's output is durable when it returns:
-   its commit fsyncs every file and directory, which the bare call does not),
+   its commit fsyncs every file and directory, which the bare call does not; an untimed
+   check compares the bare files byte for byte with the exporter's part files),
    pandas ``to_csv`` for scale,
    ``mcap_protobuf`` ``Writer.write_message`` of the same two messages per sample,
    ``numpy.savetxt`` of the BVH frame matrix) and, for MCAP, the bare ``mcap``
@@ -266,6 +267,19 @@ def throughput(trials_per_task: int, workdir: Path, repeat: int, only=None) -> l
                 add(b, n_, jsb, n_)
             w.finish()
 
+    def same_parquet_files():
+        """Untimed fairness check: the bare library wrote byte for byte the exporter's part
+        files (same table, schema, compression, row groups, dictionary columns and page
+        checksums), so both sides encode the same thing; only when the exporter wrote one
+        partition (the default size), else there is no one-to-one file to compare."""
+        exp = workdir / "exp.parquet"
+        parts = json.loads((exp / "manifest.json").read_text())["dataset"]["partitions"]
+        if len(parts) != 1:
+            return {"byte_identical": None, "partitions": len(parts)}
+        same = all((exp / rel).read_bytes() == (workdir / "bare.parquet" / f"{name}.parquet")
+                   .read_bytes() for name, rel in parts[0]["files"].items())
+        return {"byte_identical": same, "partitions": 1}
+
     def same_mcap_messages():
         """Untimed fairness check: the exporter's /tf and /arm/joint_states messages (the
         last exporter run's file) are byte for byte the pre-built ones, in the same order,
@@ -330,6 +344,8 @@ def throughput(trials_per_task: int, workdir: Path, repeat: int, only=None) -> l
         if bare is bare_mcap_prebuilt:
             rows[-1]["messages_per_sample"] = 2
             rows[-1]["check"] = same_mcap_messages()
+        if name == "parquet":
+            rows[-1]["same_files"] = same_parquet_files()
     gen_t, _ = best(lambda: dnapgen.generate("default", tasks=[(0.5, 0.1), (1.0, 0.05)],
                                              trials=trials_per_task, seed=1), 1)
     rows.append({"exporter": "(generation only)", "samples": n,
@@ -381,6 +397,13 @@ def main(argv=None):
             for r in result["throughput"]:
                 print(f"{r['exporter']:<18} {r['samples']:>9,} {r['exporter_samples_per_s']:>12,.0f}   "
                       f"{r['bare']:<52}{r['bare_samples_per_s']:>12,.0f} {r['ratio']:>15.2f}")
+            for r in result["throughput"]:
+                if "same_files" in r:
+                    c = r["same_files"]
+                    same = ("n/a" if c["byte_identical"] is None
+                            else "byte-identical" if c["byte_identical"] else "NOT identical")
+                    print(f"\nparquet vs {r['bare']}: part files {same} "
+                          f"({c['partitions']} partition(s))")
             for r in result["throughput"]:
                 if "check" in r:
                     c, k = r["check"], r["messages_per_sample"]
