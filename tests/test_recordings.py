@@ -110,7 +110,6 @@ def test_strong_braking_variant_fits_with_the_subjects_sigmas(tmp_path):
     assert d["trials_used"] >= 70
     assert prof.noise.sigma_alpha == d["sigma_raw"]["alpha"]
     assert prof.noise.sigma_lambda == d["sigma_raw"]["lambda"]
-    assert not d["sigma_raw"]["capped"]
     assert isinstance(d["warnings"], list)
 
 

@@ -349,7 +349,7 @@ def test_calibration_warnings_name_the_scaled_and_the_raw_values():
     # a recorded miss rate out of reach of the error of seeing
     assert calibration_warnings(0.5, (0.5, 0.5), 0.3, 0.3, 0.05, 0.025, 2.0) == []
     (w,) = calibration_warnings(0.5, (0.5, 0.5), 0.3, 0.3, 0.05, 0.02, 2.0)
-    assert "miss rate 0.020 against the recorded 0.050" in w and "2.00 target widths" in w
+    assert "miss rate 0.020 against the recorded 0.050" in w and "at its bound (2 in the profile's unit)" in w
     assert calibration_warnings(0.5, (0.5, 0.5), 0.3, 0.3, 0.0, 0.0, 0.0) == []
 
 

@@ -248,7 +248,7 @@ def fit_profile(recordings, *, plant=None, plant_params=None, scale=1.0, unit=No
                                       (float(np.median(np.abs(T_own / t_b - 1)[np.isfinite(T_own)]))
                                        if np.isfinite(T_own).any() else None),
                                   "heldout": heldout(lmodel_alt)},
-        "sigma_raw": {"alpha": sig_a, "lambda": sig_l, "capped": False, "rho_alpha_lambda": rho_raw,
+        "sigma_raw": {"alpha": sig_a, "lambda": sig_l, "rho_alpha_lambda": rho_raw,
                       "lam_stall": [float(x) for x in lam_stall],
                       "stall_share_worst_task": stall_share},
         "corrector": corr_diag,

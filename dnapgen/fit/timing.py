@@ -9,6 +9,7 @@ import math
 import numpy as np
 
 from ..engine import ballistic
+from ..rng import stall_eps
 
 def ballistic_time(plant, psi, alpha, lam, t_max):
     b = ballistic(plant, psi, alpha, lam, rate=1000.0, t_max=t_max, record=False)
@@ -42,7 +43,7 @@ def stall_share_for_sigma(ratio, lo, hi, sigma, law="relative"):
     from scipy import special
     if ratio <= 0:
         return 1.0
-    e_s = -math.log(ratio) if law == "log" else 1.0 / ratio - 1.0
+    e_s = stall_eps(ratio, law)
     if not sigma > 0:
         return float(e_s >= 0)
     a, b = special.ndtr(lo), special.ndtr(hi)

@@ -19,6 +19,7 @@ import numpy as np
 
 from ..dnap import DNAP
 from ..errors import ProfileError
+from ..rng import stall_eps
 
 FORMAT = "dnapgen-profile"
 VERSION = 1
@@ -240,7 +241,7 @@ class Noise:
     def stall_eps(self, ratio):
         """The eps_lambda below which a ballistic phase stalls when lam_hat is ``ratio`` times
         the stall threshold (the inverse of :meth:`lam_factor` at ``1 / ratio``)."""
-        return -math.log(ratio) if self.lambda_law == "log" else 1.0 / ratio - 1.0
+        return stall_eps(ratio, self.lambda_law)
 
 
 def _corrector_lengths(corrector: dict, manager) -> tuple:

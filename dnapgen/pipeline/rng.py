@@ -69,6 +69,13 @@ def truncnorm_moments(sigma: float, lo: float, hi: float) -> tuple[float, float]
     return float(d.mean()), float(d.std())
 
 
+def stall_eps(ratio, law="relative"):
+    """The eps_lambda below which a ballistic phase stalls when lam_hat is ``ratio`` times
+    the stall threshold: ``1 / ratio - 1`` under the relative law of eps_lambda,
+    ``-log(ratio)`` under the log law (:class:`dnapgen.profile.Noise`)."""
+    return -math.log(ratio) if law == "log" else 1.0 / ratio - 1.0
+
+
 def sigma_for_stall_share(ratio, lo, hi, share, law="relative"):
     """Largest sigma such that a truncated normal eps on [lo sigma, hi sigma] falls below the
     stall threshold for lam_hat = ratio * lam_stall (``1 / ratio - 1`` under the relative
@@ -78,7 +85,7 @@ def sigma_for_stall_share(ratio, lo, hi, share, law="relative"):
 
     if ratio <= 1.0:
         return 0.0
-    e_s = -math.log(ratio) if law == "log" else 1.0 / ratio - 1.0
+    e_s = stall_eps(ratio, law)
     def p(sig):
         a, b = special.ndtr(lo), special.ndtr(hi)
         return (special.ndtr(max(e_s / sig, lo)) - a) / (b - a)

@@ -527,7 +527,7 @@ def calibration_warnings(c, sd0, sim_sd, rec_sd, want_miss=0.0, sim_miss=0.0, se
                    f"{rec_sd:.3f} s" + (" even with none" if c == 0 else ""))
     if want_miss > 0 and sim_miss < 0.5 * want_miss:
         out.append(f"miss rate {sim_miss:.3f} against the recorded {want_miss:.3f} with the "
-                   f"error of seeing at its bound ({see_sd:.2f} target widths): the recorded "
+                   f"error of seeing at its bound ({see_sd:.3g} in the profile's unit): the recorded "
                    "misses are farther outside the target than a subject who corrects what "
                    "it sees would leave them")
     return out
