@@ -173,8 +173,8 @@ def _simulate_tail(x0, t0, D, W, s, z, zd):
 
 def _detected(rec, fs, s, z):
     """Corrections after the first that the segmentation finds in simulated trials, per
-    simulated trial (:func:`_detected_and_planned`)."""
-    return _detected_and_planned(rec, fs, s, z)[0]
+    simulated trial (:func:`_counts`)."""
+    return _counts(rec, _continued(rec, fs, s, z), fs)[0]
 
 
 def _continued(rec, fs, s, z):
@@ -209,26 +209,27 @@ def _continued(rec, fs, s, z):
     return x, i_end, active
 
 
-def _detected_and_planned(rec, fs, s, z):
-    """``(found, planned)`` per simulated trial (:func:`_continued`): the corrections after
-    the first that the segmentation finds, and those the model planned. Each continued
+def _counts(rec, cont, fs):
+    """``(found, planned)`` per simulated trial (``cont``: :func:`_continued` of ``rec``):
+    the corrections after the first that the segmentation finds, and those the model
+    planned. Each continued
     trial is segmented exactly as a recorded trial is. Submovements that overlap, or are
     slower than 10 % of the trial's peak speed, make no peak of their own, so the model's
     planned count and the count measured on a recording are not the same quantity; the
     likelihood compares like with like through this."""
-    x, _, active = _continued(rec, fs, s, z)
+    x, _, active = cont
     found = np.array([len(segments(x_i, fs, r["pre"].size)[0]) - 1
                       for r, x_i in zip(rec, x)], float)
     return found, active[1:].sum(axis=0)
 
 
-def _still_before_rest(rec, fs, s, z):
-    """Per simulated trial (:func:`_continued`), the time (s) from where its speed (18 Hz,
+def _still_before_rest(cont, fs):
+    """Per simulated trial (``cont``: :func:`_continued`), the time (s) from where its speed (18 Hz,
     as the motion metrics measure it) last exceeds 5 % of its peak to where its last
     submovement ends: what the measured rest after the motion holds before the dwell
     starts (the slow end of the last submovement, and whole corrections too slow to pass
     the threshold)."""
-    x, i_end, _ = _continued(rec, fs, s, z)
+    x, i_end, _ = cont
     out = np.empty(len(x))
     for k, x_i in enumerate(x):  # a calibration of a few hundred trials, not a hot path
         S = motion.speed(motion.lowpass(x_i[None, :], motion.CUTOFF, fs), fs)[0]
@@ -408,10 +409,14 @@ def calibrate(data) -> dict:
     z_det = z_det.clip(-4, 4)
     task_det = np.tile(task, reps_det)
 
+    rec_det = rec * reps_det
+    last = {}  # the latest continuation of the recorded trials (the dwell's fit reuses it)
+
     def detection_ratio(st):
         """Per task: corrections the segmentation finds in simulated trials over those the
         model planned (the same draws), 1 where none were planned."""
-        found, planned = _detected_and_planned(rec * reps_det, fs, st, z_det)
+        last["cont"] = _continued(rec_det, fs, st, z_det)
+        found, planned = _counts(rec_det, last["cont"], fs)
         out = {}
         for g in np.unique(task):
             sel = task_det == g
@@ -451,8 +456,9 @@ def calibrate(data) -> dict:
     sim_miss = miss_rate(s["see_sd"], law)
     # the dwell starts where the last submovement ends; the measured rest starts earlier,
     # where speed falls below 5 % of peak: the dwell is the recorded rest less that part,
-    # taken from the model's own continuation of each recorded trial (its mean over draws)
-    still = _still_before_rest(rec * reps_det, fs, s, z_det).reshape(reps_det, -1).mean(axis=0)
+    # taken from the model's own continuation of each recorded trial (its mean over draws),
+    # the one the last detection ratio was measured on: its settings are the final ones
+    still = _still_before_rest(last["cont"], fs).reshape(reps_det, -1).mean(axis=0)
     s["dwell_a"], s["dwell_b"], s["dwell_sd"] = _dwell_fit(
         np.maximum(np.array(rest_after) - still, 0.0), ID_)
     zd = np.random.default_rng(20140402).standard_normal(x0r.size).clip(-4, 4)
