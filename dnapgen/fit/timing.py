@@ -9,7 +9,7 @@ import math
 import numpy as np
 
 from ..engine import ballistic
-from ..rng import stall_eps
+from ..rng import stall_share_for_sigma  # noqa: F401  (the fit's stall share)
 
 def ballistic_time(plant, psi, alpha, lam, t_max):
     b = ballistic(plant, psi, alpha, lam, rate=1000.0, t_max=t_max, record=False)
@@ -33,22 +33,6 @@ def stall_lambda(plant, psi, alpha, iters=40):
 
 
 ALPHA_FLOOR = 0.2  # smallest alpha / alpha_hat a draw may give
-
-
-def stall_share_for_sigma(ratio, lo, hi, sigma, law="relative"):
-    """Share of ballistic phases that stall when lam_hat = ``ratio`` x lam_stall and
-    eps_lambda is a normal of SD ``sigma`` truncated to [lo, hi] sigma: the probability that
-    eps falls below the stall threshold (``1 / ratio - 1`` under the relative law,
-    ``-log(ratio)`` under the log law: :class:`dnapgen.profile.Noise`)."""
-    from scipy import special
-    if ratio <= 0:
-        return 1.0
-    e_s = stall_eps(ratio, law)
-    if not sigma > 0:
-        return float(e_s >= 0)
-    a, b = special.ndtr(lo), special.ndtr(hi)
-    z = min(max(e_s / sigma, lo), hi)
-    return float((special.ndtr(z) - a) / (b - a))
 
 
 def match_lambda(plant, psi, alpha, t_b, iters=40):

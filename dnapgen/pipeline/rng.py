@@ -76,19 +76,32 @@ def stall_eps(ratio, law="relative"):
     return -math.log(ratio) if law == "log" else 1.0 / ratio - 1.0
 
 
+def stall_share_for_sigma(ratio, lo, hi, sigma, law="relative"):
+    """Share of ballistic phases that stall when lam_hat = ``ratio`` x lam_stall and
+    eps_lambda is a normal of SD ``sigma`` truncated to [lo, hi] sigma: the probability that
+    eps falls below the stall threshold (``1 / ratio - 1`` under the relative law,
+    ``-log(ratio)`` under the log law: :func:`stall_eps`)."""
+    from scipy import special
+    if ratio <= 0:
+        return 1.0
+    e_s = stall_eps(ratio, law)
+    if not sigma > 0:
+        return float(e_s >= 0)
+    a, b = special.ndtr(lo), special.ndtr(hi)
+    z = min(max(e_s / sigma, lo), hi)
+    return float((special.ndtr(z) - a) / (b - a))
+
+
 def sigma_for_stall_share(ratio, lo, hi, share, law="relative"):
     """Largest sigma such that a truncated normal eps on [lo sigma, hi sigma] falls below the
     stall threshold for lam_hat = ratio * lam_stall (``1 / ratio - 1`` under the relative
     law of eps_lambda, ``-log(ratio)`` under the log law) with probability at most ``share``
     (used by synthetic-subject sources that bound their stall share)."""
-    from scipy import special
-
     if ratio <= 1.0:
         return 0.0
-    e_s = stall_eps(ratio, law)
+
     def p(sig):
-        a, b = special.ndtr(lo), special.ndtr(hi)
-        return (special.ndtr(max(e_s / sig, lo)) - a) / (b - a)
+        return stall_share_for_sigma(ratio, lo, hi, sig, law)
     s_lo, s_hi = 1e-6, 1.0
     if p(s_hi) <= share:
         return s_hi
