@@ -196,6 +196,48 @@ def test_all_stalled_heldout_is_not_printed_as_inf():
     assert _err({"median_abs_rel_error_t_ballistic": 0.25}) == "0.250"
 
 
+def _cursor_log(pop, path, px=SCALE):
+    """A population as a cursor log: pixels on a tilted screen axis, a session clock."""
+    ang, sx, sy = math.radians(-20), 1500.0, 700.0
+    s = pop.samples.merge(pop.trials[["trial", "D", "W"]], on="trial")
+    c, si = math.cos(ang), math.sin(ang)
+    pd.DataFrame({"trial": s.trial, "t": s.t + 3.0 * s.trial,
+                  "x": sx + s.theta / px * c, "y": sy + s.theta / px * si,
+                  "start_x": sx, "start_y": sy, "target_x": sx + s.D / px * c,
+                  "target_y": sy + s.D / px * si, "W": s.W / px}).to_csv(path, index=False)
+
+
+def test_misses_out_of_reach_of_seeing_do_not_wreck_the_timing(tmp_path):
+    """A subject that selects outside wide targets (it accepts 1.3 of every target) misses
+    more often than an error of seeing can explain. The fit keeps the error of seeing at its
+    bound, a quarter of the narrowest width, and says so; the fitted subject's MT stays
+    within 20 % of the recording per task. Not closer: the fitted zone is at most the whole
+    target, so the fitted subject corrects endpoints this one accepts, and its MT runs 4-15
+    % above the recording's (two recordings of 40 trials per task measured). With an error
+    of seeing of twice the widest width the fitted subject corrected at random and its MT
+    doubled; with half the narrowest width, MT rose by a quarter."""
+    import attrs
+
+    from dnapgen_submove.calibrate import SEE_MAX
+
+    base = dnapgen.load_profile("default")
+    st = {k: v for k, v in base.corrector["settings"].items() if k != "diagnostics"}
+    st.update(accept=1.3, accept_exp=0.0)
+    sloppy = attrs.evolve(base, corrector={**base.corrector, "settings": st})
+    tasks = [(D, W) for D in (0.3, 0.6) for W in (0.15, 0.3)]
+    rec = dnapgen.generate(sloppy, tasks=tasks, trials=40, seed=3, rate=125.0)
+    assert rec.trials.hit.mean() < 0.93  # the recording misses often
+    _cursor_log(rec, tmp_path / "log.csv")
+    fit = dnapgen.fit_profile([tmp_path / "log.csv"], scale=SCALE, unit="rad", progress=False)
+    see = fit.corrector["settings"]["see_sd"]
+    assert 0 < see <= SEE_MAX * 0.15 + 1e-12
+    assert any("error of seeing at its bound" in w for w in fit.diagnostics["warnings"])
+    gen = dnapgen.generate(fit, tasks=tasks, trials=200, seed=4).trials
+    for (D, W), r in rec.trials.groupby(["D", "W"]):
+        g = gen[np.isclose(gen.D, D) & np.isclose(gen.W, W)]
+        assert abs(g.mt.mean() / r.mt.mean() - 1) < 0.20, (D, W, g.mt.mean(), r.mt.mean())
+
+
 def test_recovery_from_a_cursor_log_of_a_known_profile(tmp_path):
     """Generate a population from the shipped profile, export it as a cursor log (pixels,
     a tilted screen axis, 125 Hz, a session clock), fit it, and compare with the truth.
@@ -224,14 +266,8 @@ def test_recovery_from_a_cursor_log_of_a_known_profile(tmp_path):
     true = dnapgen.load_profile("default")
     tasks = [tuple(t) for t in true.tasks["calibrated"]]
     pop = dnapgen.generate(true, tasks=tasks, trials=40, seed=5, rate=125.0)
-    px, ang, sx, sy = SCALE, math.radians(-20), 1500.0, 700.0
-    s = pop.samples.merge(pop.trials[["trial", "D", "W"]], on="trial")
-    c, si = math.cos(ang), math.sin(ang)
-    pd.DataFrame({"trial": s.trial, "t": s.t + 3.0 * s.trial,
-                  "x": sx + s.theta / px * c, "y": sy + s.theta / px * si,
-                  "start_x": sx, "start_y": sy, "target_x": sx + s.D / px * c,
-                  "target_y": sy + s.D / px * si, "W": s.W / px}).to_csv(tmp_path / "log.csv",
-                                                                       index=False)
+    px = SCALE
+    _cursor_log(pop, tmp_path / "log.csv")
     fit = dnapgen.fit_profile([tmp_path / "log.csv"], scale=px, unit="rad", progress=False)
     assert fit.diagnostics["trials_used"] >= 0.8 * len(pop.trials)
     assert abs(fit.noise.sigma_alpha / true.noise.sigma_alpha - 1) < 0.25

@@ -273,8 +273,15 @@ def test_calibrate_that_returns_bad_settings_is_a_one_line_error(tmp_path, sd3):
 def test_acceptance_zone_is_a_power_law_of_the_width():
     s = {"accept": 0.8, "accept_exp": 0.5, "accept_w_ref": 0.1}
     W = np.array([0.025, 0.1, 0.4])
-    # half-width: 0.8 W / 2 (W / 0.1)^0.5 -> shares 0.4, 0.8, 1.6 of the target
-    assert np.allclose(zone(W, s) / (W / 2), [0.4, 0.8, 1.6], rtol=1e-12, atol=0)
+    # half-width: 0.8 W / 2 (W / 0.1)^0.5 -> shares 0.4, 0.8, 1.6 of the target; the
+    # law stops at the whole target (a wider target than the law's share 1 is not over-accepted)
+    assert np.allclose(zone(W, s) / (W / 2), [0.4, 0.8, 1.0], rtol=1e-12, atol=0)
+    W2 = np.array([0.1 * 1.5625 * 0.999, 0.1 * 1.5625 * 1.001])  # share 1 at W = 0.15625
+    assert np.allclose(zone(W2, s) / (W2 / 2), [0.8 * np.sqrt(1.5625 * 0.999), 1.0],
+                       rtol=1e-12, atol=0)
+    # an explicit share above the whole target at the reference width is kept there
+    s2 = {"accept": 1.2, "accept_exp": 0.5, "accept_w_ref": 0.1}
+    assert np.allclose(zone(W, s2) / (W / 2), [0.6, 1.2, 1.2], rtol=1e-12, atol=0)
     # exponent 0: one share at every width, the same floats as accept W / 2
     s0 = {"accept": 0.8, "accept_exp": 0.0, "accept_w_ref": 0.1}
     assert np.array_equal(zone(W, s0), 0.8 * W / 2)
@@ -349,7 +356,7 @@ def test_calibration_warnings_name_the_scaled_and_the_raw_values():
     # a recorded miss rate out of reach of the error of seeing
     assert calibration_warnings(0.5, (0.5, 0.5), 0.3, 0.3, 0.05, 0.025, 2.0) == []
     (w,) = calibration_warnings(0.5, (0.5, 0.5), 0.3, 0.3, 0.05, 0.02, 2.0)
-    assert "miss rate 0.020 against the recorded 0.050" in w and "at its bound (2 in the profile's unit)" in w
+    assert "miss rate 0.020 against the recorded 0.050" in w and "at its bound (2 in the profile's unit, a quarter" in w
     assert calibration_warnings(0.5, (0.5, 0.5), 0.3, 0.3, 0.0, 0.0, 0.0) == []
 
 

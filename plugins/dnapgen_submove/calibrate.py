@@ -54,6 +54,7 @@ from .model import chain
 
 ONSET = motion.ONSET_FRAC
 MIN_SEGMENT = 0.5 / motion.PEAK_CUTOFF  # s: half a period of the 10 Hz low-pass
+SEE_MAX = 0.25  # the error of seeing's bound, in narrowest recorded widths (see ``see_for``)
 
 
 def _robust_sd(x):
@@ -429,8 +430,13 @@ def calibrate(data) -> dict:
 
     def see_for(law):
         """The error of seeing that selects outside the target as often as recorded
-        (bisection, up to twice the widest target; 0 when the recording never misses)."""
-        lo, hi = 0.0, 2.0 * float(Wg.max())
+        (bisection; 0 when the recording never misses), at most :data:`SEE_MAX` of the
+        narrowest recorded width: a cursor at that target's centre is then seen outside it
+        in under 5 % of looks. A subject who saw worse would correct centred endpoints at
+        random, and its corrective phase would follow the error of seeing rather than the
+        endpoint (with a bound of half the narrowest width, MT of the fitted subject rose by
+        a quarter where its recording missed often)."""
+        lo, hi = 0.0, SEE_MAX * float(Wg.min())
         if want_miss == 0:
             return 0.0
         if miss_rate(hi, law) <= want_miss:
@@ -522,8 +528,9 @@ def calibration_warnings(c, sd0, sim_sd, rec_sd, want_miss=0.0, sim_miss=0.0, se
       the time from switch to selection as much as (or more than) the recording's, so the
       subject's own variability of submovement durations and delays is mostly not in the
       profile;
-    * a recorded miss rate the error of seeing cannot reach (it stops at its bound, twice the
-      widest recorded target width): the profile then misses less often than its subject."""
+    * a recorded miss rate the error of seeing cannot reach (it stops at its bound, a quarter
+      of the narrowest recorded target width): the profile then misses less often than its
+      subject."""
     out = []
     if c < TIMING_FACTOR_LOW:
         out.append(f"submovement timing noise scaled to {c:.2f} of what the recording's "
@@ -533,7 +540,8 @@ def calibration_warnings(c, sd0, sim_sd, rec_sd, want_miss=0.0, sim_miss=0.0, se
                    f"{rec_sd:.3f} s" + (" even with none" if c == 0 else ""))
     if want_miss > 0 and sim_miss < 0.5 * want_miss:
         out.append(f"miss rate {sim_miss:.3f} against the recorded {want_miss:.3f} with the "
-                   f"error of seeing at its bound ({see_sd:.3g} in the profile's unit): the recorded "
-                   "misses are farther outside the target than a subject who corrects what "
-                   "it sees would leave them")
+                   f"error of seeing at its bound ({see_sd:.3g} in the profile's unit, a quarter "
+                   "of the narrowest target): the recorded misses are farther outside the target than "
+                   "a subject who corrects what it sees would leave them (gross misses, such "
+                   "as selections made before the movement ends, are not modelled)")
     return out

@@ -73,8 +73,13 @@ def zone(W, s):
     accept_exp``. The share of the target a subject accepts is a power law of its width: a
     subject who is more careful with small targets than with large ones (exponent > 0)
     accepts a smaller share of a small target, so makes more corrections there and ends
-    closer to the centre. Exponent 0 (the default) is one share at every width."""
+    closer to the centre. Exponent 0 (the default) is one share at every width.
+
+    The law's share stops at the larger of ``accept`` and the whole target: a law fitted on
+    narrower targets, carried to a wider one, would otherwise accept endpoints seen outside
+    it, which a subject who corrects what it sees does not."""
     q = s.get("accept_exp", 0.0)
     if q == 0.0:
         return s["accept"] * W / 2
-    return s["accept"] * W / 2 * (W / s["accept_w_ref"]) ** q
+    share = s["accept"] * (W / s["accept_w_ref"]) ** q
+    return np.minimum(share, max(s["accept"], 1.0)) * W / 2

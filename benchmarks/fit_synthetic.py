@@ -1,0 +1,106 @@
+"""Fit synthetic subjects on task designs other than the shipped recording's, with default
+options, and compare each fitted profile's population with its own subject, per task.
+
+    python benchmarks/fit_synthetic.py [--subjects 3] [--trials 15] [--seed 11]
+
+Each subject is drawn from the default profile by the default source; its recording is
+``--trials`` trials per task of one design, written as a long-CSV cursor log (integer
+pixels at 125 Hz on a tilted screen axis, a session clock). The fit sees only that file.
+Per task: mean MT error, hit rate, endpoint spread (SD of the end along the axis) of 300
+generated trials of the fitted profile against the subject's recording of
+``--trials`` trials, and the same for 300 trials of the subject itself (the sampling
+error a recording of that size allows).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+import dnapgen
+from dnapgen.pipeline.subjects import make_subjects
+
+PX = 0.0025  # rad per pixel
+DESIGNS = {
+    "4x3 (ID 1.3-6.3)": [(D, W) for D in (0.15, 0.3, 0.6, 1.2) for W in (0.03, 0.06, 0.12)],
+    "one width": [(D, 0.08) for D in (0.2, 0.4, 0.8)],
+    "wide targets": [(D, W) for D in (0.3, 0.6) for W in (0.15, 0.3)],
+}
+
+
+def cursor_log(pop, path):
+    ang, sx, sy = math.radians(25.0), 900.0, 500.0
+    s = pop.samples.merge(pop.trials[["trial", "D", "W"]], on="trial")
+    c, si = math.cos(ang), math.sin(ang)
+    pd.DataFrame({"trial": s.trial, "t": s.t + 4.0 * s.trial,
+                  "x": np.round(sx + s.theta / PX * c), "y": np.round(sy + s.theta / PX * si),
+                  "start_x": sx, "start_y": sy, "target_x": sx + s.D / PX * c,
+                  "target_y": sy + s.D / PX * si, "W": s.W / PX}).to_csv(path, index=False)
+
+
+def per_task(pop, ref):
+    """Per task of ``ref`` (trials table): MT error, hit rates, spread ratio of ``pop``."""
+    rows = []
+    for (D, W), r in ref.groupby(["D", "W"]):
+        g = pop[np.isclose(pop.D, D) & np.isclose(pop.W, W)]
+        rows.append(dict(task=(D, W), mt=g.mt.mean() / r.mt.mean() - 1,
+                         hit=g.hit.mean() - r.hit.mean(),
+                         spread=np.std(g.theta_end - D) / max(np.std(r.theta_end - D), 1e-12)))
+    return rows
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--subjects", type=int, default=3)
+    ap.add_argument("--trials", type=int, default=15)
+    ap.add_argument("--seed", type=int, default=11)
+    a = ap.parse_args(argv)
+    warnings.simplefilter("ignore", UserWarning)  # a subject's tasks may extrapolate its parent
+    subs = make_subjects("default", a.subjects, a.seed)
+    tot = {"mt": [0, 0], "hit": [0, 0], "spread": [0, 0]}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, tasks in DESIGNS.items():
+            for k, sub in enumerate(subs):
+                t0 = time.time()
+                rec = dnapgen.generate(sub, tasks=tasks, trials=a.trials, seed=100 + k,
+                                       rate=125.0)
+                path = Path(tmp) / f"s{k}.csv"
+                cursor_log(rec, path)
+                print(f"== {name}, subject {k}", flush=True)
+                try:
+                    fit = dnapgen.fit_profile([path], scale=PX, unit="rad", progress=False)
+                except dnapgen.DnapgenError as exc:
+                    print(f"   FIT FAILS: {exc}")
+                    continue
+                for w in fit.diagnostics.get("warnings", []):
+                    print(f"   warning: {w}")
+                gen = dnapgen.generate(fit, tasks=tasks, trials=300, seed=7).trials
+                big = dnapgen.generate(sub, tasks=tasks, trials=300, seed=8).trials
+                rows = per_task(gen, rec.trials)
+                base = per_task(big, rec.trials)
+                for r, b in zip(rows, base):
+                    ok = (abs(r["mt"]) <= 0.15, abs(r["hit"]) <= 0.05,
+                          0.67 <= r["spread"] <= 1.5)
+                    for key, o in zip(("mt", "hit", "spread"), ok):
+                        tot[key][0] += o
+                        tot[key][1] += 1
+                    print(f"   D={r['task'][0]:g} W={r['task'][1]:g}: MT {r['mt']:+.1%} "
+                          f"(subject {b['mt']:+.1%})  hit {r['hit']:+.3f} ({b['hit']:+.3f})  "
+                          f"spread x{r['spread']:.2f} (x{b['spread']:.2f})"
+                          + ("" if all(ok) else "  *"))
+                print(f"   sigma_alpha {fit.noise.sigma_alpha:.3f} (subject "
+                      f"{sub.noise.sigma_alpha:.3f}), sigma_lambda {fit.noise.sigma_lambda:.3f} "
+                      f"({sub.noise.sigma_lambda:.3f}); {time.time() - t0:.1f} s", flush=True)
+    print("\ncells inside the limit: " + ", ".join(f"{k} {v[0]}/{v[1]}" for k, v in tot.items()))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
