@@ -146,6 +146,55 @@ def segments(x, fs, i_kf, peak_frac=motion.PEAK_FRAC, dip_frac=motion.DIP_FRAC):
     return [(bounds[k], peaks[k], bounds[k + 1]) for k in range(len(peaks))], end
 
 
+SEGMENT_KEYS = ("ratio", "intended", "travelled", "W", "speed", "amp_w", "dur", "delays")
+
+
+def _segment_rows(x, segs, i_on, target, W, fs, out):
+    """Append what the resolved segments ``segs`` of one trial (grid displacement ``x``,
+    onset index ``i_on``, absolute ``target``, width ``W``) show to the lists of ``out``
+    (:data:`SEGMENT_KEYS`): travelled / intended amplitude (intended at least W / 4), the
+    intended and travelled amplitudes, the width, the speed of the movement each completes
+    (the primary for the first), log2(1 + |travelled| / W), durations (bound to bound) and
+    the delays from one segment's peak to the next one's onset."""
+    for k, (a, m, b) in enumerate(segs):
+        intended = target - x[a]
+        travelled = x[b] - x[a]
+        if (b - a) / fs < MIN_SEGMENT:  # not resolved by the 10 Hz speed
+            continue
+        if abs(intended) >= W / 4:
+            out["ratio"].append(travelled / intended)
+        out["intended"].append(intended)
+        out["travelled"].append(travelled)
+        out["W"].append(W)
+        out["speed"].append(abs(x[b] - x[i_on]) / ((b - i_on) / fs) if k == 0
+                            else abs(travelled) / ((b - a) / fs))
+        out["amp_w"].append(math.log2(1 + abs(travelled) / W))
+        out["dur"].append((b - a) / fs)
+        if k + 1 < len(segs):
+            out["delays"].append((segs[k + 1][0] - m) / fs)
+
+
+def _segment_settings(seg, fs):
+    """The settings the segments show, read off them directly (gain, aim_sd, speed_sd, the
+    duration law and the delays: the module's docstring)."""
+    ratio, dur, amp_w = (np.array(seg[k], float) for k in ("ratio", "dur", "amp_w"))
+    intended, travelled = np.array(seg["intended"], float), np.array(seg["travelled"], float)
+    X = np.c_[np.ones_like(amp_w), amp_w]
+    (da, db), *_ = np.linalg.lstsq(X, dur, rcond=None)
+    pred = np.maximum(X @ [da, db], 1e-3)
+    gain = float(np.median(ratio)) if ratio.size else 1.0
+    aim_sd, speed_sd = _noise_fit(travelled - gain * intended, seg["speed"], seg["W"])
+    s = {"gain": gain, "speed_sd": speed_sd, "aim_sd": aim_sd,
+         "dur_a": float(da), "dur_b": float(db),
+         "dur_sd": float(_robust_sd(np.log(dur / pred))),
+         "dur_min": float(max(np.percentile(dur, 2), MIN_SEGMENT))}
+    if len(seg["delays"]) >= 3:
+        s["delay_median"], s["delay_sd"] = _lognormal_fit(seg["delays"], 1.0 / fs)
+    else:
+        s["delay_median"], s["delay_sd"] = float(np.median(dur)) / 2, 0.3
+    return s
+
+
 def _time_to_onset(data):
     """Per trial, the time (s) the simulated ballistic phase (recorded alpha, fitted lam)
     takes to pass 5 % of its peak speed; None without the DNAP and lam."""
@@ -316,8 +365,8 @@ def _within_sd(x, groups):
 def calibrate(data) -> dict:
     """Settings of ``submove`` from a :class:`dnapgen.interfaces.CalibrationData`."""
     fs = float(data.fs)
-    ratio, amp_w, dur, delays, n_after, x_switch = [], [], [], [], [], []
-    intended_, travelled_, seg_W_, ID_, speed_, t_switch = [], [], [], [], [], []
+    seg = {k: [] for k in SEGMENT_KEYS}
+    n_after, x_switch, ID_, t_switch = [], [], [], []
     rest_after, rest_before, D_, W_, T_, err, tail_T = [], [], [], [], [], [], []
     rec = []
     for p in data.trials:
@@ -334,23 +383,7 @@ def calibrate(data) -> dict:
                     "om": v[i_kf], "ac": np.gradient(v)[i_kf] * fs})
         x_switch.append(x[i_kf] - x[i_on])
         t_switch.append((i_kf - i_on) / fs)
-        for k, (a, m, b) in enumerate(segs):
-            intended = target - x[a]
-            travelled = x[b] - x[a]
-            if (b - a) / fs < MIN_SEGMENT:  # not resolved by the 10 Hz speed
-                continue
-            if abs(intended) >= W / 4:
-                ratio.append(travelled / intended)
-            intended_.append(intended)
-            travelled_.append(travelled)
-            seg_W_.append(W)
-            # the speed of the movement this one completes (the primary for the first)
-            speed_.append(abs(x[b] - x[i_on]) / ((b - i_on) / fs) if k == 0
-                          else abs(travelled) / ((b - a) / fs))
-            amp_w.append(math.log2(1 + abs(travelled) / W))
-            dur.append((b - a) / fs)
-            if k + 1 < len(segs):
-                delays.append((segs[k + 1][0] - m) / fs)
+        _segment_rows(x, segs, i_on, target, W, fs, seg)
         S = motion.speed(motion.lowpass(x[None, :], motion.CUTOFF, fs), fs)[0]
         fast = np.flatnonzero(S > ONSET * S.max())
         # the measured rest: from where speed last exceeds 5 % of peak to the trial's end
@@ -362,22 +395,8 @@ def calibrate(data) -> dict:
         ID_.append(math.log2(2 * p["D"] / W))
         T_.append(target - x[i_on])
         err.append((x[-1] - target) / W)
-    ratio, dur, amp_w = np.array(ratio), np.array(dur), np.array(amp_w)
-    intended, travelled, seg_W = np.array(intended_), np.array(travelled_), np.array(seg_W_)
-    speed = np.array(speed_)
-    X = np.c_[np.ones_like(amp_w), amp_w]
-    (da, db), *_ = np.linalg.lstsq(X, dur, rcond=None)
-    pred = np.maximum(X @ [da, db], 1e-3)
-    gain = float(np.median(ratio)) if ratio.size else 1.0
-    aim_sd, speed_sd = _noise_fit(travelled - gain * intended, speed, seg_W)
-    s = {"gain": gain, "speed_sd": speed_sd, "aim_sd": aim_sd,
-         "dur_a": float(da), "dur_b": float(db),
-         "dur_sd": float(_robust_sd(np.log(dur / pred))),
-         "dur_min": float(max(np.percentile(dur, 2), MIN_SEGMENT))}
-    if len(delays) >= 3:
-        s["delay_median"], s["delay_sd"] = _lognormal_fit(delays, 1.0 / fs)
-    else:
-        s["delay_median"], s["delay_sd"] = float(np.median(dur)) / 2, 0.3
+    s = _segment_settings(seg, fs)
+    dur = np.array(seg["dur"])
     t5 = _time_to_onset(data)
     lat = np.array(rest_before) - (np.nan_to_num(t5, nan=0.0) if t5 is not None else 0.0)
     if np.median(lat) > 1.0 / fs:
