@@ -31,6 +31,7 @@ from dnapgen.pipeline.subjects import make_subjects
 PX = 0.0025  # rad per pixel
 DESIGNS = {
     "4x3 (ID 1.3-6.3)": [(D, W) for D in (0.15, 0.3, 0.6, 1.2) for W in (0.03, 0.06, 0.12)],
+    "inside the parent's range": [(D, W) for D in (0.3, 0.45, 0.7, 0.9) for W in (0.06, 0.09, 0.15)],
     "one width": [(D, 0.08) for D in (0.2, 0.4, 0.8)],
     "wide targets": [(D, W) for D in (0.3, 0.6) for W in (0.15, 0.3)],
 }
@@ -57,6 +58,11 @@ def per_task(pop, ref):
     return rows
 
 
+def _inside(r):
+    """The per-task limits: MT within 15 %, hit rate within 5 points, spread x0.67-1.5."""
+    return abs(r["mt"]) <= 0.15, abs(r["hit"]) <= 0.05, 0.67 <= r["spread"] <= 1.5
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--subjects", type=int, default=3)
@@ -66,6 +72,7 @@ def main(argv=None):
     warnings.simplefilter("ignore", UserWarning)  # a subject's tasks may extrapolate its parent
     subs = make_subjects("default", a.subjects, a.seed)
     tot = {"mt": [0, 0], "hit": [0, 0], "spread": [0, 0]}
+    both = {"mt": [0, 0], "hit": [0, 0], "spread": [0, 0]}
     with tempfile.TemporaryDirectory() as tmp:
         for name, tasks in DESIGNS.items():
             for k, sub in enumerate(subs):
@@ -87,11 +94,12 @@ def main(argv=None):
                 rows = per_task(gen, rec.trials)
                 base = per_task(big, rec.trials)
                 for r, b in zip(rows, base):
-                    ok = (abs(r["mt"]) <= 0.15, abs(r["hit"]) <= 0.05,
-                          0.67 <= r["spread"] <= 1.5)
-                    for key, o in zip(("mt", "hit", "spread"), ok):
+                    ok, own = _inside(r), _inside(b)
+                    for key, o, w in zip(("mt", "hit", "spread"), ok, own):
                         tot[key][0] += o
                         tot[key][1] += 1
+                        both[key][0] += o and w
+                        both[key][1] += w
                     print(f"   D={r['task'][0]:g} W={r['task'][1]:g}: MT {r['mt']:+.1%} "
                           f"(subject {b['mt']:+.1%})  hit {r['hit']:+.3f} ({b['hit']:+.3f})  "
                           f"spread x{r['spread']:.2f} (x{b['spread']:.2f})"
@@ -100,6 +108,9 @@ def main(argv=None):
                       f"{sub.noise.sigma_alpha:.3f}), sigma_lambda {fit.noise.sigma_lambda:.3f} "
                       f"({sub.noise.sigma_lambda:.3f}); {time.time() - t0:.1f} s", flush=True)
     print("\ncells inside the limit: " + ", ".join(f"{k} {v[0]}/{v[1]}" for k, v in tot.items()))
+    print("of the cells where the subject's own population is inside the limit against its "
+          "recording, the fit is inside in: "
+          + ", ".join(f"{k} {v[0]}/{v[1]}" for k, v in both.items()))
 
 
 if __name__ == "__main__":

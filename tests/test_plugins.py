@@ -46,14 +46,23 @@ def test_builtins_come_through_entry_points():
     assert desc["rotary"]["version"] == dnapgen.__version__
 
 
-def test_custom_plant_from_plugins_dir_fit_and_generate(tmp_path, sd3_third):
-    d = tmp_path / "plugins"
+@pytest.fixture(scope="module")
+def gravity_fit(tmp_path_factory, sd3_third):
+    """(manager with the gravity plant from a plugins directory, the profile fitted through
+    it): one fit for the tests below (a fit through a generic plant's numpy path takes
+    about a minute)."""
+    d = tmp_path_factory.mktemp("gravity") / "plugins"
     d.mkdir()
     (d / "gravity.py").write_text(GRAVITY_PLANT)
     m = Manager(d)
-    assert "gravity" in m.components["plant"]
     prof = dnapgen.fit_profile([sd3_third], plant="gravity", scale=0.0025, unit="rad", name="grav",
-                               manager=m)
+                               manager=m, progress=False)
+    return m, prof
+
+
+def test_custom_plant_from_plugins_dir_fit_and_generate(gravity_fit):
+    m, prof = gravity_fit
+    assert "gravity" in m.components["plant"]
     assert prof.plant["name"] == "gravity" and prof.plant["linear"] is False
     pop = dnapgen.generate(prof, tasks=[(0.5, 0.1), (1.0, 0.05)], trials=20, seed=1, manager=m)
     s = pop.samples
@@ -66,7 +75,10 @@ def test_custom_plant_from_plugins_dir_fit_and_generate(tmp_path, sd3_third):
         dnapgen.generate(prof, tasks=[(0.5, 0.1)], trials=2, seed=1, plant="rotary", manager=m)
 
 
-def test_custom_plant_installed_package_via_cli(tmp_path, sd3_third):
+def test_custom_plant_installed_package_via_cli(tmp_path, gravity_fit):
+    """An installed package's plant is found through its entry point and generates through
+    the CLI. The profile is the one fitted through the same plant from a plugins directory
+    (``dnapgen fit --plant`` with a plugin's plant is covered in test_stories)."""
     site = _install_fake_dist(tmp_path)
     env = {**os.environ, "PYTHONPATH": str(site)}
     env.pop("DNAPGEN_PLUGINS_DIR", None)
@@ -76,9 +88,7 @@ def test_custom_plant_installed_package_via_cli(tmp_path, sd3_third):
     assert desc["gravity"]["provides"] == {"plant": ["gravity"]}
     assert desc["gravity"]["version"] == "0.1"
     prof = tmp_path / "grav.json"
-    subprocess.run([sys.executable, "-m", "dnapgen.cli", "fit", str(sd3_third), "--plant", "gravity",
-                    "--scale", "0.0025", "--unit", "rad", "--out", str(prof)], env=env,
-                   capture_output=True, text=True, check=True)
+    prof.write_text(json.dumps(gravity_fit[1].to_dict()))
     run = tmp_path / "run"
     r = subprocess.run([sys.executable, "-m", "dnapgen.cli", "generate", "--profile", str(prof),
                         "--task", "0.5,0.1", "--trials", "5", "--out", str(run) + "/", "--quiet"],

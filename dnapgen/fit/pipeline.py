@@ -20,6 +20,7 @@ from ..interfaces import CalibrationData
 from ..method.signal import MAX_TRIAL_SECONDS, check_trial, preprocess
 from ..plugins import get_manager
 from ..profile import AlphaModel, LamModel, Noise, Profile
+from ..units import RECORDING
 from ..validate import positive
 from .recipes import DNAP_RECIPES, balance_braking, build_dnap, fit_knots, heldout_rms
 from .recordings import read_recordings
@@ -65,8 +66,9 @@ def fit_profile(recordings, *, plant=None, plant_params=None, scale=1.0, unit=No
     """Fit a subject profile from recording files (see module docstring).
 
     ``scale`` multiplies recorded displacements (e.g. px -> rad) and ``unit`` names the
-    result's unit (without it: ``"rad"`` when ``scale != 1``, else ``"recording unit"``;
-    ``dnapgen fit`` names the latter ``"recording"``). ``plant`` and ``corrector`` default to the registry's defaults
+    result's unit (without it: ``"rad"`` when ``scale != 1``, else ``"recording"``, the unit
+    name that converts back to the recording's own through the profile's scale, as ``dnapgen
+    fit`` names it). ``plant`` and ``corrector`` default to the registry's defaults
     (:meth:`dnapgen.plugins.Manager.default`). Returns a :class:`~dnapgen.profile.Profile`.
     """
     manager = manager or get_manager()
@@ -279,7 +281,7 @@ def fit_profile(recordings, *, plant=None, plant_params=None, scale=1.0, unit=No
         "options": {k: opts[k] for k in sorted(opts)},
         "knots_source": knots["source"],
     }
-    unit = unit or ("rad" if scale != 1.0 else "recording unit")
+    unit = unit or ("rad" if scale != 1.0 else RECORDING)
     lin = bool(getattr(plant_obj, "linear", False))
     IDs = [math.log2(2 * d / w) for d, w in tasks]
     from ..lateral import from_recorded
