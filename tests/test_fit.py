@@ -73,8 +73,11 @@ def test_csv_reader_and_fit_recover_the_generating_subject(tmp_path):
 
 def test_csv_with_velocity_and_acceleration(tmp_path):
     p, _ = _synthetic_csv(tmp_path, with_derivs=True)
-    prof = dnapgen.fit_profile([p], name="synthetic2", unit="rad")
+    prof = dnapgen.fit_profile([p], name="synthetic2")
     assert prof.dnap.psi[0] > 0
+    # without a scale or a unit, the profile is in the recording's own unit, named as the
+    # CLI names it (the name that generates back in the recording's unit)
+    assert prof.unit == "recording"
 
 
 @pytest.mark.parametrize("text,msg", [
