@@ -27,7 +27,7 @@ the per-trial signal chain is :mod:`dnapgen.method.signal`.
 
 from ..method.signal import (MAX_TRIAL_SECONDS, ONSET_SPEED_LIMIT, _settle,  # noqa: F401
                              check_trial, preprocess)
-from ..rng import sigma_for_stall_share  # noqa: F401  (part of fit's public names)
+from ..rng import sigma_for_stall_share, stall_share_for_sigma  # noqa: F401  (part of fit's public names)
 from .pipeline import (DEFAULTS, HANDOVER_SLACK, SKIPPED_WARN, STALL_WARN,  # noqa: F401
                        _check_options, _handover, _Stages, calibrate_corrector, fit_profile,
                        fit_warnings)
@@ -36,4 +36,4 @@ from .recipes import (BALANCE_STEPS, DNAP_RECIPES, KNOTS_SOURCE, _one_braking_lo
                       knot_dnap, mean_dnap, scale_braking, smooth_pass)
 from .recordings import read_recordings  # noqa: F401
 from .timing import (ALPHA_FLOOR, RHO_MAX, _normal_score_corr, ballistic_time,  # noqa: F401
-                     match_lambda, stall_lambda, stall_share_for_sigma)
+                     match_lambda, stall_lambda)

@@ -20,12 +20,13 @@ from ..interfaces import CalibrationData
 from ..method.signal import MAX_TRIAL_SECONDS, check_trial, preprocess
 from ..plugins import get_manager
 from ..profile import AlphaModel, LamModel, Noise, Profile
+from ..rng import stall_share_for_sigma
 from ..units import RECORDING
 from ..validate import positive
 from .recipes import DNAP_RECIPES, balance_braking, build_dnap, fit_knots, heldout_rms
 from .recordings import read_recordings
 from .timing import (ALPHA_FLOOR, RHO_MAX, _fit_model, _normal_score_corr, _r2, _robust_sd,
-                     ballistic_time, match_lambda, stall_lambda, stall_share_for_sigma)
+                     ballistic_time, match_lambda, stall_lambda)
 
 LAMBDA_LAW = "log"  # how the fitted sigma_lambda scales lam_hat (dnapgen.profile.Noise)
 

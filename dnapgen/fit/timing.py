@@ -1,6 +1,6 @@
 """Per-trial lam and the timing models: the DNAP-driven ballistic time, the lam that matches
-a trial's onset-to-k_f time or stalls, the stall share of a noise level, and the nominal
-models' least squares."""
+a trial's onset-to-k_f time or stalls, and the nominal models' least squares (the stall
+share of a noise level is :func:`dnapgen.rng.stall_share_for_sigma`)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import math
 import numpy as np
 
 from ..engine import ballistic
-from ..rng import stall_share_for_sigma  # noqa: F401  (the fit's stall share)
+
 
 def ballistic_time(plant, psi, alpha, lam, t_max):
     b = ballistic(plant, psi, alpha, lam, rate=1000.0, t_max=t_max, record=False)
