@@ -1,6 +1,7 @@
 """The submove corrector: superposed submovements, exact rest, continuity, the stop rule,
 Meyer's amplitude-proportional noise, latency in MT, determinism, and the calibration seam."""
 
+import math
 import textwrap
 
 import numpy as np
@@ -358,6 +359,57 @@ def test_calibration_warnings_name_the_scaled_and_the_raw_values():
     (w,) = calibration_warnings(0.5, (0.5, 0.5), 0.3, 0.3, 0.05, 0.02, 2.0)
     assert "miss rate 0.020 against the recorded 0.050" in w and "at its bound (2 in the profile's unit, a quarter" in w
     assert calibration_warnings(0.5, (0.5, 0.5), 0.3, 0.3, 0.0, 0.0, 0.0) == []
+    # endpoint noise scaled so that the corrections converge; misses above the tolerance
+    (w,) = calibration_warnings(0.5, (0.5, 0.5), 0.3, 0.3, 0.02, 0.02, 0.0, 0.5, (0.6, 0.4), 0.05)
+    assert "endpoint noise scaled to 0.50" in w and "aim_sd 0.300, raw 0.600" in w
+    assert "speed_sd 0.200, raw 0.400" in w and "recorded 0.020 of trials" in w
+    (w,) = calibration_warnings(0.5, (0.5, 0.5), 0.3, 0.3, 0.02, 0.051, 0.0, 1.0, (0.6, 0.4), 0.05)
+    assert "miss rate 0.051 against the recorded 0.020: the profile misses more often" in w
+    assert calibration_warnings(0.5, (0.5, 0.5), 0.3, 0.3, 0.02, 0.05, 0.0, 1.0, (0.6, 0.4), 0.05) == []
+
+
+def test_miss_tolerance_is_two_binomial_standard_errors():
+    from dnapgen_submove.calibrate import _miss_tolerance
+
+    assert math.isclose(_miss_tolerance(0.1, 100), 2 * math.sqrt(0.1 * 0.9 / 100), rel_tol=1e-12)
+    # no recorded miss: the rate of one miss in n
+    assert math.isclose(_miss_tolerance(0.0, 50), 2 * math.sqrt(0.02 * 0.98 / 50), rel_tol=1e-12)
+
+
+def test_endpoint_noise_the_corrections_cannot_converge_with_is_scaled_down(monkeypatch, sd3):
+    """Segments that overstate the endpoint noise (here the measured aim and speed noise
+    times 3) make corrections that do not land in the target within ``k_max``
+    submovements: unscaled, the fitted subject misses about 15 % of P50's tasks against the
+    recorded 1.3 %. The calibration scales both noises by one factor until the model misses
+    as often as the recording, says so with the measured values beside the scaled ones, and
+    the generated population hits within 3 points of the recording."""
+    import dnapgen_submove.calibrate as cal
+
+    measured = cal._segment_settings
+    raw = {}
+
+    def noisy(seg, fs):
+        st = measured(seg, fs)
+        st["aim_sd"] *= 3.0
+        st["speed_sd"] *= 3.0
+        raw.update(st)  # copies of the values the calibration starts from
+        return st
+
+    monkeypatch.setattr(cal, "_segment_settings", noisy)
+    fit = dnapgen.fit_profile([sd3], scale=0.0025, unit="rad", progress=False)
+    st = fit.corrector["settings"]
+    diag = fit.diagnostics["corrector"]
+    f = diag["endpoint_noise_factor"]
+    assert 0.0 < f < 0.9
+    assert math.isclose(st["aim_sd"], f * raw["aim_sd"], rel_tol=1e-9)
+    assert math.isclose(st["speed_sd"], f * raw["speed_sd"], rel_tol=1e-9)
+    assert any(f"endpoint noise scaled to {f:.2f}" in w and f"raw {raw['aim_sd']:.3f}" in w
+               for w in fit.diagnostics["warnings"])
+    rec = diag["recorded_miss_rate"]
+    assert diag["simulated_miss_rate"] <= rec + cal._miss_tolerance(rec, 75) + 1e-12
+    tasks = [(D, W) for D in (0.25, 0.5, 1.0) for W in (0.05, 0.1, 0.2)]
+    hit = dnapgen.generate(fit, tasks=tasks, trials=300, seed=4).trials.hit.mean()
+    assert hit >= 1.0 - rec - 0.03, hit
 
 
 def test_the_error_of_seeing_does_not_grow_with_the_target():

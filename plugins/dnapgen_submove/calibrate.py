@@ -26,7 +26,9 @@ intended amplitude (target - position at onset) and travelled amplitude.
   simulated count is the one the segmentation finds in the simulated trials, so both sides
   are counted alike; at most the whole target at every recorded width;
 * ``see_sd``: the error of seeing that makes as many selections outside the target as
-  recorded (bisection), alternating with the zone's fit;
+  recorded (bisection), alternating with the zone's fit; before it, ``aim_sd`` and
+  ``speed_sd`` are scaled down by one factor when with them the model, seeing exactly,
+  already misses more often than the recording allows (:func:`_miss_tolerance`);
 * ``delay_*``: lognormal with the mean and SD of the recorded delays;
 * ``dwell_*``: the rest after the end of motion until the trial's end, less the part of it
   the model's own last submovements fill (their slow end below 5 % of peak speed,
@@ -468,13 +470,41 @@ def calibrate(data) -> dict:
                 lo = mid
         return 0.5 * (lo + hi)
 
+    def noise_for(law):
+        """The share of the segments' endpoint noise (aim and speed, one factor) with which
+        the model, seeing exactly, misses no more often than the recording allows (at most
+        :func:`_miss_tolerance` above its miss rate), by bisection; 1 when the measured noise
+        already does. Too much noise for the zone makes corrections that do not converge
+        within ``k_max`` submovements, and each such trial ends outside the target."""
+        def misses(f):
+            s["aim_sd"], s["speed_sd"] = f * noise0[0], f * noise0[1]
+            return miss_rate(0.0, law)
+
+        if misses(1.0) <= miss_limit:
+            return 1.0
+        lo, hi = 0.0, 1.0
+        for _ in range(20):
+            mid = 0.5 * (lo + hi)
+            if misses(mid) > want_miss:
+                hi = mid
+            else:
+                lo = mid
+        misses(lo)
+        return lo
+
     # the zone and the error of seeing, alternately (each given the other), the second and
-    # third time with the count compared as the segmentation finds it
+    # third time with the count compared as the segmentation finds it; where the measured
+    # endpoint noise makes the model miss more often than the recording, the noise is
+    # scaled down first (then the error of seeing adds no misses)
     want_miss = float(np.mean(~hit_rec))
+    miss_limit = want_miss + _miss_tolerance(want_miss, hit_rec.size)
+    noise0 = (s["aim_sd"], s["speed_sd"])
+    noise_f = 1.0
     ratio = None
     s["see_sd"] = 0.0
     for _ in range(3):
         law = law_for(s["see_sd"], ratio)
+        noise_f = noise_for(law)
         s["see_sd"] = see_for(law)
         ratio = detection_ratio({**s, **law})
     s.update(law)
@@ -526,10 +556,11 @@ def calibrate(data) -> dict:
                             _within_sd(np.array(tail_T), task),
                         "simulated_within_task_sd_switch_to_end_s": _within_sd(sim, taskr),
                         "timing_sd_factor": c,
+                        "endpoint_noise_factor": noise_f,
                         "recorded_mean_switch_to_end_s": float(np.mean(tail_T)),
                         "simulated_mean_switch_to_end_s": float(np.mean(sim))}
     warnings = calibration_warnings(c, sd0, _within_sd(sim, taskr), rec_sd, want_miss,
-                                    sim_miss, s["see_sd"])
+                                    sim_miss, s["see_sd"], noise_f, noise0, miss_limit)
     if warnings:
         s["diagnostics"]["warnings"] = warnings
     return s
@@ -538,7 +569,16 @@ def calibrate(data) -> dict:
 TIMING_FACTOR_LOW = 0.25  # below this share of the measured timing log-SDs, say so
 
 
-def calibration_warnings(c, sd0, sim_sd, rec_sd, want_miss=0.0, sim_miss=0.0, see_sd=0.0):
+def _miss_tolerance(rate, n):
+    """How far above a recorded miss rate ``rate`` (of ``n`` trials) a simulated one may lie
+    before it is not the same subject: two binomial standard errors, at a rate of at least
+    one miss in ``n``."""
+    p = max(rate, 1.0 / max(n, 1))
+    return 2.0 * math.sqrt(p * (1.0 - p) / max(n, 1))
+
+
+def calibration_warnings(c, sd0, sim_sd, rec_sd, want_miss=0.0, sim_miss=0.0, see_sd=0.0,
+                         noise_f=1.0, noise0=(0.0, 0.0), miss_limit=1.0):
     """One line per figure of this calibration a user should know of (``dnapgen fit``
     prints them and keeps them in the profile's ``diagnostics.warnings``):
 
@@ -549,7 +589,11 @@ def calibration_warnings(c, sd0, sim_sd, rec_sd, want_miss=0.0, sim_miss=0.0, se
       profile;
     * a recorded miss rate the error of seeing cannot reach (it stops at its bound, a quarter
       of the narrowest recorded target width): the profile then misses less often than its
-      subject."""
+      subject;
+    * the endpoint noise scaled below what the segments measure, with the measured values
+      beside it: with the measured noise the model's corrections did not converge inside
+      the target within ``k_max`` submovements as often as the recording's did;
+    * a simulated miss rate still above the recorded one by more than its sampling error."""
     out = []
     if c < TIMING_FACTOR_LOW:
         out.append(f"submovement timing noise scaled to {c:.2f} of what the recording's "
@@ -563,4 +607,13 @@ def calibration_warnings(c, sd0, sim_sd, rec_sd, want_miss=0.0, sim_miss=0.0, se
                    "of the narrowest target): the recorded misses are farther outside the target than "
                    "a subject who corrects what it sees would leave them (gross misses, such "
                    "as selections made before the movement ends, are not modelled)")
+    if noise_f < 1.0:
+        out.append(f"submovement endpoint noise scaled to {noise_f:.2f} of what the recording's "
+                   f"segments measure (aim_sd {noise_f * noise0[0]:.3f}, raw {noise0[0]:.3f}; "
+                   f"speed_sd {noise_f * noise0[1]:.3f}, raw {noise0[1]:.3f}): with the measured "
+                   "noise the model's corrections ended outside the target more often than the "
+                   f"recorded {want_miss:.3f} of trials")
+    if sim_miss > miss_limit:
+        out.append(f"miss rate {sim_miss:.3f} against the recorded {want_miss:.3f}: the profile "
+                   "misses more often than its subject")
     return out
