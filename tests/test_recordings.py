@@ -262,7 +262,13 @@ def test_recovery_from_a_cursor_log_of_a_known_profile(tmp_path):
       recovered, not one share): refits of 360-540 trials of this profile give 0.61-0.64
       where the truth is 0.54 at the narrowest (a bias toward a larger zone, the same in
       every refit: the bound is that bias, 0.08, plus about five times their scatter, 0.015)
-      and the whole target at the widest."""
+      and the whole target at the widest;
+    - the share of early selections at the widest calibrated targets (ID 1.32) between 0.5
+      and 1.2 of the truth, and falling with ID: two refits give 0.61 and 0.71 of it. An
+      early selection shows in the recording as a rest of 0 after the motion only when it
+      comes before the speed falls below 5 % of its peak; the fit counts those and scales
+      their odds by the share that do on its own continuations of the recorded trials,
+      which on this integer-pixel 125 Hz log is higher than on the log itself."""
     true = dnapgen.load_profile("default")
     tasks = [tuple(t) for t in true.tasks["calibrated"]]
     pop = dnapgen.generate(true, tasks=tasks, trials=40, seed=5, rate=125.0)
@@ -289,3 +295,12 @@ def test_recovery_from_a_cursor_log_of_a_known_profile(tmp_path):
     got, want = share(fit.corrector["settings"]), share(true.corrector["settings"])
     assert np.all(np.abs(got - np.minimum(want, 1.0)) < 0.15), (got, want)
     assert fit.corrector["settings"]["accept_exp"] > 0.15
+    from dnapgen_submove import early_share
+
+    def early(st, ID):
+        return early_share(st["early_a"], st["early_b"], ID)
+
+    lo_id = float(ID.min())
+    e_fit, e_true = early(fit.corrector["settings"], lo_id), early(true.corrector["settings"], lo_id)
+    assert 0.5 < e_fit / e_true < 1.2, (e_fit, e_true)
+    assert early(fit.corrector["settings"], float(ID.max())) < 0.5 * e_fit

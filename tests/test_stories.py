@@ -335,8 +335,17 @@ def test_csv_exporter_refuses_a_file_name_instead_of_making_a_folder(tmp_path, c
 def test_every_trial_ends_at_rest_on_its_last_sample(corrector, rate):
     """docs/formats.md: the last sample of a trial is the first grid time at or after the
     end of the movement, where the link rests: velocity and acceleration exactly zero, the
-    torque the plant's holding torque there, and theta_end that sample's angle."""
-    pop = dnapgen.generate(shipped_with(corrector), trials=40, seed=2, rate=rate)
+    torque the plant's holding torque there, and theta_end that sample's angle. (An early
+    selection of submove ends the trial before its last submovement has come to rest; they
+    are switched off here: test_submove tests where they fall.)"""
+    import attrs
+
+    prof = dnapgen.load_profile(shipped_with(corrector))
+    st = prof.corrector["settings"]
+    if "early_a" in st:
+        st = {**st, "early_a": 0.0, "early_b": 0.0}
+        prof = attrs.evolve(prof, corrector={**prof.corrector, "settings": st})
+    pop = dnapgen.generate(prof, trials=40, seed=2, rate=rate)
     tr = pop.trials.set_index("trial")
     assert (tr.status != "timeout").all()  # the guard's cut is not this property
     last = pop.samples.groupby("trial").tail(1).set_index("trial").loc[tr.index]

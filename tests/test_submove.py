@@ -152,7 +152,7 @@ def test_seen_endpoint_decides_and_misses_follow_from_it():
 def test_dwell_mean_grows_with_the_task_difficulty():
     import attrs
     corr = SubMove(**{**dnapgen.load_profile(PROFILE).corrector["settings"], "dwell_a": -3.0,
-                      "dwell_b": 0.4, "dwell_sd": 0.5})
+                      "dwell_b": 0.4, "dwell_sd": 0.5, "early_a": 0.0, "early_b": 0.0})
     n = 20000
     for D, W in ((0.5, 0.2), (0.5, 0.025)):
         plan, _ = _plan_of(corr, n=n, D=D, W=W)
@@ -162,6 +162,59 @@ def test_dwell_mean_grows_with_the_task_difficulty():
         se = want * np.sqrt(np.exp(0.5 ** 2) - 1) / np.sqrt(n)  # SD of the lognormal / sqrt(n)
         assert abs(dwell.mean() - want) < 4 * se
     assert attrs.has(SubMove)
+
+
+def test_early_selections_come_after_the_last_peak_near_the_endpoint():
+    """With a share p of early selections, that share of trials ends before its last
+    submovement has come to rest: after the last submovement's peak speed and once the
+    minimum-jerk share of its amplitude still to go is at most EARLY_SHORT W, uniformly in
+    the rest of it. The others rest for the dwell, exactly as without early selections."""
+    from dnapgen_submove import EARLY_SHORT, _last, early_share, early_window
+
+    st = {k: v for k, v in dnapgen.load_profile(PROFILE).corrector["settings"].items()
+          if k != "diagnostics"}
+    D, W, n = 0.5, 0.1, 20000
+    ID = math.log2(2 * D / W)
+    a, b = 1.0, -0.5  # the share at ID 3.32: 1 / (1 + exp(0.66)) = 0.34
+    p = 1.0 / (1.0 + math.exp(-(a + b * ID)))
+    assert early_share(a, b, ID) == pytest.approx(p, rel=1e-12)
+    assert early_share(0.0, 0.0, ID) == 0.0
+    plan, _ = _plan_of(SubMove(**{**st, "early_a": a, "early_b": b}), n=n, D=D, W=W)
+    none, _ = _plan_of(SubMove(**{**st, "early_a": 0.0, "early_b": 0.0}), n=n, D=D, W=W)
+    early = plan["end"] < plan["t_rest"]
+    assert abs(early.mean() - p) < 4 * math.sqrt(p * (1 - p) / n)
+    # the late ones: the same rest and a dwell drawn from the uniform's part above p
+    assert np.array_equal(plan["t_rest"], none["t_rest"])
+    assert np.all(plan["end"][~early] >= plan["t_rest"][~early])
+    S, T, A = plan["S"], plan["T"], plan["A"]
+    act = np.arange(A.shape[0])[:, None] < plan["n_sub"]  # the first n_sub are made
+    u_e, T_last = early_window(T, A, act, np.full(n, W))
+    S_last = _last(S, act)
+    u = (plan["end"][early] - S_last[early]) / T_last[early]
+    assert np.all(u >= u_e[early] - 1e-12) and np.all(u < 1.0)
+    v = (u - u_e[early]) / (1.0 - u_e[early])
+    assert abs(v.mean() - 0.5) < 4 * math.sqrt(1 / 12 / v.size)
+    # the window's start: past the peak, and where the minimum-jerk share left is EARLY_SHORT W
+    A_last = np.abs(_last(A, act))
+    left = 1.0 - u_e ** 3 * (10.0 - 15.0 * u_e + 6.0 * u_e ** 2)
+    far = EARLY_SHORT * W / A_last < 0.5  # a share to go below what is left at the peak
+    assert np.all(u_e >= 0.5)
+    assert np.allclose(left[far] * A_last[far], EARLY_SHORT * W, rtol=1e-6)
+    assert np.all(u_e[~far] <= 0.5 + 1e-8)
+
+
+def test_early_share_law_is_recovered():
+    from dnapgen_submove.calibrate import _early_fit
+
+    rng = np.random.default_rng(8)
+    n = 6000
+    ID = rng.uniform(1.0, 6.0, n)
+    p = 1.0 / (1.0 + np.exp(-(2.0 - 1.0 * ID)))
+    rest = np.where(rng.uniform(size=n) < p, 0.0, 0.2)
+    a, b = _early_fit(rest, ID)
+    # maximum likelihood: SEs about 0.09 and 0.03 at this n
+    assert a == pytest.approx(2.0, abs=0.35) and b == pytest.approx(-1.0, abs=0.12)
+    assert _early_fit(np.full(10, 0.1), np.linspace(1, 5, 10)) == (0.0, 0.0)
 
 
 def test_calibration_fits_recover_known_laws():
@@ -354,18 +407,18 @@ def test_calibration_warnings_name_the_scaled_and_the_raw_values():
     assert "0.410 s within tasks against the recorded 0.371 s even with none" in w
     (w,) = calibration_warnings(0.2, (0.5, 0.25), 0.3, 0.3)
     assert "scaled to 0.20" in w and "dur_sd 0.100" in w and "even with none" not in w
-    # a recorded miss rate out of reach of the error of seeing
-    assert calibration_warnings(0.5, (0.5, 0.5), 0.3, 0.3, 0.05, 0.025, 2.0) == []
-    (w,) = calibration_warnings(0.5, (0.5, 0.5), 0.3, 0.3, 0.05, 0.02, 2.0)
-    assert "miss rate 0.020 against the recorded 0.050" in w and "at its bound (2 in the profile's unit, a quarter" in w
-    assert calibration_warnings(0.5, (0.5, 0.5), 0.3, 0.3, 0.0, 0.0, 0.0) == []
+    # a recorded miss rate out of reach of the error of seeing, by more than one SE
+    assert calibration_warnings(0.5, (0.5, 0.5), 0.3, 0.3, 0.05, 0.041, 2.0, miss_tol=0.02) == []
+    (w,) = calibration_warnings(0.5, (0.5, 0.5), 0.3, 0.3, 0.05, 0.039, 2.0, miss_tol=0.02)
+    assert "miss rate 0.039 against the recorded 0.050" in w and "at its bound (2 in the profile's unit, a quarter" in w
+    assert calibration_warnings(0.5, (0.5, 0.5), 0.3, 0.3, 0.0, 0.0, 0.0, miss_tol=0.02) == []
     # endpoint noise scaled so that the corrections converge; misses above the tolerance
-    (w,) = calibration_warnings(0.5, (0.5, 0.5), 0.3, 0.3, 0.02, 0.02, 0.0, 0.5, (0.6, 0.4), 0.05)
+    (w,) = calibration_warnings(0.5, (0.5, 0.5), 0.3, 0.3, 0.02, 0.02, 0.0, 0.5, (0.6, 0.4), 0.03)
     assert "endpoint noise scaled to 0.50" in w and "aim_sd 0.300, raw 0.600" in w
     assert "speed_sd 0.200, raw 0.400" in w and "recorded 0.020 of trials" in w
-    (w,) = calibration_warnings(0.5, (0.5, 0.5), 0.3, 0.3, 0.02, 0.051, 0.0, 1.0, (0.6, 0.4), 0.05)
+    (w,) = calibration_warnings(0.5, (0.5, 0.5), 0.3, 0.3, 0.02, 0.051, 0.0, 1.0, (0.6, 0.4), 0.03)
     assert "miss rate 0.051 against the recorded 0.020: the profile misses more often" in w
-    assert calibration_warnings(0.5, (0.5, 0.5), 0.3, 0.3, 0.02, 0.05, 0.0, 1.0, (0.6, 0.4), 0.05) == []
+    assert calibration_warnings(0.5, (0.5, 0.5), 0.3, 0.3, 0.02, 0.049, 0.0, 1.0, (0.6, 0.4), 0.03) == []
 
 
 def test_miss_tolerance_is_two_binomial_standard_errors():

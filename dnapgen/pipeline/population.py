@@ -58,7 +58,8 @@ class Population:
     trials: pd.DataFrame
     """One row per trial: trial, subject, task, D, W, ID, alpha, lam, eps_alpha, eps_lambda,
     t_ballistic (s), latency (s: rest before movement onset, which is the samples' t = 0),
-    mt (s: latency + movement + selection dwell), theta_end, hit, status."""
+    mt (s: latency + movement + selection dwell, or latency + movement up to a selection
+    made before it came to rest), theta_end, hit, status."""
     samples: pd.DataFrame
     """One row per sample: trial, t (s), theta, omega, accel, torque, phase."""
     manifest: dict

@@ -20,8 +20,10 @@ Butterworth, 18 Hz, ``sosfiltfilt``), speed = |velocity| (central differences). 
   a task is the summary's ``end_sd_w``, the endpoint spread).
 
 Trials of different lengths are processed together as the rows of one matrix, each row
-continued at its last value after its end (a trial ends at rest, so the filter sees the rest
-continuing, as it would in a longer recording); speed samples past a row's end are ignored.
+continued at its last value after its end (a trial that ends at rest: the filter sees the
+rest continuing, as it would in a longer recording; one that ends at a selection made while
+still moving is continued alike, recorded or generated); speed samples past a row's end are
+ignored.
 Summaries are per task (mean over the task's trials) and the mean over tasks, as in
 :func:`summary`; ``corr_mt_motion`` is the within-task correlation of MT with motion time.
 """

@@ -16,7 +16,7 @@ plant), so the forearm swings in the XY plane; every other channel is 0. A frame
 One take holds all trials, one after another in trial order, with no gap frames: trial
 ``i`` occupies ``n_i = ceil(e_i * rate) + 1`` consecutive frames, ``e_i`` the end of its
 movement (``mt - latency``; its samples on the grid ``t = k / rate``, ``k = 0 .. n_i - 1``,
-the last at rest at or after the end), so its first frame is the sum of the ``n`` of the
+the last at or after the end), so its first frame is the sum of the ``n`` of the
 trials before it. ``Frame Time`` is ``1 / manifest["rate"]``.
 
 The engine adds to every trial one sample at the exact end of the ballistic phase, off the

@@ -25,12 +25,17 @@ After the ballistic (DNAP) phase, the corrective phase is a superposition of up 
 * durations follow a Fitts-like law of the planned amplitude ``T = (dur_a + dur_b log2(1 +
   |A| / W)) exp(dur_sd z - dur_sd^2 / 2)`` (a lognormal factor of mean 1; at least ``dur_min``);
 * after the last submovement the link rests at the final endpoint for a selection dwell
-  (lognormal of mean ``exp(dwell_a + dwell_b ID)``, log-SD ``dwell_sd``); before movement onset it rests for a reaction
+  (lognormal of mean ``exp(dwell_a + dwell_b ID)``, log-SD ``dwell_sd``); or, with a share
+  that falls with ID (:func:`early_share`), the selection is made before the last
+  submovement has come to rest: at a uniform time after its peak speed and after the
+  movement has at most ``EARLY_SHORT`` target widths left to go (:func:`early_window`),
+  and the trial ends there, still moving. Before movement onset the link rests for a reaction
   latency (lognormal, ``latency_median``, ``latency_sd``; 0 when the recording's MT does
   not include it), reported as the trial's ``latency`` (the samples start at onset).
 
-MT = latency + ballistic + corrective submovements + dwell: nothing is padded to a Fitts
-line, so MT, its slope over ID and its spread come from the simulated movement.
+MT = latency + ballistic + corrective submovements + dwell (or less the unfinished part of
+the last submovement for an early selection): nothing is padded to a Fitts line, so MT,
+its slope over ID and its spread come from the simulated movement.
 
 The reference is closed form (``closed_form = True``): the engine replays it through
 ``plant.inverse``, so the plant equation holds exactly. One compiled loop evaluates it
@@ -54,6 +59,7 @@ from .model import chain
 __version__ = dnapgen.__version__
 
 K_MAX = 6  # submovements that can be planned (the first + 5 corrections)
+EARLY_SHORT = 0.25  # an early selection is made within this many target widths of the endpoint
 Z_CLIP = 4.0  # normal draws are clipped to +-4 SD
 
 
@@ -72,6 +78,44 @@ def _nonneg(inst, attribute, value):
 def _kmax(inst, attribute, value):
     if not 1 <= value <= K_MAX:
         raise ValueError(f"setting k_max must be a whole number from 1 to {K_MAX}, got {value}")
+
+
+def early_share(a, b, ID):
+    """Share of early selections at ``ID``: ``1 / (1 + exp(-(a + b ID)))``; 0 when ``a``
+    and ``b`` are both 0 (no early selections)."""
+    ID = np.asarray(ID, float)
+    if a == 0.0 and b == 0.0:
+        return np.zeros(ID.shape)
+    return 1.0 / (1.0 + np.exp(-(a + b * ID)))
+
+
+def _last(X, active):
+    """Per trial, the value of ``X`` ((K, n): a duration or amplitude) for the last
+    submovement made."""
+    k = active.shape[0] - 1 - np.argmax(active[::-1], axis=0)
+    return X[k, np.arange(X.shape[1])]
+
+
+def mj_left(u):
+    """Share of a minimum-jerk displacement still to go at the share ``u`` of its duration."""
+    return 1.0 - u ** 3 * (10.0 + u * (-15.0 + u * 6.0))
+
+
+def early_window(T, A, active, W):
+    """Per trial, ``(u_e, T_last)``: an early selection falls at a share ``u`` in ``[u_e,
+    1)`` of the last submovement's duration ``T_last``, after its peak speed (``u_e >=
+    1/2``) and once the movement has at most :data:`EARLY_SHORT` target widths left to go
+    (the minimum-jerk share left ``1 - (10 u^3 - 15 u^4 + 6 u^5)``, solved by bisection): a
+    subject selects early only when the cursor is about to come to rest in the target."""
+    T_last, A_last = _last(T, active), np.abs(_last(A, active))
+    q = np.minimum(1.0, EARLY_SHORT * W / np.maximum(A_last, 1e-300))
+    lo, hi = np.full(W.shape, 0.5), np.ones(W.shape)
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        far = mj_left(mid) > q
+        lo = np.where(far, mid, lo)
+        hi = np.where(far, hi, mid)
+    return hi, T_last
 
 
 def _lognormal(u, median, sd):
@@ -126,6 +170,12 @@ class SubMove:
     """Log-SD of that delay."""
     k_max: int = attrs.field(default=K_MAX, converter=int, validator=_kmax)
     """Most submovements in the corrective phase."""
+    early_a: float = attrs.field(default=0.0, converter=float, validator=_finite)
+    """Log-odds of a selection made before the last submovement has come to rest (in the
+    window of :func:`early_window`) at ID 0: the share is ``1 / (1 + exp(-(early_a +
+    early_b ID)))`` (:func:`early_share`; ``early_a`` and ``early_b`` both 0: none)."""
+    early_b: float = attrs.field(default=0.0, converter=float, validator=_finite)
+    """Change of those log-odds per bit of ID."""
 
     name = "submove"
     closed_form = True
@@ -167,8 +217,13 @@ class SubMove:
                    if self.latency_median > 0 else np.zeros(n))
         ID = np.log2(2 * D / W)
         sd = self.dwell_sd
-        dwell = _lognormal(uniforms[:, 1], np.exp(self.dwell_a + self.dwell_b * ID - 0.5 * sd * sd),
-                           sd)
+        # one uniform decides an early selection (below the share) and places it, or draws
+        # the dwell (above it; rescaled to a uniform of its own)
+        u = uniforms[:, 1]
+        p = early_share(self.early_a, self.early_b, ID)
+        early = u < p
+        ud = np.where(early, 0.5, (u - p) / np.where(p < 1.0, 1.0 - p, 1.0))
+        dwell = _lognormal(ud, np.exp(self.dwell_a + self.dwell_b * ID - 0.5 * sd * sd), sd)
         S, T, A, active = chain(theta, t_switch, D, W, attrs.asdict(self), z, self.k_max)
         # the first submovement carries the switch state: its quintic ends at e_1 at rest
         e1 = theta + A[0]
@@ -177,8 +232,11 @@ class SubMove:
         final = e1
         for k in range(1, K):  # the same additions, in the same order, as the reference
             final = final + A[k]
+        u_e, T_last = early_window(T, A, active, W)
+        v = u / np.where(early, p, 1.0)  # uniform in [0, 1) where early
+        end = np.where(early, ends - (1.0 - u_e) * T_last * v, ends + dwell)
         return {"t0": t_switch, "S": S, "T": T, "A": A, "coef": coef, "e1": e1,
-                "final": final, "t_rest": ends, "end": ends + dwell, "latency": latency,
+                "final": final, "t_rest": ends, "end": end, "latency": latency,
                 "n_sub": active.sum(axis=0)}
 
     def end_time(self, plan):

@@ -30,8 +30,12 @@ intended amplitude (target - position at onset) and travelled amplitude.
   ``speed_sd`` are scaled down by one factor when with them the model, seeing exactly,
   already misses more often than the recording allows (:func:`_miss_tolerance`);
 * ``delay_*``: lognormal with the mean and SD of the recorded delays;
-* ``dwell_*``: the rest after the end of motion until the trial's end, less the part of it
-  the model's own last submovements fill (their slow end below 5 % of peak speed,
+* ``early_a``, ``early_b``: the trials whose measured rest after the motion is 0 (the
+  selection came while the speed was above 5 % of its peak), a logistic law of ID by
+  maximum likelihood; its odds divided by the share of early selections that the model's
+  continuations show as a rest of 0 (those made before the speed falls under 5 %);
+* ``dwell_*``: over the other trials, the rest after the end of motion until the trial's
+  end, less the part of it the model's own last submovements fill (their slow end below 5 % of peak speed,
   measured on the model's continuation of each recorded trial after its switch); its mean
   ``exp(dwell_a + dwell_b ID)`` by Poisson quasi-likelihood and ``dwell_sd`` from the
   spread of rest / mean (:func:`_dwell_fit`);
@@ -52,6 +56,7 @@ import math
 import numpy as np
 from dnapgen import motion
 
+from . import _last, early_share, early_window, mj_left
 from .model import chain
 
 ONSET = motion.ONSET_FRAC
@@ -213,14 +218,42 @@ def _time_to_onset(data):
     return np.where(ok, first, np.nan)
 
 
-def _simulate_tail(x0, t0, D, W, s, z, zd):
+def _simulate_tail(x0, t0, D, W, s, z, zd, ue):
     """Per trial, the simulated time (s) from the switch at ``x0`` to the selection: the
-    submovements, then the dwell (normals ``zd``)."""
-    S, T, _, active = chain(x0, t0, D, W, s, z, s["k_max"])
+    submovements, then the dwell (normals ``zd``), or an early selection in the last
+    submovement (uniforms ``ue``: below the early share, as the corrector draws it)."""
+    S, T, A, active = chain(x0, t0, D, W, s, z, s["k_max"])
     ends = np.where(active, S + T, -np.inf).max(axis=0) - t0
     sd = s["dwell_sd"]
     ID = np.log2(2 * D / W)
-    return ends + np.exp(s["dwell_a"] + s["dwell_b"] * ID - 0.5 * sd * sd + sd * zd)
+    p = early_share(s.get("early_a", 0.0), s.get("early_b", 0.0), ID)
+    early = ue < p
+    u_e, T_last = early_window(T, A, active, W)
+    return np.where(early, ends - (1.0 - u_e) * T_last * ue / np.where(early, p, 1.0),
+                    ends + np.exp(s["dwell_a"] + s["dwell_b"] * ID - 0.5 * sd * sd + sd * zd))
+
+
+def _early_fit(rest, ID):
+    """(early_a, early_b): the share of selections made while the speed is still above 5 %
+    of its peak (a measured rest of 0) as a logistic law of ID, ``1 / (1 + exp(-(a + b
+    ID)))``, by maximum likelihood (Newton steps, a small ridge so that a share of 0 or 1
+    at the extremes stays finite); (0, 0) when there are none."""
+    e = (np.asarray(rest, float) <= 0.0).astype(float)
+    x = np.asarray(ID, float)
+    if not e.any():
+        return 0.0, 0.0
+    X = np.c_[np.ones_like(x), x - x.mean()] if np.ptp(x) > 0 else np.ones((x.size, 1))
+    beta = np.zeros(X.shape[1])
+    for _ in range(100):
+        p = 1.0 / (1.0 + np.exp(-(X @ beta)))
+        H = X.T @ (X * (p * (1 - p))[:, None]) + 1e-3 * np.eye(X.shape[1])
+        step = np.linalg.solve(H, X.T @ (e - p) - 1e-3 * beta)
+        beta = beta + step
+        if np.max(np.abs(step)) < 1e-10:
+            break
+    if X.shape[1] == 1:
+        return float(beta[0]), 0.0
+    return float(beta[0] - beta[1] * x.mean()), float(beta[1])
 
 
 def _detected(rec, fs, s, z):
@@ -258,7 +291,7 @@ def _continued(rec, fs, s, z):
     th = np.split(_reference_numpy(plan, trial, t)[0], np.cumsum(n)[:-1])
     x = [np.r_[r["pre"], th_i + r["base"]] for r, th_i in zip(rec, th)]
     i_end = np.array([r["pre"].size for r in rec]) + np.round((ends - t0) * fs).astype(int)
-    return x, i_end, active
+    return x, i_end, active, T, A, W
 
 
 def _counts(rec, cont, fs):
@@ -269,7 +302,7 @@ def _counts(rec, cont, fs):
     slower than 10 % of the trial's peak speed, make no peak of their own, so the model's
     planned count and the count measured on a recording are not the same quantity; the
     likelihood compares like with like through this."""
-    x, _, active = cont
+    x, _, active = cont[:3]
     found = np.array([len(segments(x_i, fs, r["pre"].size)[0]) - 1
                       for r, x_i in zip(rec, x)], float)
     return found, active[1:].sum(axis=0)
@@ -281,12 +314,28 @@ def _still_before_rest(cont, fs):
     submovement ends: what the measured rest after the motion holds before the dwell
     starts (the slow end of the last submovement, and whole corrections too slow to pass
     the threshold)."""
-    x, i_end, _ = cont
+    x, i_end = cont[:2]
     out = np.empty(len(x))
     for k, x_i in enumerate(x):  # a calibration of a few hundred trials, not a hot path
         S = motion.speed(motion.lowpass(x_i[None, :], motion.CUTOFF, fs), fs)[0]
         fast = np.flatnonzero(S > ONSET * S.max())
         out[k] = max(i_end[k] - (fast[-1] if fast.size else i_end[k]), 0) / fs
+    return out
+
+
+def _early_shows(cont, fs, v):
+    """Per simulated trial (``cont``: :func:`_continued`), whether an early selection at the
+    share ``v`` (uniforms) of its window (:func:`early_window`) would be measured as a rest of
+    0 after the motion: the trial cut there, filtered and thresholded as a recording is, is
+    still above 5 % of its peak speed at its last sample."""
+    x, i_end, active, T, A, W = cont
+    u_e, T_last = early_window(T, A, active, W)
+    cut = i_end - np.round((1.0 - u_e) * T_last * v * fs).astype(int)
+    out = np.empty(len(x), bool)
+    for k, x_i in enumerate(x):  # a calibration of a few hundred trials, not a hot path
+        x_k = x_i[: max(int(cut[k]), 2) + 1]
+        S = motion.speed(motion.lowpass(x_k[None, :], motion.CUTOFF, fs), fs)[0]
+        out[k] = S[-1] > ONSET * S.max()
     return out
 
 
@@ -445,9 +494,22 @@ def calibrate(data) -> dict:
             out[g] = float(found[sel].mean() / planned[sel].mean()) if planned[sel].any() else 1.0
         return out
 
+    ue_miss = np.random.default_rng(20140406).uniform(size=x0r.size)
+
     def miss_rate(see_sd, law):
-        _, _, A, _ = chain(x0r, t0r, Dr, Wr, {**s, **law, "see_sd": see_sd}, z, 6)
-        return float(np.mean(np.abs(x0r + A.sum(axis=0) - Dr) > Wr / 2))
+        """Share of the simulated trials selected outside the target: at the final endpoint,
+        or for an early selection (once its law is fitted) that endpoint less the last
+        submovement's minimum-jerk share still to go."""
+        st = {**s, **law, "see_sd": see_sd}
+        _, T, A, act = chain(x0r, t0r, Dr, Wr, st, z, 6)
+        end = x0r + A.sum(axis=0)
+        p = early_share(st.get("early_a", 0.0), st.get("early_b", 0.0), np.log2(2 * Dr / Wr))
+        if p.any():
+            early = ue_miss < p
+            u_e, _ = early_window(T, A, act, Wr)
+            u = 1.0 - (1.0 - u_e) * ue_miss / np.where(early, p, 1.0)
+            end = np.where(early, end - mj_left(u) * _last(A, act), end)
+        return float(np.mean(np.abs(end - Dr) > Wr / 2))
 
     def see_for(law):
         """The error of seeing that selects outside the target as often as recorded
@@ -497,7 +559,8 @@ def calibrate(data) -> dict:
     # endpoint noise makes the model miss more often than the recording, the noise is
     # scaled down first (then the error of seeing adds no misses)
     want_miss = float(np.mean(~hit_rec))
-    miss_limit = want_miss + _miss_tolerance(want_miss, hit_rec.size)
+    miss_tol = _miss_tolerance(want_miss, hit_rec.size)
+    miss_limit = want_miss + miss_tol
     noise0 = (s["aim_sd"], s["speed_sd"])
     noise_f = 1.0
     ratio = None
@@ -514,9 +577,29 @@ def calibrate(data) -> dict:
     # taken from the model's own continuation of each recorded trial (its mean over draws),
     # the one the last detection ratio was measured on: its settings are the final ones
     still = _still_before_rest(last["cont"], fs).reshape(reps_det, -1).mean(axis=0)
+    # selections made before the motion ends (a measured rest of 0) are early selections;
+    # the dwell is fitted on the others. An early selection shows as a rest of 0 only when
+    # it comes before the speed falls below 5 % of peak: the odds planned are the odds
+    # measured over the share of early selections that do on the model's continuations,
+    # cut where each would be made and measured as a recording (weighted by the measured
+    # law at each trial's ID; exact where the share is small)
+    ra = np.array(rest_after)
+    a_e, b_e = _early_fit(ra, ID_)
+    shows = 1.0
+    if (a_e, b_e) != (0.0, 0.0):
+        wt = early_share(a_e, b_e, np.tile(np.array(ID_), reps_det))
+        v = np.random.default_rng(20140405).uniform(size=wt.size)
+        shows = float(np.sum(wt * _early_shows(last["cont"], fs, v)) / np.sum(wt))
+    s["early_a"] = a_e - math.log(max(shows, 0.2)) if (a_e, b_e) != (0.0, 0.0) else 0.0
+    s["early_b"] = b_e
+    if (a_e, b_e) != (0.0, 0.0):  # early selections miss too: the error of seeing again
+        s["see_sd"] = see_for(law)
+        sim_miss = miss_rate(s["see_sd"], law)
+    late = ra > 0.0
     s["dwell_a"], s["dwell_b"], s["dwell_sd"] = _dwell_fit(
-        np.maximum(np.array(rest_after) - still, 0.0), ID_)
+        np.maximum(ra[late] - still[late], 0.0), np.array(ID_)[late])
     zd = np.random.default_rng(20140402).standard_normal(x0r.size).clip(-4, 4)
+    ue = np.random.default_rng(20140404).uniform(size=x0r.size)
     # timing noise: the spread of segment durations and delays measured bound to bound
     # overstates it (neighbouring segments share a boundary, so an error in where the speed
     # dip falls lengthens one and shortens the next, and drawn independently those errors
@@ -527,7 +610,7 @@ def calibrate(data) -> dict:
 
     def spread(c):
         s.update(dur_sd=c * sd0[0], delay_sd=c * sd0[1])
-        return _within_sd(_simulate_tail(x0r, t0r, Dr, Wr, s, z, zd), taskr)
+        return _within_sd(_simulate_tail(x0r, t0r, Dr, Wr, s, z, zd, ue), taskr)
 
     lo, hi = 0.0, 1.0
     if spread(hi) <= rec_sd:
@@ -542,7 +625,7 @@ def calibrate(data) -> dict:
             lo = mid
     c = 0.5 * (lo + hi)
     s.update(dur_sd=c * sd0[0], delay_sd=c * sd0[1])
-    sim = _simulate_tail(x0r, t0r, Dr, Wr, s, z, zd)
+    sim = _simulate_tail(x0r, t0r, Dr, Wr, s, z, zd, ue)
     _, _, _, act = chain(x0r, t0r, Dr, Wr, s, z, 6)
     s["diagnostics"] = {"recorded_corrections_after_first": want,
                         "detected_over_planned_corrections": {
@@ -560,7 +643,7 @@ def calibrate(data) -> dict:
                         "recorded_mean_switch_to_end_s": float(np.mean(tail_T)),
                         "simulated_mean_switch_to_end_s": float(np.mean(sim))}
     warnings = calibration_warnings(c, sd0, _within_sd(sim, taskr), rec_sd, want_miss,
-                                    sim_miss, s["see_sd"], noise_f, noise0, miss_limit)
+                                    sim_miss, s["see_sd"], noise_f, noise0, miss_tol)
     if warnings:
         s["diagnostics"]["warnings"] = warnings
     return s
@@ -570,7 +653,7 @@ TIMING_FACTOR_LOW = 0.25  # below this share of the measured timing log-SDs, say
 
 
 def _miss_tolerance(rate, n):
-    """How far above a recorded miss rate ``rate`` (of ``n`` trials) a simulated one may lie
+    """How far from a recorded miss rate ``rate`` (of ``n`` trials) a simulated one may lie
     before it is not the same subject: two binomial standard errors, at a rate of at least
     one miss in ``n``."""
     p = max(rate, 1.0 / max(n, 1))
@@ -578,7 +661,7 @@ def _miss_tolerance(rate, n):
 
 
 def calibration_warnings(c, sd0, sim_sd, rec_sd, want_miss=0.0, sim_miss=0.0, see_sd=0.0,
-                         noise_f=1.0, noise0=(0.0, 0.0), miss_limit=1.0):
+                         noise_f=1.0, noise0=(0.0, 0.0), miss_tol=1.0):
     """One line per figure of this calibration a user should know of (``dnapgen fit``
     prints them and keeps them in the profile's ``diagnostics.warnings``):
 
@@ -587,13 +670,14 @@ def calibration_warnings(c, sd0, sim_sd, rec_sd, want_miss=0.0, sim_miss=0.0, se
       the time from switch to selection as much as (or more than) the recording's, so the
       subject's own variability of submovement durations and delays is mostly not in the
       profile;
-    * a recorded miss rate the error of seeing cannot reach (it stops at its bound, a quarter
-      of the narrowest recorded target width): the profile then misses less often than its
-      subject;
+    * a recorded miss rate the error of seeing cannot reach within one binomial standard
+      error (``miss_tol / 2``; it stops at its bound, a quarter of the narrowest recorded
+      target width): the profile then misses less often than its subject;
     * the endpoint noise scaled below what the segments measure, with the measured values
       beside it: with the measured noise the model's corrections did not converge inside
       the target within ``k_max`` submovements as often as the recording's did;
-    * a simulated miss rate still above the recorded one by more than its sampling error."""
+    * a simulated miss rate still above the recorded one by more than ``miss_tol`` (two
+      binomial standard errors, :func:`_miss_tolerance`)."""
     out = []
     if c < TIMING_FACTOR_LOW:
         out.append(f"submovement timing noise scaled to {c:.2f} of what the recording's "
@@ -601,19 +685,19 @@ def calibration_warnings(c, sd0, sim_sd, rec_sd, want_miss=0.0, sim_miss=0.0, se
                    f"{c * sd0[1]:.3f}, raw {sd0[1]:.3f}): the simulated time from switch to "
                    f"selection spreads {sim_sd:.3f} s within tasks against the recorded "
                    f"{rec_sd:.3f} s" + (" even with none" if c == 0 else ""))
-    if want_miss > 0 and sim_miss < 0.5 * want_miss:
+    if sim_miss < want_miss - 0.5 * miss_tol:
         out.append(f"miss rate {sim_miss:.3f} against the recorded {want_miss:.3f} with the "
                    f"error of seeing at its bound ({see_sd:.3g} in the profile's unit, a quarter "
                    "of the narrowest target): the recorded misses are farther outside the target than "
-                   "a subject who corrects what it sees would leave them (gross misses, such "
-                   "as selections made before the movement ends, are not modelled)")
+                   "a subject who corrects what it sees would leave them (gross misses are not "
+                   "modelled)")
     if noise_f < 1.0:
         out.append(f"submovement endpoint noise scaled to {noise_f:.2f} of what the recording's "
                    f"segments measure (aim_sd {noise_f * noise0[0]:.3f}, raw {noise0[0]:.3f}; "
                    f"speed_sd {noise_f * noise0[1]:.3f}, raw {noise0[1]:.3f}): with the measured "
                    "noise the model's corrections ended outside the target more often than the "
                    f"recorded {want_miss:.3f} of trials")
-    if sim_miss > miss_limit:
+    if sim_miss > want_miss + miss_tol:
         out.append(f"miss rate {sim_miss:.3f} against the recorded {want_miss:.3f}: the profile "
                    "misses more often than its subject")
     return out
