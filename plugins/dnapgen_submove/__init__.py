@@ -118,6 +118,20 @@ def early_window(T, A, active, W):
     return hi, T_last
 
 
+def early_draw(u, p):
+    """``(early, v)``: which uniforms ``u`` fall below the early share ``p``, and for those
+    ``u`` rescaled to a uniform of its own on [0, 1) (where it places the selection)."""
+    early = u < p
+    return early, u / np.where(early, p, 1.0)
+
+
+def early_lead(T, A, active, W, v):
+    """Per trial, how long (s) before its last submovement ends an early selection at the
+    share ``v`` of its window (:func:`early_window`) is made."""
+    u_e, T_last = early_window(T, A, active, W)
+    return (1.0 - u_e) * T_last * v
+
+
 def _lognormal(u, median, sd):
     from scipy.special import ndtri  # on first use: loading the plugin stays light
     return median * np.exp(sd * np.clip(ndtri(u), -Z_CLIP, Z_CLIP))
@@ -221,7 +235,7 @@ class SubMove:
         # the dwell (above it; rescaled to a uniform of its own)
         u = uniforms[:, 1]
         p = early_share(self.early_a, self.early_b, ID)
-        early = u < p
+        early, v = early_draw(u, p)
         ud = np.where(early, 0.5, (u - p) / np.where(p < 1.0, 1.0 - p, 1.0))
         dwell = _lognormal(ud, np.exp(self.dwell_a + self.dwell_b * ID - 0.5 * sd * sd), sd)
         S, T, A, active = chain(theta, t_switch, D, W, attrs.asdict(self), z, self.k_max)
@@ -232,9 +246,7 @@ class SubMove:
         final = e1
         for k in range(1, K):  # the same additions, in the same order, as the reference
             final = final + A[k]
-        u_e, T_last = early_window(T, A, active, W)
-        v = u / np.where(early, p, 1.0)  # uniform in [0, 1) where early
-        end = np.where(early, ends - (1.0 - u_e) * T_last * v, ends + dwell)
+        end = np.where(early, ends - early_lead(T, A, active, W, v), ends + dwell)
         return {"t0": t_switch, "S": S, "T": T, "A": A, "coef": coef, "e1": e1,
                 "final": final, "t_rest": ends, "end": end, "latency": latency,
                 "n_sub": active.sum(axis=0)}

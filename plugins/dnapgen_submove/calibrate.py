@@ -56,7 +56,7 @@ import math
 import numpy as np
 from dnapgen import motion
 
-from . import _last, early_share, early_window, mj_left
+from . import _last, early_draw, early_lead, early_share, mj_left
 from .model import chain
 
 ONSET = motion.ONSET_FRAC
@@ -226,10 +226,8 @@ def _simulate_tail(x0, t0, D, W, s, z, zd, ue):
     ends = np.where(active, S + T, -np.inf).max(axis=0) - t0
     sd = s["dwell_sd"]
     ID = np.log2(2 * D / W)
-    p = early_share(s.get("early_a", 0.0), s.get("early_b", 0.0), ID)
-    early = ue < p
-    u_e, T_last = early_window(T, A, active, W)
-    return np.where(early, ends - (1.0 - u_e) * T_last * ue / np.where(early, p, 1.0),
+    early, v = early_draw(ue, early_share(s["early_a"], s["early_b"], ID))
+    return np.where(early, ends - early_lead(T, A, active, W, v),
                     ends + np.exp(s["dwell_a"] + s["dwell_b"] * ID - 0.5 * sd * sd + sd * zd))
 
 
@@ -329,8 +327,7 @@ def _early_shows(cont, fs, v):
     0 after the motion: the trial cut there, filtered and thresholded as a recording is, is
     still above 5 % of its peak speed at its last sample."""
     x, i_end, active, T, A, W = cont
-    u_e, T_last = early_window(T, A, active, W)
-    cut = i_end - np.round((1.0 - u_e) * T_last * v * fs).astype(int)
+    cut = i_end - np.round(early_lead(T, A, active, W, v) * fs).astype(int)
     out = np.empty(len(x), bool)
     for k, x_i in enumerate(x):  # a calibration of a few hundred trials, not a hot path
         x_k = x_i[: max(int(cut[k]), 2) + 1]
@@ -495,6 +492,7 @@ def calibrate(data) -> dict:
         return out
 
     ue_miss = np.random.default_rng(20140406).uniform(size=x0r.size)
+    IDr = np.log2(2 * Dr / Wr)
 
     def miss_rate(see_sd, law):
         """Share of the simulated trials selected outside the target: at the final endpoint,
@@ -503,11 +501,10 @@ def calibrate(data) -> dict:
         st = {**s, **law, "see_sd": see_sd}
         _, T, A, act = chain(x0r, t0r, Dr, Wr, st, z, 6)
         end = x0r + A.sum(axis=0)
-        p = early_share(st.get("early_a", 0.0), st.get("early_b", 0.0), np.log2(2 * Dr / Wr))
+        p = early_share(st.get("early_a", 0.0), st.get("early_b", 0.0), IDr)
         if p.any():
-            early = ue_miss < p
-            u_e, _ = early_window(T, A, act, Wr)
-            u = 1.0 - (1.0 - u_e) * ue_miss / np.where(early, p, 1.0)
+            early, v = early_draw(ue_miss, p)
+            u = 1.0 - early_lead(T, A, act, Wr, v) / _last(T, act)
             end = np.where(early, end - mj_left(u) * _last(A, act), end)
         return float(np.mean(np.abs(end - Dr) > Wr / 2))
 
@@ -585,14 +582,13 @@ def calibrate(data) -> dict:
     # law at each trial's ID; exact where the share is small)
     ra = np.array(rest_after)
     a_e, b_e = _early_fit(ra, ID_)
-    shows = 1.0
+    s["early_a"], s["early_b"] = a_e, b_e
     if (a_e, b_e) != (0.0, 0.0):
         wt = early_share(a_e, b_e, np.tile(np.array(ID_), reps_det))
         v = np.random.default_rng(20140405).uniform(size=wt.size)
         shows = float(np.sum(wt * _early_shows(last["cont"], fs, v)) / np.sum(wt))
-    s["early_a"] = a_e - math.log(max(shows, 0.2)) if (a_e, b_e) != (0.0, 0.0) else 0.0
-    s["early_b"] = b_e
-    if (a_e, b_e) != (0.0, 0.0):  # early selections miss too: the error of seeing again
+        s["early_a"] = a_e - math.log(max(shows, 0.2))
+        # early selections miss too: the error of seeing again
         s["see_sd"] = see_for(law)
         sim_miss = miss_rate(s["see_sd"], law)
     late = ra > 0.0
