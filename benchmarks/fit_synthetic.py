@@ -15,7 +15,6 @@ error a recording of that size allows).
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import tempfile
 import time
@@ -23,10 +22,12 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
-import dnapgen
-from dnapgen.pipeline.subjects import make_subjects
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from tests import variants as V  # noqa: E402
+
+import dnapgen  # noqa: E402
+from dnapgen.pipeline.subjects import make_subjects  # noqa: E402
 
 PX = 0.0025  # rad per pixel
 DESIGNS = {
@@ -38,13 +39,10 @@ DESIGNS = {
 
 
 def cursor_log(pop, path):
-    ang, sx, sy = math.radians(25.0), 900.0, 500.0
-    s = pop.samples.merge(pop.trials[["trial", "D", "W"]], on="trial")
-    c, si = math.cos(ang), math.sin(ang)
-    pd.DataFrame({"trial": s.trial, "t": s.t + 4.0 * s.trial,
-                  "x": np.round(sx + s.theta / PX * c), "y": np.round(sy + s.theta / PX * si),
-                  "start_x": sx, "start_y": sy, "target_x": sx + s.D / PX * c,
-                  "target_y": sy + s.D / PX * si, "W": s.W / PX}).to_csv(path, index=False)
+    """The recording of a synthetic subject: integer pixels on a screen axis tilted 25
+    degrees, a session clock of 4 s per trial."""
+    return V.population_log(pop, path, PX, angle=25.0, origin=(900.0, 500.0), clock=4.0,
+                            integer=True)
 
 
 def per_task(pop, ref):

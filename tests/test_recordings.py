@@ -198,13 +198,7 @@ def test_all_stalled_heldout_is_not_printed_as_inf():
 
 def _cursor_log(pop, path, px=SCALE):
     """A population as a cursor log: pixels on a tilted screen axis, a session clock."""
-    ang, sx, sy = math.radians(-20), 1500.0, 700.0
-    s = pop.samples.merge(pop.trials[["trial", "D", "W"]], on="trial")
-    c, si = math.cos(ang), math.sin(ang)
-    pd.DataFrame({"trial": s.trial, "t": s.t + 3.0 * s.trial,
-                  "x": sx + s.theta / px * c, "y": sy + s.theta / px * si,
-                  "start_x": sx, "start_y": sy, "target_x": sx + s.D / px * c,
-                  "target_y": sy + s.D / px * si, "W": s.W / px}).to_csv(path, index=False)
+    return V.population_log(pop, path, px)
 
 
 def test_misses_out_of_reach_of_seeing_do_not_wreck_the_timing(tmp_path):

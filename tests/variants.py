@@ -9,9 +9,11 @@ braking) in a way whose effect on a correct fit is known, so tests and
 from __future__ import annotations
 
 import csv
+import math
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 from dnapgen.examples import P50
 
@@ -119,4 +121,23 @@ def cursor_log(path, rate=60.0, dwell=0.0, integer=True, shift=0.0, src=P50):
         w = csv.writer(fh)
         w.writerow(["trial", "t", "x", "y", "start_x", "start_y", "target_x", "target_y", "W", "D"])
         w.writerows(rows)
+    return Path(path)
+
+
+def population_log(pop, path, px, angle=-20.0, origin=(1500.0, 700.0), clock=3.0,
+                   integer=False):
+    """A generated population (``pop``: trials and samples frames) as a long-CSV cursor log:
+    displacement ``theta / px`` pixels along a screen axis at ``angle`` degrees from
+    ``origin``, each trial's clock starting ``clock`` s after the previous one's (a session
+    clock), pixels rounded to integers with ``integer``; per-trial start and target
+    columns and ``W`` in pixels."""
+    ang, (sx, sy) = math.radians(angle), origin
+    s = pop.samples.merge(pop.trials[["trial", "D", "W"]], on="trial")
+    c, si = math.cos(ang), math.sin(ang)
+    x, y = sx + s.theta / px * c, sy + s.theta / px * si
+    if integer:
+        x, y = np.round(x), np.round(y)
+    pd.DataFrame({"trial": s.trial, "t": s.t + clock * s.trial, "x": x, "y": y,
+                  "start_x": sx, "start_y": sy, "target_x": sx + s.D / px * c,
+                  "target_y": sy + s.D / px * si, "W": s.W / px}).to_csv(path, index=False)
     return Path(path)
