@@ -52,6 +52,7 @@ intended amplitude (target - position at onset) and travelled amplitude.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from dnapgen import motion
@@ -260,13 +261,29 @@ def _detected(rec, fs, s, z):
     return _counts(rec, _continued(rec, fs, s, z), fs)[0]
 
 
+class Continued(NamedTuple):
+    """The recorded trials continued by the model (:func:`_continued`)."""
+
+    x: list
+    """Per trial, the displacement from its first sample on the recording's grid."""
+    i_end: np.ndarray
+    """Per trial, the grid index where its last submovement ends."""
+    active: np.ndarray
+    """(K, n): the submovements made."""
+    T: np.ndarray
+    """(K, n): their durations, s."""
+    A: np.ndarray
+    """(K, n): their amplitudes."""
+    W: np.ndarray
+    """Per trial, the target width."""
+
+
 def _continued(rec, fs, s, z):
     """Each recorded trial (``rec``: grid displacement, onset and switch indices, target and
     switch state) continued after its switch by the corrector's own reference (the first
     submovement a quintic from the recorded switch state, then the superposed minimum-jerk
-    corrections), on the recording's grid, to 0.2 s after its last submovement: ``(x,
-    i_end, active)``, the whole trials' displacement from their first sample (list), the
-    grid index where the last submovement ends, and the model's ``active`` submovements."""
+    corrections), on the recording's grid, to 0.2 s after its last submovement, with the
+    model's submovements (:class:`Continued`)."""
     from dnapgen.method.submovement import quintic
 
     from . import _reference_numpy
@@ -289,7 +306,7 @@ def _continued(rec, fs, s, z):
     th = np.split(_reference_numpy(plan, trial, t)[0], np.cumsum(n)[:-1])
     x = [np.r_[r["pre"], th_i + r["base"]] for r, th_i in zip(rec, th)]
     i_end = np.array([r["pre"].size for r in rec]) + np.round((ends - t0) * fs).astype(int)
-    return x, i_end, active, T, A, W
+    return Continued(x, i_end, active, T, A, W)
 
 
 def _counts(rec, cont, fs):
@@ -300,7 +317,7 @@ def _counts(rec, cont, fs):
     slower than 10 % of the trial's peak speed, make no peak of their own, so the model's
     planned count and the count measured on a recording are not the same quantity; the
     likelihood compares like with like through this."""
-    x, _, active = cont[:3]
+    x, active = cont.x, cont.active
     found = np.array([len(segments(x_i, fs, r["pre"].size)[0]) - 1
                       for r, x_i in zip(rec, x)], float)
     return found, active[1:].sum(axis=0)
@@ -312,7 +329,7 @@ def _still_before_rest(cont, fs):
     submovement ends: what the measured rest after the motion holds before the dwell
     starts (the slow end of the last submovement, and whole corrections too slow to pass
     the threshold)."""
-    x, i_end = cont[:2]
+    x, i_end = cont.x, cont.i_end
     out = np.empty(len(x))
     for k, x_i in enumerate(x):  # a calibration of a few hundred trials, not a hot path
         S = motion.speed(motion.lowpass(x_i[None, :], motion.CUTOFF, fs), fs)[0]
@@ -326,8 +343,8 @@ def _early_shows(cont, fs, v):
     share ``v`` (uniforms) of its window (:func:`early_window`) would be measured as a rest of
     0 after the motion: the trial cut there, filtered and thresholded as a recording is, is
     still above 5 % of its peak speed at its last sample."""
-    x, i_end, active, T, A, W = cont
-    cut = i_end - np.round(early_lead(T, A, active, W, v) * fs).astype(int)
+    x = cont.x
+    cut = cont.i_end - np.round(early_lead(cont.T, cont.A, cont.active, cont.W, v) * fs).astype(int)
     out = np.empty(len(x), bool)
     for k, x_i in enumerate(x):  # a calibration of a few hundred trials, not a hot path
         x_k = x_i[: max(int(cut[k]), 2) + 1]
