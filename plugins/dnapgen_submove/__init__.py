@@ -246,7 +246,9 @@ class SubMove:
         final = e1
         for k in range(1, K):  # the same additions, in the same order, as the reference
             final = final + A[k]
-        end = np.where(early, ends - early_lead(T, A, active, W, v), ends + dwell)
+        end = ends + dwell
+        if early.any():  # the window is solved only where a selection falls in it
+            end = np.where(early, ends - early_lead(T, A, active, W, v), end)
         return {"t0": t_switch, "S": S, "T": T, "A": A, "coef": coef, "e1": e1,
                 "final": final, "t_rest": ends, "end": end, "latency": latency,
                 "n_sub": active.sum(axis=0)}
