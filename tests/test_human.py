@@ -52,27 +52,47 @@ def test_positional_variance_rises_and_falls(design_pop):
         assert 0 < k_peak < var.size - 1
 
 
-@pytest.mark.xfail(strict=True, reason="the largest jump (0.12 of peak) is under the recorded 0.258, but in 4 of 1350 trials the jump at the switch exceeds the trial's largest elsewhere by up to 9 %: a first submovement that reverses the momentum carried past the target in 0.15-0.2 s starts with a large jerk (its duration follows the planned amplitude, not the carried speed)")
-def test_acceleration_is_smooth_and_switch_is_not_a_jump(design_pop):
-    s = design_pop.samples
+def _relative_jumps(pop):
+    """Per pair of consecutive samples of one trial, |delta accel| over the trial's peak
+    |accel|; with the trial of each pair and whether the pair spans the switch."""
+    s = pop.samples
     ids = s.trial.to_numpy()
     a = s.accel.to_numpy()
     ph = s.phase.cat.codes.to_numpy()
     same = ids[1:] == ids[:-1]
-    jump = np.abs(np.diff(a))
     peak = s.assign(aa=np.abs(a)).groupby("trial").aa.max().to_numpy()
     pk = peak[np.searchsorted(np.unique(ids), ids[1:])]
-    rel = np.where(same, jump / pk, 0)
-    # the recorded trials after the paper's filter show 15-25 % of peak between 500 Hz samples
-    assert rel.max() <= design_pop_profile_jump()
-    at_switch = same & (ph[1:] != ph[:-1])
-    # per trial: the jump at the switch is not larger than the largest jump elsewhere
-    tr_of = ids[1:]
-    for t in np.unique(tr_of[at_switch])[:200]:
-        m = tr_of == t
-        sw = rel[m & at_switch].max()
-        other = rel[m & ~at_switch].max()
-        assert sw <= other + 1e-12
+    rel = np.where(same, np.abs(np.diff(a)) / pk, 0.0)
+    return rel, ids[1:], same & (ph[1:] != ph[:-1])
+
+
+def test_acceleration_jumps_are_no_larger_than_recorded(design_pop):
+    """Each trial's largest acceleration jump, against the recorded trials' (after the
+    paper's filter). A maximum over 1,350 generated trials is not comparable with one over
+    the 75 recorded: if both came from one law, a new trial would exceed the recorded
+    maximum with a probability that is Beta(1, n) distributed, so at most 1 - 0.05^(1/n)
+    (3.9 % for 75 trials) at 95 % confidence. The generated share above it must stay under
+    that (plus 3 binomial SEs of its own estimate), and the typical trial must be no
+    jerkier than the typical recorded one."""
+    rel, tr, _ = _relative_jumps(design_pop)
+    u = np.unique(tr)
+    per = np.zeros(u.size)
+    np.maximum.at(per, np.searchsorted(u, tr), rel)
+    diag = dnapgen.load_profile("default").diagnostics
+    ref, n = diag["recorded_accel_jump"], diag["trials_used"]
+    share = float(np.mean(per > ref["max"]))
+    bound = 1.0 - 0.05 ** (1.0 / n) + 3.0 * np.sqrt(share * (1.0 - share) / per.size)
+    assert share <= bound, (share, bound)
+    assert np.median(per) <= ref["median"], (np.median(per), ref["median"])
+
+
+@pytest.mark.xfail(strict=True, reason="in 2 of 1350 trials the jump at the switch exceeds the trial's largest elsewhere by up to 3 %: a first submovement that reverses the momentum carried past the target in 0.15-0.2 s starts with a large jerk (its duration follows the planned amplitude, not the carried speed)")
+def test_switch_is_not_a_jump(design_pop):
+    """Per trial: the jump at the switch is not larger than the largest jump elsewhere."""
+    rel, tr, at_switch = _relative_jumps(design_pop)
+    for t in np.unique(tr[at_switch]):
+        m = tr == t
+        assert rel[m & at_switch].max() <= rel[m & ~at_switch].max() + 1e-12, t
 
 
 def test_every_trial_is_unique(design_pop):
@@ -110,8 +130,3 @@ def test_default_profile_reproduces_its_subject(default_profile):
     recv = np.array([rec[f"{D:g},{W:g}"] for D, W in sim.index])
     slope_rec = np.polyfit(ID, recv, 1)[0]
     assert abs(slope_sim / slope_rec - 1) <= 0.20
-
-
-def design_pop_profile_jump():
-    """Largest acceleration jump the recorded trials show after the paper's filter."""
-    return dnapgen.load_profile("default").diagnostics["recorded_accel_jump"]["max"]
