@@ -85,9 +85,38 @@ def test_cursor_log_reads_like_the_trace_it_was_sampled_from(tmp_path, sd3):
         np.testing.assert_allclose(a.perp, b.perp, atol=1e-9)
         np.testing.assert_allclose(a.t, b.t, atol=1e-12)
         assert abs(a.target - b.target) < 1e-9 and a.W == b.W
-    f0 = V.p50_trials(sd3)[0]
-    assert abs(got[0].D - math.hypot(float(f0["to_x"]) - float(f0["from_x"]),
-                                     float(f0["to_y"]) - float(f0["from_y"]))) < 1e-9
+    # without a D column, each trial's start-to-target distance, grouped into tasks: the
+    # ring's three nominal distances, each the median of its trials' distances
+    own = np.array([math.hypot(float(f["to_x"]) - float(f["from_x"]),
+                               float(f["to_y"]) - float(f["from_y"])) for f in V.p50_trials(sd3)])
+    D = np.array([tr.D for tr in got])
+    assert np.unique(D).size == 3 and np.unique(own).size > 3
+    for d in np.unique(D):
+        assert d == np.median(own[D == d])
+    assert np.all(np.abs(D / own - 1) <= 0.02)
+    assert any("3 task distance(s)" in n for n in got.notes)
+
+
+def test_cursor_log_distances_group_into_tasks_no_wider_than_the_tolerance(tmp_path):
+    """Distances spread evenly over a range (no natural groups) are cut into groups that each
+    span at most 2 % of their smallest distance; every trial gets its group's median."""
+    rows = []
+    dist = np.linspace(100.0, 130.0, 61)
+    for k, d in enumerate(dist):
+        for i, t in enumerate((0.0, 0.1, 0.2)):
+            rows.append((k, t, 10.0 + d * i / 2, 5.0, 10.0, 5.0, 10.0 + d, 5.0, 20.0))
+    p = tmp_path / "spread.csv"
+    pd.DataFrame(rows, columns=["trial", "t", "x", "y", "start_x", "start_y", "target_x",
+                                "target_y", "W"]).to_csv(p, index=False)
+    got = read_csv(p)
+    D = np.array([tr.D for tr in got])
+    groups = [dist[D == d] for d in np.unique(D)]
+    assert all(g.max() <= g.min() * 1.02 + 1e-9 for g in groups)
+    assert all(np.median(g) == d for g, d in zip(groups, np.unique(D)))
+    # greedy: each group starts at the first distance beyond the last group's reach
+    starts = sorted(g.min() for g in groups)
+    assert all(b > a * 1.02 for a, b in zip(starts, starts[1:]))
+    assert all(abs(tr.target - d) < 1e-9 for tr, d in zip(got, dist))
 
 
 def test_cursor_log_errors_name_the_header(tmp_path):

@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import attrs
 import numpy as np
 
 from dnapgen.errors import RecordingError
@@ -239,8 +240,8 @@ def read_csv(path):
     in s (or ``t_ms`` in ms), pointer ``x``, ``y`` (any unit, e.g. pixels in screen
     coordinates; integers are fine), the target centre ``target_x``, ``target_y`` and width
     ``W`` constant within a trial, optionally the start point ``start_x``, ``start_y`` (default:
-    the trial's first sample) and the task's nominal distance ``D`` (default |target - start|,
-    which differs from trial to trial when start points vary). Each trial is projected on its
+    the trial's first sample) and the task's nominal distance ``D`` (default: the trials'
+    |target - start| grouped into tasks, :func:`_group_distances`). Each trial is projected on its
     start->target axis like a GoFitts trace, displacement from the first sample along the axis,
     the perpendicular deviation kept as ``perp``. Other columns are ignored (a note says
     which). Worked example: ``docs/recordings.md``.
@@ -291,7 +292,45 @@ def read_csv(path):
                           else _long_trial(g, tid, where))
         except RecordingError as exc:
             trials.append(exc)
+    if cursor and "D" not in opt:
+        _group_distances(trials, path)
     return trials
+
+
+D_GROUP = 0.02
+"""Start-to-target distances within this share of each other are one task's (a cursor log
+without a ``D`` column)."""
+
+
+def _group_distances(trials, path):
+    """Give the trials of a cursor log without ``D`` the distance of their task: the trials'
+    start-to-target distances, sorted, are grouped greedily (a group spans at most
+    :data:`D_GROUP` of its smallest distance) and each trial takes its group's median. A ring
+    of targets puts the trials of one nominal distance a fraction of a percent apart (target
+    centres are whole pixels; the first trial of a sequence starts elsewhere), and a task is
+    what the fit's per-task laws need, not a single trial. Each trial keeps its own
+    ``target``."""
+    idx = [i for i, tr in enumerate(trials) if isinstance(tr, RecordedTrial)]
+    if not idx:
+        return
+    d = np.array([trials[i].D for i in idx])
+    order = np.argsort(d, kind="stable")
+    group = np.empty(d.size, np.int64)
+    g, lo = 0, d[order[0]]
+    for k in order:  # once per trial at read time
+        if d[k] > lo * (1.0 + D_GROUP):
+            g, lo = g + 1, d[k]
+        group[k] = g
+    for j in range(g + 1):
+        members = np.flatnonzero(group == j)
+        D = float(np.median(d[members]))
+        for k in members:
+            trials[idx[k]] = attrs.evolve(trials[idx[k]], D=D)
+    n_d = np.unique(d).size
+    if n_d > g + 1:
+        trials.notes.append(f"{path}: no D column: {n_d} start-to-target distances grouped into "
+                            f"{g + 1} task distance(s) (each the median of distances within "
+                            f"{100 * D_GROUP:g} % of each other); give a D column to set them")
 
 
 def _long_trial(g, tid, where):
