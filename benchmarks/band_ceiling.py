@@ -28,35 +28,21 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import dnapgen  # noqa: E402
-from dnapgen import motion  # noqa: E402
-from dnapgen.examples import P50  # noqa: E402
 from dnapgen.validation.motion import CHECKS, _judge  # noqa: E402
-from motion_significance import _per_trial, _task_figures  # noqa: E402
-
-
-def _population(profile, tasks, trials, seed):
-    """Per-trial metrics, D and W of a generated population."""
-    pop = dnapgen.generate(profile, tasks=tasks, trials=trials, seed=seed)
-    X, nv, D, W, tg = motion.from_population(pop.trials, pop.samples)
-    return motion.measure(X, nv, D=D, W=W, target=tg), D, W
+from motion_significance import _generated, _per_trial, _task_figures, recording_args  # noqa: E402
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--profile", default="default")
-    ap.add_argument("--recording", nargs="+", default=[str(P50)])
-    ap.add_argument("--scale", type=float, default=0.0025)
-    ap.add_argument("--trials", type=int, default=400)
-    ap.add_argument("--seed", type=int, default=0)
+    recording_args(ap, trials=400)
     ap.add_argument("--draws", type=int, default=1000)
     a = ap.parse_args(argv)
     t0 = time.time()
     m_rec, D_rec, W_rec = _per_trial(a.recording, a.scale)
     tasks = sorted({(float(d), float(w)) for d, w in zip(D_rec, W_rec)})
     size = {t: int(np.sum((D_rec == t[0]) & (W_rec == t[1]))) for t in tasks}
-    m_mod, D_mod, W_mod = _population(a.profile, tasks, a.trials, a.seed)
-    m_sub, D_sub, W_sub = _population(a.profile, tasks, a.trials, a.seed + 1)
+    m_mod, D_mod, W_mod = _generated(a.profile, tasks, a.trials, a.seed)
+    m_sub, D_sub, W_sub = _generated(a.profile, tasks, a.trials, a.seed + 1)
     rng = np.random.default_rng(20141215)
     names = [c[0] for c in CHECKS]
     real = {n: [0, 0] for n in names}  # passed, judged against the real recording

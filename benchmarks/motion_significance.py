@@ -52,6 +52,22 @@ def _per_trial(paths, scale):
     return motion.measure(X, nv, D=D, W=W, target=tg), D, W
 
 
+def _generated(profile, tasks, trials, seed):
+    """Per-trial metrics, D and W of a population the profile generates."""
+    pop = dnapgen.generate(profile, tasks=tasks, trials=trials, seed=seed)
+    X, nv, D, W, tg = motion.from_population(pop.trials, pop.samples)
+    return motion.measure(X, nv, D=D, W=W, target=tg), D, W
+
+
+def recording_args(ap, trials):
+    """The options every per-task comparison with a recording takes."""
+    ap.add_argument("--profile", default="default")
+    ap.add_argument("--recording", nargs="+", default=[str(P50)])
+    ap.add_argument("--scale", type=float, default=0.0025)
+    ap.add_argument("--trials", type=int, default=trials)
+    ap.add_argument("--seed", type=int, default=0)
+
+
 def _task_figures(m, sel):
     """The summary figures of the trials ``sel`` (indices) of one task."""
     sub = {k: v[sel] for k, v in m.items() if isinstance(v, np.ndarray) and v.ndim == 1}
@@ -61,19 +77,14 @@ def _task_figures(m, sel):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--profile", default="default")
-    ap.add_argument("--recording", nargs="+", default=[str(P50)])
-    ap.add_argument("--scale", type=float, default=0.0025)
-    ap.add_argument("--trials", type=int, default=400)
-    ap.add_argument("--seed", type=int, default=0)
+    recording_args(ap, trials=400)
     ap.add_argument("--boot", type=int, default=2000)
     a = ap.parse_args(argv)
     t0 = time.time()
     m, D, W = _per_trial(a.recording, a.scale)
     tasks = sorted({(float(d), float(w)) for d, w in zip(D, W)})
-    pop = dnapgen.generate(a.profile, tasks=tasks, trials=a.trials, seed=a.seed)
-    X, nv, gD, gW, tg = motion.from_population(pop.trials, pop.samples)
-    gen = motion.summary(motion.measure(X, nv, D=gD, W=gW, target=tg), gD, gW)["tasks"]
+    gm, gD, gW = _generated(a.profile, tasks, a.trials, a.seed)
+    gen = motion.summary(gm, gD, gW)["tasks"]
     rng = np.random.default_rng(20141201)
     print(f"profile {a.profile}, {a.trials} generated trials/task, seed {a.seed}; "
           f"{a.boot} bootstrap resamples of each recorded task\n")
