@@ -4,7 +4,7 @@
         [--scale 0.0025] [--trials 400] [--seed 0] [--draws 1000]
 
 The per-task checks of :data:`dnapgen.motion.CHECKS` set a generated figure against a
-recorded one that rests on a few trials (P50: 8-9 per task). Even a model that is the
+recorded one that rests on a few trials (P50: 9 per task). Even a model that is the
 subject exactly fails some of them, because the recorded figure scatters. This measures
 that ceiling: it takes the profile as the truth, generates ``--trials`` trials per task
 (the model's figures), draws ``--draws`` "recordings" of the recorded task sizes from a

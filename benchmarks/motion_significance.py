@@ -3,7 +3,7 @@
     python benchmarks/motion_significance.py [--profile default] [--recording P50.sd3]
         [--scale 0.0025] [--trials 400] [--seed 0] [--boot 2000]
 
-A recorded task has few trials (P50: 8-9), so a per-task figure of the recording is itself
+A recorded task has few trials (P50: 9), so a per-task figure of the recording is itself
 uncertain. This resamples each task's recorded trials with replacement (``--boot`` times,
 fixed seed), recomputes the task's summary figure (:func:`dnapgen.motion.summary`: means,
 MT coefficient of variation, within-task correlation of MT with motion time) each time, and
