@@ -29,12 +29,16 @@ def rk4(acc, th, om, h):
 
 def refine(acc, target, th, om, th1, om1, crossed, h, iters=6):
     """Length ``s`` in (0, h] of the RK4 step from (th, om) that ends on theta = target
-    (crossed) or omega = 0 (stall); Newton on the step length, vectorised."""
+    (crossed) or omega = 0 (stall); Newton on the step length, vectorised, at most
+    ``iters`` iterations. It stops early once an iteration leaves every ``s`` unchanged: the
+    iteration is a function of ``s`` alone, so the remaining ones would repeat it bit for
+    bit (the compiled kernel, which always runs ``iters``, gives the same lengths)."""
     with np.errstate(divide="ignore", invalid="ignore"):
         s_cross = h * (target - th) / (th1 - th)
         s_stall = h * om / (om - om1)
     s = np.where(crossed, s_cross, s_stall)
-    s = np.clip(np.nan_to_num(s, nan=h), 0.0, h)
+    # NaN -> h; +-inf are clipped to h and 0 as nan_to_num's largest floats would be
+    s = np.clip(np.where(np.isnan(s), h, s), 0.0, h)
     for _ in range(iters):
         ths, oms = rk4(acc, th, om, s)
         accs = acc(ths, oms)
@@ -42,7 +46,10 @@ def refine(acc, target, th, om, th1, om1, crossed, h, iters=6):
         dg = np.where(crossed, oms, accs)
         with np.errstate(divide="ignore", invalid="ignore"):
             step = np.where(dg != 0, g / dg, 0.0)
-        s = np.clip(s - np.nan_to_num(step), 0.0, h)
+        s_next = np.clip(s - np.where(np.isnan(step), 0.0, step), 0.0, h)
+        if np.array_equal(s_next, s):  # a fixed point: the remaining iterations repeat it
+            break
+        s = s_next
     ths, oms = rk4(acc, th, om, s)
     ths = np.where(crossed, target, ths)  # exact on the crossing (residual ~1e-15)
     oms = np.where(crossed, oms, 0.0)
