@@ -166,6 +166,38 @@ def _check_physics(inp, rate=500.0):
     return tr, sa
 
 
+def test_step_refinement_stopping_at_a_fixed_point_changes_no_bit():
+    """The generic path's Newton refinement of the crossing / stalling step stops once an
+    iteration changes no length; the lengths are those of the iteration run its full count
+    (written out here), for rows that reach a fixed point and rows that do not."""
+    from dnapgen.engine.timedomain import refine, rk4
+
+    rng = np.random.default_rng(7)
+    n = 400
+
+    def acc(th, om):  # a pendulum with damping and a drive: non-linear in theta
+        return -9.0 * np.sin(th) - 0.7 * om + 3.0
+
+    h = 1e-3
+    th = rng.uniform(0.0, 1.0, n)
+    om = np.where(np.arange(n) % 2 == 0, rng.uniform(0.2, 3.0, n), rng.uniform(1e-4, 5e-3, n))
+    th1, om1 = rk4(acc, th, om, h)
+    crossed = np.arange(n) % 2 == 0
+    target = np.where(crossed, th + rng.uniform(0.1, 1.0, n) * (th1 - th), np.inf)
+    got = refine(acc, target, th, om, th1, om1, crossed, h)
+
+    s = np.clip(np.where(crossed, h * (target - th) / (th1 - th), h * om / (om - om1)), 0.0, h)
+    for _ in range(6):
+        ths, oms = rk4(acc, th, om, s)
+        g = np.where(crossed, ths - target, oms)
+        dg = np.where(crossed, oms, acc(ths, oms))
+        s = np.clip(s - np.where(dg != 0, g / np.where(dg != 0, dg, 1.0), 0.0), 0.0, h)
+    ths, oms = rk4(acc, th, om, s)
+    assert np.array_equal(got[2], s)
+    assert np.array_equal(got[0], np.where(crossed, target, ths))
+    assert np.array_equal(got[1], np.where(crossed, oms, 0.0))
+
+
 def test_physics_linear_path(inputs):
     tr, sa = _check_physics(inputs)
     plant = inputs["plant"]
