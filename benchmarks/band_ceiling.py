@@ -3,7 +3,8 @@
     python benchmarks/band_ceiling.py [--profile default] [--recording P50.sd3]
         [--scale 0.0025] [--trials 400] [--seed 0] [--draws 1000]
 
-The per-task checks of :data:`dnapgen.motion.CHECKS` set a generated figure against a
+The per-task checks of :data:`dnapgen.motion.CHECKS` (and the endpoint spread's band for a
+fitted subject, x0.67-1.5 of the recorded within-task SD) set a generated figure against a
 recorded one that rests on a few trials (P50: 9 per task). Even a model that is the
 subject exactly fails some of them, because the recorded figure scatters. This measures
 that ceiling: it takes the profile as the truth, generates ``--trials`` trials per task
@@ -31,6 +32,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from dnapgen.validation.motion import CHECKS, _judge  # noqa: E402
 from motion_significance import _generated, _per_trial, _task_figures, recording_args  # noqa: E402
 
+BANDS = CHECKS + (("end_sd_w", "ratio", (0.67, 1.5)),)
+"""The motion checks and the endpoint spread's band for a fitted subject."""
+
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -44,7 +48,7 @@ def main(argv=None):
     m_mod, D_mod, W_mod = _generated(a.profile, tasks, a.trials, a.seed)
     m_sub, D_sub, W_sub = _generated(a.profile, tasks, a.trials, a.seed + 1)
     rng = np.random.default_rng(20141215)
-    names = [c[0] for c in CHECKS]
+    names = [c[0] for c in BANDS]
     real = {n: [0, 0] for n in names}  # passed, judged against the real recording
     ceiling = {n: np.zeros(a.draws) for n in names}  # tasks passed per draw
     judged = {n: np.zeros(a.draws) for n in names}
@@ -52,14 +56,14 @@ def main(argv=None):
         model = _task_figures(m_mod, np.flatnonzero((D_mod == t[0]) & (W_mod == t[1])))
         rec = _task_figures(m_rec, np.flatnonzero((D_rec == t[0]) & (W_rec == t[1])))
         pool = np.flatnonzero((D_sub == t[0]) & (W_sub == t[1]))
-        for name, kind, bounds in CHECKS:
+        for name, kind, bounds in BANDS:
             ok = _judge(kind, bounds, rec[name], model[name])
             if ok is not None:
                 real[name][0] += ok
                 real[name][1] += 1
         for i in range(a.draws):  # a few thousand small summaries: a measurement, not a hot path
             drawn = _task_figures(m_sub, rng.choice(pool, size[t], replace=False))
-            for name, kind, bounds in CHECKS:
+            for name, kind, bounds in BANDS:
                 ok = _judge(kind, bounds, drawn[name], model[name])
                 if ok is not None:
                     ceiling[name][i] += ok
@@ -70,7 +74,7 @@ def main(argv=None):
     print("| check | band | profile vs the recording: tasks passed | a perfect model: "
           "expected tasks passed | all judged tasks pass |")
     print("|---|---|---|---|---|")
-    for name, kind, bounds in CHECKS:
+    for name, kind, bounds in BANDS:
         exp = float(np.mean(ceiling[name]))
         n_j = float(np.mean(judged[name]))
         all_pass = float(np.mean(ceiling[name] == judged[name]))
