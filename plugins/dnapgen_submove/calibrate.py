@@ -416,6 +416,18 @@ def _zone_law(x0, t0, D, W, s, z, task, n_rec, task_rec, e_hit, task_hit, ratio=
     return float(a), float(q), w_ref
 
 
+def _bisect_below(f, want, lo, hi, steps):
+    """``(lo, hi)`` after ``steps`` halvings of ``[lo, hi]`` toward where the increasing
+    ``f`` crosses ``want`` (``f(lo) <= want < f(hi)`` kept)."""
+    for _ in range(steps):
+        mid = 0.5 * (lo + hi)
+        if f(mid) > want:
+            hi = mid
+        else:
+            lo = mid
+    return lo, hi
+
+
 def _within_sd(x, groups):
     """SD within groups (pooled variance over groups of 2 or more)."""
     num, den = 0.0, 0
@@ -538,12 +550,7 @@ def calibrate(data) -> dict:
             return 0.0
         if miss_rate(hi, law) <= want_miss:
             return hi
-        for _ in range(20):
-            mid = 0.5 * (lo + hi)
-            if miss_rate(mid, law) > want_miss:
-                hi = mid
-            else:
-                lo = mid
+        lo, hi = _bisect_below(lambda v: miss_rate(v, law), want_miss, lo, hi, 20)
         return 0.5 * (lo + hi)
 
     def noise_for(law):
@@ -558,13 +565,7 @@ def calibrate(data) -> dict:
 
         if misses(1.0) <= miss_limit:
             return 1.0
-        lo, hi = 0.0, 1.0
-        for _ in range(20):
-            mid = 0.5 * (lo + hi)
-            if misses(mid) > want_miss:
-                hi = mid
-            else:
-                lo = mid
+        lo, _ = _bisect_below(misses, want_miss, 0.0, 1.0, 20)
         misses(lo)
         return lo
 
@@ -630,12 +631,7 @@ def calibrate(data) -> dict:
         lo = hi
     elif spread(lo) >= rec_sd:
         hi = lo
-    for _ in range(30 if lo < hi else 0):
-        mid = 0.5 * (lo + hi)
-        if spread(mid) > rec_sd:
-            hi = mid
-        else:
-            lo = mid
+    lo, hi = _bisect_below(spread, rec_sd, lo, hi, 30 if lo < hi else 0)
     c = 0.5 * (lo + hi)
     s.update(dur_sd=c * sd0[0], delay_sd=c * sd0[1])
     sim = _simulate_tail(x0r, t0r, Dr, Wr, s, z, zd, ue)
