@@ -71,7 +71,9 @@ def engine_switch(pop):
     whether it is negative again within ``BRAKE_WINDOW`` after it, and the engine's
     hand-over ratio."""
     s, tr = pop.samples, pop.trials
-    trial = s.trial.to_numpy()
+    ids = tr.trial.to_numpy()
+    order = np.argsort(ids)
+    trial = order[np.searchsorted(ids, s.trial.to_numpy(), sorter=order)]  # row in ``tr``
     t, a, w = s.t.to_numpy(), s.accel.to_numpy(), s.omega.to_numpy()
     starts = np.r_[0, np.flatnonzero(np.diff(trial)) + 1]
     peak = np.maximum.reduceat(np.abs(a), starts)
