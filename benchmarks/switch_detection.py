@@ -20,6 +20,11 @@ Beside it, from the engine's own samples: the acceleration at the switch over th
 peak, and the share of trials whose acceleration falls below zero again within 50 ms after
 the switch (the first corrective submovement starts by braking: the speed has no minimum at
 the switch, so a filtered record shows no k_f there).
+
+Last, the ballistic time course, medians over trials: the share of t_b spent reaching zeta
+0.1 and the time of peak speed over t_b, for the recording (``--recording``, ``--scale``;
+default the shipped P50), the engine (its own switch) and each log (as the fit detects
+it): a comparison with a recording is like for like only on the detected side.
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ from tests import variants as V  # noqa: E402
 
 import dnapgen  # noqa: E402
 from dnapgen.components import make_plant  # noqa: E402
+from dnapgen.examples import P50  # noqa: E402
 from dnapgen.fit.pipeline import DEFAULTS  # noqa: E402
 from dnapgen.fit.recordings import read_recordings  # noqa: E402
 from dnapgen.method.signal import preprocess  # noqa: E402
@@ -48,22 +54,37 @@ LOGS = {"float px, 500 Hz": (500.0, False), "integer px, 125 Hz": (125.0, True)}
 BRAKE_WINDOW = 0.05  # s after the switch
 
 
+def time_course(zeta, t_frac, v):
+    """(share of t_b to zeta 0.1, time of peak speed / t_b) of one ballistic phase sampled at
+    ``zeta`` (theta / alpha), ``t_frac`` (t / t_b) with speeds ``v``."""
+    return t_frac[int(np.argmax(zeta >= 0.1))], t_frac[int(np.argmax(v))]
+
+
+def detected_rows(trials, plant, scale):
+    """Per trial the fit keeps: (index, t_on, t_b, alpha, hand-over ratio, share of t_b to
+    zeta 0.1, time of peak speed / t_b), as the fit's preprocessing finds them."""
+    rows = []
+    for tr in trials:
+        try:
+            q = preprocess(tr, plant, scale=scale, **DEFAULTS)
+        except dnapgen.DnapgenError:
+            continue  # skipped by the fit as well
+        i_on, i_kf = int(q["i_on"]), int(q["i_kf"])
+        x = q["grid_theta"][i_on:i_kf + 1]
+        course = time_course((x - x[0]) / (x[-1] - x[0]), np.arange(x.size) / (x.size - 1),
+                             np.gradient(x))
+        rows.append((tr.index, q["t_on"], q["t_b"], q["alpha"],
+                     q["v_b"] / (q["alpha"] / q["t_b"])) + course)
+    return np.array(rows)
+
+
 def detected(pop, rate, integer, plant, manager, tmp):
-    """Per detected trial: (true index, t_on, t_b, alpha, hand-over ratio) as the fit finds
-    them in the cursor log of ``pop``."""
+    """:func:`detected_rows` of the cursor log of ``pop``."""
     path = Path(tmp) / f"log_{int(rate)}_{int(integer)}.csv"
     V.population_log(pop, path, PX, angle=25.0, origin=(900.0, 500.0), clock=4.0,
                      integer=integer)
     [(_, _, trials, _)] = read_recordings([path], manager)
-    rows = []
-    for tr in trials:
-        try:
-            q = preprocess(tr, plant, scale=PX, **DEFAULTS)
-        except dnapgen.DnapgenError:
-            continue  # skipped by the fit as well
-        rows.append((tr.index, q["t_on"], q["t_b"], q["alpha"],
-                     q["v_b"] / (q["alpha"] / q["t_b"])))
-    return np.array(rows)
+    return detected_rows(trials, plant, PX)
 
 
 def engine_switch(pop):
@@ -86,6 +107,17 @@ def engine_switch(pop):
     return a[isw] / peak, brakes, w[isw] / (tr.alpha.to_numpy() / tb)
 
 
+def engine_course(pop):
+    """Per trial, :func:`time_course` of the engine's ballistic phase (its own switch)."""
+    s, tr = pop.samples, pop.trials.set_index("trial")
+    b = s[s.phase == "ballistic"]
+    out = []
+    for j, g in b.groupby("trial"):  # a benchmark's few hundred trials, not a hot path
+        out.append(time_course(g.theta.to_numpy() / tr.alpha[j],
+                               g.t.to_numpy() / tr.t_ballistic[j], g.omega.to_numpy()))
+    return np.array(out)
+
+
 def _q(x):
     return f"{np.median(x):+.3f} ({np.percentile(x, 10):+.3f}..{np.percentile(x, 90):+.3f})"
 
@@ -95,6 +127,8 @@ def main(argv=None):
     ap.add_argument("--profile", default="default")
     ap.add_argument("--trials", type=int, default=30)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--recording", default=str(P50))
+    ap.add_argument("--scale", type=float, default=0.0025)
     a = ap.parse_args(argv)
     warnings.simplefilter("ignore", UserWarning)
     t0 = time.time()
@@ -112,6 +146,7 @@ def main(argv=None):
     for d in np.unique(D):
         m = D == d
         print(f"  D {d:g}: {_q(acc[m])}; {brakes[m].mean():.2f}; {_q(h_eng[m])}")
+    course = {"engine (its switch)": engine_course(ref)}
     with tempfile.TemporaryDirectory() as tmp:
         for name, (rate, integer) in LOGS.items():
             pop = ref if rate == 500.0 else dnapgen.generate(
@@ -128,6 +163,13 @@ def main(argv=None):
                 print(f"  D {d:g}: {_q(r[m, 1])}; {_q(r[m, 2] - truth.t_ballistic[m])}; "
                       f"{_q(r[m, 3] / truth.alpha[m])}; {_q(r[m, 4])}; "
                       f"{np.mean(late[m]):.2f}")
+            course[f"{name} (detected)"] = r[:, 5:7]
+    [(_, _, rec, _)] = read_recordings([a.recording], manager)
+    course = {f"recording {Path(a.recording).name} (detected)":
+              detected_rows(rec, plant, a.scale)[:, 5:7], **course}
+    print("\nballistic time course, medians: share of t_b to zeta 0.1; time of peak speed / t_b")
+    for name, c in course.items():
+        print(f"  {name}: {np.median(c[:, 0]):.3f}; {np.median(c[:, 1]):.3f}")
     print(f"\n{time.time() - t0:.1f} s")
 
 
