@@ -41,6 +41,12 @@ VARIANTS = {
     "fast_frames_dwell": lambda d: V.cursor_log(d / "ffd.csv", dwell=0.6,
                                                 src=V.retimed(d / "ff.sd3", 0.7)),
     "frames_30hz": lambda d: V.cursor_log(d / "f30.csv", rate=30.0),
+    "frames_120hz_float": lambda d: V.cursor_log(d / "f120.csv", rate=120.0, integer=False),
+    "frames_90hz_dwell": lambda d: V.cursor_log(d / "f90d.csv", rate=90.0, dwell=0.8,
+                                                shift=3.0),
+    "dropped_20pct": lambda d: V.dropped(d / "d.sd3", 0.2),
+    "jitter_4ms": lambda d: V.jittered(d / "j.sd3", 4.0),
+    "five_per_task": lambda d: V.first_per_task(d / "five.sd3", 5),
 }
 
 
@@ -79,6 +85,8 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=7)
     a = ap.parse_args(argv)
     names = a.variants or list(VARIANTS)
+    inside = {"MT within 15 %": 0, "hit within 5 points": 0, "spread x0.67-1.5": 0}
+    cells = 0
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
         for name in names:
@@ -113,6 +121,13 @@ def main(argv=None):
             sp = [r["spread_ratio"] for r in rows]
             print(f"   worst: |MT err| {mt:.1%}, |hit diff| {100 * hit:.1f} points, spread "
                   f"x{min(sp):.2f}-x{max(sp):.2f}", flush=True)
+            cells += len(rows)
+            inside["MT within 15 %"] += sum(abs(r["mt_err"]) <= 0.15 for r in rows)
+            inside["hit within 5 points"] += sum(abs(r["hit_sim"] - r["hit_rec"]) <= 0.05
+                                                 for r in rows)
+            inside["spread x0.67-1.5"] += sum(0.67 <= r["spread_ratio"] <= 1.5 for r in rows)
+    print(f"\ncells inside the limit, of {cells}: "
+          + ", ".join(f"{k} {v}" for k, v in inside.items()))
 
 
 if __name__ == "__main__":

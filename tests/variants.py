@@ -99,6 +99,39 @@ def braking(path, factor=0.6):
     return write_sd3(tr, path)
 
 
+def dropped(path, share, seed=5):
+    """Each trial with a ``share`` of its samples lost at random (a logger that misses
+    events); the first and last samples kept."""
+    rng = np.random.default_rng(seed)
+    tr = p50_trials()
+    for f in tr:
+        keep = np.r_[True, rng.uniform(size=f["t"].size - 2) >= share, True]
+        for k in ("t", "x", "y"):
+            f[k] = f[k][keep]
+    return write_sd3(tr, path)
+
+
+def jittered(path, ms, seed=5):
+    """Every timestamp moved by a uniform error of up to ``ms`` milliseconds either way (a
+    coarse or irregular clock), kept non-decreasing."""
+    rng = np.random.default_rng(seed)
+    tr = p50_trials()
+    for f in tr:
+        f["t"] = np.maximum.accumulate(f["t"] + rng.uniform(-ms, ms, f["t"].size))
+    return write_sd3(tr, path)
+
+
+def first_per_task(path, n):
+    """Only the first ``n`` trials of every task (a short session)."""
+    count, out = {}, []
+    for f in p50_trials():
+        key = (f["A"], f["W"])
+        count[key] = count.get(key, 0) + 1
+        if count[key] <= n:
+            out.append(f)
+    return write_sd3(out, path)
+
+
 def cursor_log(path, rate=60.0, dwell=0.0, integer=True, shift=0.0, src=P50):
     """The P50 trials as a long-CSV cursor log sampled at ``rate`` frames per second (sample
     and hold of the latest pointer position, as a display loop logs it), pixels rounded to
