@@ -38,11 +38,11 @@ DESIGNS = {
 }
 
 
-def cursor_log(pop, path):
-    """The recording of a synthetic subject: integer pixels on a screen axis tilted 25
-    degrees, a session clock of 4 s per trial."""
+def cursor_log(pop, path, integer=True):
+    """The recording of a synthetic subject: pixels (integers with ``integer``) on a screen
+    axis tilted 25 degrees, a session clock of 4 s per trial."""
     return V.population_log(pop, path, PX, angle=25.0, origin=(900.0, 500.0), clock=4.0,
-                            integer=True)
+                            integer=integer)
 
 
 def per_task(pop, ref):

@@ -39,9 +39,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from tests import variants as V  # noqa: E402
-
 import dnapgen  # noqa: E402
+from benchmarks.fit_synthetic import PX, cursor_log  # noqa: E402
 from dnapgen.components import make_plant  # noqa: E402
 from dnapgen.examples import P50  # noqa: E402
 from dnapgen.fit.pipeline import DEFAULTS  # noqa: E402
@@ -49,7 +48,6 @@ from dnapgen.fit.recordings import read_recordings  # noqa: E402
 from dnapgen.method.signal import preprocess  # noqa: E402
 from dnapgen.plugins import get_manager  # noqa: E402
 
-PX = 0.0025  # rad per pixel
 LOGS = {"float px, 500 Hz": (500.0, False), "integer px, 125 Hz": (125.0, True)}
 BRAKE_WINDOW = 0.05  # s after the switch
 
@@ -80,9 +78,7 @@ def detected_rows(trials, plant, scale):
 
 def detected(pop, rate, integer, plant, manager, tmp):
     """:func:`detected_rows` of the cursor log of ``pop``."""
-    path = Path(tmp) / f"log_{int(rate)}_{int(integer)}.csv"
-    V.population_log(pop, path, PX, angle=25.0, origin=(900.0, 500.0), clock=4.0,
-                     integer=integer)
+    path = cursor_log(pop, Path(tmp) / f"log_{int(rate)}_{int(integer)}.csv", integer)
     [(_, _, trials, _)] = read_recordings([path], manager)
     return detected_rows(trials, plant, PX)
 
@@ -100,8 +96,8 @@ def engine_switch(pop):
     peak = np.maximum.reduceat(np.abs(a), starts)
     tb = tr.t_ballistic.to_numpy()
     rel = t - tb[trial]
-    isw = starts + np.array([np.searchsorted(t[i:j], b) for i, j, b in
-                             zip(starts, np.r_[starts[1:], t.size], tb)])
+    # the first sample at or after the switch: the trial's start plus its samples before it
+    isw = starts + np.bincount(trial, weights=rel < 0, minlength=tb.size).astype(np.int64)
     after = (rel > 0) & (rel <= BRAKE_WINDOW) & (a < 0)
     brakes = np.bincount(trial, weights=after, minlength=tb.size) > 0
     return a[isw] / peak, brakes, w[isw] / (tr.alpha.to_numpy() / tb)
