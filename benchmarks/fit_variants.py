@@ -2,10 +2,14 @@
 generated population with its own recording, per task: mean MT error, hit rate and endpoint
 spread (SD of the end position along the axis).
 
-    python benchmarks/fit_variants.py [--trials 300] [--seed 7] [VARIANT ...]
+    python benchmarks/fit_variants.py [--trials 300] [--seed 7] [--motion] [VARIANT ...]
 
 Prints one block per variant: fit ok or the error, sigmas (the subject's; capped?), the fit's
-warnings, the stalled share of the population and the per-task comparison.
+warnings, the stalled share of the population and the per-task comparison. With
+``--motion`` each block adds the motion checks of ``dnapgen.motion`` (the report's: motion
+time, speed peaks, rest, MT spread, overshoot, peak speed, hits, corr(MT, motion time)),
+overall (mean over tasks) and the tasks inside each band, measured the same way on the
+recording and on the population, and the totals close with the tasks inside each band.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from tests import variants as V  # noqa: E402
 
 import dnapgen  # noqa: E402
+from dnapgen import motion  # noqa: E402
 from dnapgen.examples import P50  # noqa: E402
 from dnapgen.fit import read_recordings  # noqa: E402
 from dnapgen.plugins import get_manager  # noqa: E402
@@ -78,12 +83,43 @@ def compare(profile, rec, trials, seed):
     return out
 
 
+def motion_checks(profile, path, trials, seed):
+    """The motion comparison (``dnapgen.motion.compare``) of ``profile``'s population with
+    the recording at ``path``, both measured by ``dnapgen.motion``."""
+    rec_trials = [t for f in read_recordings([path], get_manager()) for t in f[2]]
+    X, nv, D, W, tg = motion.from_recorded(rec_trials, SCALE)
+    rec = motion.summary(motion.measure(X, nv, D=D, W=W, target=tg), D, W)
+    pop = dnapgen.generate(profile, tasks=list(rec["tasks"]), trials=trials, seed=seed)
+    X, nv, D, W, tg = motion.from_population(pop.trials, pop.samples)
+    sim = motion.summary(motion.measure(X, nv, D=D, W=W, target=tg), D, W)
+    return motion.compare(rec, sim)
+
+
+def print_motion(cmp, totals):
+    """Overall ratios and tasks inside each band; adds the per-task counts to ``totals``."""
+    cells = []
+    for name, _, _ in motion.CHECKS:
+        o = cmp["overall"][name]
+        r, g = o["recorded"], o["generated"]
+        verdict = {True: "in", False: "OUT", None: "-"}[o["pass"]]
+        passed = [row[name]["pass"] for row in cmp["tasks"].values()]
+        judged = [p for p in passed if p is not None]
+        tot = totals.setdefault(name, [0, 0])
+        tot[0] += sum(judged)
+        tot[1] += len(judged)
+        cells.append(f"{name} {r:.3g}/{g:.3g} {verdict} ({sum(judged)}/{len(judged)})")
+    print("   motion, recorded/generated overall (tasks inside): " + "; ".join(cells))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("variants", nargs="*")
     ap.add_argument("--trials", type=int, default=300)
     ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--motion", action="store_true",
+                    help="also the motion checks against each variant's own recording")
     a = ap.parse_args(argv)
+    motion_totals = {}
     names = a.variants or list(VARIANTS)
     inside = {"MT within 15 %": 0, "hit within 5 points": 0, "spread x0.67-1.5": 0}
     cells = 0
@@ -121,6 +157,9 @@ def main(argv=None):
             sp = [r["spread_ratio"] for r in rows]
             print(f"   worst: |MT err| {mt:.1%}, |hit diff| {100 * hit:.1f} points, spread "
                   f"x{min(sp):.2f}-x{max(sp):.2f}", flush=True)
+            if a.motion:
+                print_motion(motion_checks(prof, path, min(a.trials, 200), a.seed),
+                             motion_totals)
             cells += len(rows)
             inside["MT within 15 %"] += sum(abs(r["mt_err"]) <= 0.15 for r in rows)
             inside["hit within 5 points"] += sum(abs(r["hit_sim"] - r["hit_rec"]) <= 0.05
@@ -128,6 +167,9 @@ def main(argv=None):
             inside["spread x0.67-1.5"] += sum(0.67 <= r["spread_ratio"] <= 1.5 for r in rows)
     print(f"\ncells inside the limit, of {cells}: "
           + ", ".join(f"{k} {v}" for k, v in inside.items()))
+    if motion_totals:
+        print("motion checks, tasks inside the band: "
+              + ", ".join(f"{k} {v[0]}/{v[1]}" for k, v in motion_totals.items()))
 
 
 if __name__ == "__main__":
