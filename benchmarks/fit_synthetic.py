@@ -1,7 +1,7 @@
 """Fit synthetic subjects on task designs other than the shipped recording's, with default
 options, and compare each fitted profile's population with its own subject, per task.
 
-    python benchmarks/fit_synthetic.py [--subjects 3] [--trials 15] [--seed 11]
+    python benchmarks/fit_synthetic.py [--subjects 3] [--trials 15] [--seed 11] [--motion]
 
 Each subject is drawn from the default profile by the default source; its recording is
 ``--trials`` trials per task of one design, written as a long-CSV cursor log (integer
@@ -9,7 +9,11 @@ pixels at 125 Hz on a tilted screen axis, a session clock). The fit sees only th
 Per task: mean MT error, hit rate, endpoint spread (SD of the end along the axis) of 300
 generated trials of the fitted profile against the subject's recording of
 ``--trials`` trials, and the same for 300 trials of the subject itself (the sampling
-error a recording of that size allows).
+error a recording of that size allows). With ``--motion`` each fit adds the motion checks
+of ``dnapgen.motion`` (the report's bands: motion time, speed peaks, rest, MT spread,
+overshoot, peak speed, hits, corr(MT, motion time)) of the fitted profile's 300 trials per
+task against the subject's own 300: whether the fit, corrector calibration included, gives
+back the subject's motion, with little sampling noise on either side.
 """
 
 from __future__ import annotations
@@ -27,6 +31,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from tests import variants as V  # noqa: E402
 
 import dnapgen  # noqa: E402
+from benchmarks.fit_variants import print_motion  # noqa: E402
+from dnapgen import motion  # noqa: E402
 from dnapgen.pipeline.subjects import make_subjects  # noqa: E402
 
 PX = 0.0025  # rad per pixel
@@ -66,7 +72,10 @@ def main(argv=None):
     ap.add_argument("--subjects", type=int, default=3)
     ap.add_argument("--trials", type=int, default=15)
     ap.add_argument("--seed", type=int, default=11)
+    ap.add_argument("--motion", action="store_true",
+                    help="also the motion checks of each fit against its subject")
     a = ap.parse_args(argv)
+    motion_totals = {}
     warnings.simplefilter("ignore", UserWarning)  # a subject's tasks may extrapolate its parent
     subs = make_subjects("default", a.subjects, a.seed)
     tot = {"mt": [0, 0], "hit": [0, 0], "spread": [0, 0]}
@@ -87,8 +96,9 @@ def main(argv=None):
                     continue
                 for w in fit.diagnostics.get("warnings", []):
                     print(f"   warning: {w}")
-                gen = dnapgen.generate(fit, tasks=tasks, trials=300, seed=7).trials
-                big = dnapgen.generate(sub, tasks=tasks, trials=300, seed=8).trials
+                gen_pop = dnapgen.generate(fit, tasks=tasks, trials=300, seed=7)
+                big_pop = dnapgen.generate(sub, tasks=tasks, trials=300, seed=8)
+                gen, big = gen_pop.trials, big_pop.trials
                 rows = per_task(gen, rec.trials)
                 base = per_task(big, rec.trials)
                 for r, b in zip(rows, base):
@@ -105,10 +115,18 @@ def main(argv=None):
                 print(f"   sigma_alpha {fit.noise.sigma_alpha:.3f} (subject "
                       f"{sub.noise.sigma_alpha:.3f}), sigma_lambda {fit.noise.sigma_lambda:.3f} "
                       f"({sub.noise.sigma_lambda:.3f}); {time.time() - t0:.1f} s", flush=True)
+                if a.motion:
+                    print_motion(motion.compare(
+                        motion.population_summary(big_pop.trials, big_pop.samples),
+                        motion.population_summary(gen_pop.trials, gen_pop.samples)),
+                        motion_totals, label="subject/fitted")
     print("\ncells inside the limit: " + ", ".join(f"{k} {v[0]}/{v[1]}" for k, v in tot.items()))
     print("of the cells where the subject's own population is inside the limit against its "
           "recording, the fit is inside in: "
           + ", ".join(f"{k} {v[0]}/{v[1]}" for k, v in both.items()))
+    if motion_totals:
+        print("motion checks of the fits against their subjects, tasks inside the band: "
+              + ", ".join(f"{k} {v[0]}/{v[1]}" for k, v in motion_totals.items()))
 
 
 if __name__ == "__main__":

@@ -87,16 +87,14 @@ def motion_checks(profile, path, trials, seed):
     """The motion comparison (``dnapgen.motion.compare``) of ``profile``'s population with
     the recording at ``path``, both measured by ``dnapgen.motion``."""
     rec_trials = [t for f in read_recordings([path], get_manager()) for t in f[2]]
-    X, nv, D, W, tg = motion.from_recorded(rec_trials, SCALE)
-    rec = motion.summary(motion.measure(X, nv, D=D, W=W, target=tg), D, W)
+    rec = motion.recorded_summary(rec_trials, SCALE)
     pop = dnapgen.generate(profile, tasks=list(rec["tasks"]), trials=trials, seed=seed)
-    X, nv, D, W, tg = motion.from_population(pop.trials, pop.samples)
-    sim = motion.summary(motion.measure(X, nv, D=D, W=W, target=tg), D, W)
-    return motion.compare(rec, sim)
+    return motion.compare(rec, motion.population_summary(pop.trials, pop.samples))
 
 
-def print_motion(cmp, totals):
-    """Overall ratios and tasks inside each band; adds the per-task counts to ``totals``."""
+def print_motion(cmp, totals, label="recorded/generated"):
+    """Overall values (``label``: which side is which) and the tasks inside each band of a
+    ``dnapgen.motion.compare`` result; adds the per-task counts to ``totals``."""
     cells = []
     for name, _, _ in motion.CHECKS:
         o = cmp["overall"][name]
@@ -108,7 +106,7 @@ def print_motion(cmp, totals):
         tot[0] += sum(judged)
         tot[1] += len(judged)
         cells.append(f"{name} {r:.3g}/{g:.3g} {verdict} ({sum(judged)}/{len(judged)})")
-    print("   motion, recorded/generated overall (tasks inside): " + "; ".join(cells))
+    print(f"   motion, {label} overall (tasks inside): " + "; ".join(cells))
 
 
 def main(argv=None):

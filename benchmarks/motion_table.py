@@ -25,14 +25,12 @@ from dnapgen.plugins import get_manager
 
 def recorded_summary(paths, scale):
     trials = [t for f in read_recordings(paths, get_manager()) for t in f[2]]
-    X, nv, D, W, tg = motion.from_recorded(trials, scale)
-    return motion.summary(motion.measure(X, nv, D=D, W=W, target=tg), D, W)
+    return motion.recorded_summary(trials, scale)
 
 
 def generated_summary(profile, tasks, trials, seed):
     pop = dnapgen.generate(profile, tasks=tasks, trials=trials, seed=seed)
-    X, nv, D, W, tg = motion.from_population(pop.trials, pop.samples)
-    s = motion.summary(motion.measure(X, nv, D=D, W=W, target=tg), D, W)
+    s = motion.population_summary(pop.trials, pop.samples)
     st = pop.trials["status"].astype(str)
     s["overall"]["stalled"] = float(np.mean(st == "stalled"))
     return s

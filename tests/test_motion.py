@@ -101,6 +101,10 @@ def test_population_latency_is_rest_before_onset():
     assert m["latency"][1] - m["latency"][0] == pytest.approx(0.25, abs=1.5 / FS)
     assert m["motion_time"][1] == pytest.approx(m["motion_time"][0], abs=1.5 / FS)
     assert m["mt"][1] - m["mt"][0] == pytest.approx(0.25, abs=1.5 / FS)
+    # the population's summary: one task of both trials, its latency their mean
+    s = motion.population_summary(trials, samples)["tasks"][(0.4, 0.05)]
+    assert s["n"] == 2
+    assert s["latency"] == pytest.approx(m["latency"][0] + 0.125, abs=1.5 / FS)
 
 
 def test_summary_correlation_and_cv():
@@ -122,8 +126,7 @@ def test_recorded_p50_reproduces_the_issue_column():
     from dnapgen_recorded.readers import read_sd3
     from dnapgen.recording import RecordedTrial
     trs = [t for t in read_sd3(P50) if isinstance(t, RecordedTrial)]
-    X, nv, D, W, tg = motion.from_recorded(trs, 0.0025)
-    o = motion.summary(motion.measure(X, nv, D=D, W=W, target=tg), D, W)["overall"]
+    o = motion.recorded_summary(trs, 0.0025)["overall"]
     # independent figures of the recording (issue table, same method)
     assert o["motion_time"] == pytest.approx(1.26, abs=0.015)
     assert o["rest_after"] == pytest.approx(0.15, abs=0.01)

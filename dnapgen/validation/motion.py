@@ -271,6 +271,18 @@ def from_population(trials, samples, fs=FS):
     return X, nv, D, W, D
 
 
+def population_summary(trials, samples, fs=FS):
+    """:func:`summary` of a generated population (its trials and samples frames)."""
+    X, nv, D, W, tg = from_population(trials, samples, fs)
+    return summary(measure(X, nv, D=D, W=W, target=tg, fs=fs), D, W)
+
+
+def recorded_summary(trials, scale=1.0, fs=FS):
+    """:func:`summary` of recorded trials (:class:`dnapgen.recording.RecordedTrial`)."""
+    X, nv, D, W, tg = from_recorded(trials, scale, fs)
+    return summary(measure(X, nv, D=D, W=W, target=tg, fs=fs), D, W)
+
+
 def table(rec, sim, rec_label="recorded", sim_label="generated"):
     """The overall comparison as Markdown rows (metric, recorded, generated, ratio)."""
     names = [("motion time (onset to end of motion), s", "motion_time"),
