@@ -517,3 +517,51 @@ def test_an_unwritten_ballistic_sample_shows_as_nan(inputs, monkeypatch):
     # profile's draws: 0.49 on p50-minjerk, the rest in the first table segment)
     assert np.isnan(seen["theta"][ball]).sum() > 0.3 * ball.sum()
     assert not np.isnan(seen["theta"][~ball]).any()
+
+
+class _Poisoned:
+    """A plant or corrector that returns NaN for one value of one of its methods, in calls
+    whose output has more than ``min_size`` values (blocks of samples, not the per-trial
+    calls or the engine's probe of the plant); the rest is the real component."""
+
+    def __init__(self, real, method, index=0, which=None, min_size=0):
+        self._real, self._method, self._index, self._which = real, method, index, which
+        self._min_size = min_size
+
+    def __getattr__(self, name):
+        attr = getattr(self._real, name)
+        if name != self._method:
+            return attr
+
+        def poisoned(*a, **k):
+            out = attr(*a, **k)
+            parts = list(out) if isinstance(out, tuple) else [out]
+            j = 0 if self._which is None else self._which
+            arr = np.array(parts[j], float, copy=True)
+            if arr.size > self._min_size:
+                arr.reshape(-1)[min(self._index, arr.size - 1)] = np.nan
+            parts[j] = arr
+            return tuple(parts) if isinstance(out, tuple) else parts[0]
+        return poisoned
+
+
+@pytest.mark.parametrize("part,method,which,column", [
+    ("plant", "forward", None, "accel"),      # a ballistic sample's acceleration
+    ("corrector", "reference", 1, "omega"),   # a moving corrective sample
+    ("plant", "inverse", None, "torque"),     # a moving corrective sample's torque
+    ("corrector", "rest", 1, "theta"),        # the samples at rest of one trial
+])
+def test_every_kind_of_sample_is_checked_for_non_finite_values(inputs, part, method, which,
+                                                                column):
+    """The engine's finiteness check reads the blocks it writes, not the finished columns: a
+    NaN from any source of samples (ballistic acceleration, the corrector's reference, the
+    plant's inverse, the rest values) is the one-line error naming its column."""
+    tr, _ = engine.simulate(**inputs)
+    n = tr["mt"].size
+    if method == "rest":  # a trial with samples at rest, so that its rest value is written
+        i = int(np.flatnonzero(tr["t_rest"] < tr["mt"] - tr["latency"] - 0.01)[0])
+        poisoned = _Poisoned(inputs[part], method, index=i, which=which)
+    else:  # one sample of the first block
+        poisoned = _Poisoned(inputs[part], method, index=5, which=which, min_size=n)
+    with pytest.raises(engine.DnapgenError, match=f"non-finite {column}"):
+        engine.simulate(**_with(inputs, **{part: poisoned}))

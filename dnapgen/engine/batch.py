@@ -160,6 +160,7 @@ def simulate(*, plant, psi, corrector, D, W, alpha, lam, uniforms, rate=500.0, t
     bcum = np.zeros(n + 1, np.int64)
     np.cumsum(nb1, out=bcum[1:])
     get, setr = kernel(k_runs_get), kernel(k_runs_put)
+    finite = True  # every value written so far is finite (checked block by block, see below)
     buf = np.empty((3, min(int(bcum[-1]), BLOCK_FWD + int(nb1.max()) if n else 0)))
     i0 = 0
     while i0 < n:
@@ -173,12 +174,14 @@ def simulate(*, plant, psi, corrector, D, W, alpha, lam, uniforms, rate=500.0, t
             raise DnapgenError(f"plant {getattr(plant, 'name', '?')!r}: forward() must "
                                "return one value per sample")
         setr(i0, i1, offsets, nb1, ab, accel)
+        finite = finite and _all_finite(th_, om_, tq_, ab)  # every ballistic sample
         i0 = i1
 
     if not getattr(corrector, "closed_form", True):  # a feedback law, integrated
         nm, theta_rest = nc, None
         rt, ro, ra, tq = feedback_path(plant, corrector, plan, ts, ths, oms, nb, nc, rate)
         kernel(k_put_moving)(0, n, nb, nm, offsets, rt, ro, ra, tq, theta, omega, accel, tau)
+        finite = finite and _all_finite(rt, ro, ra, tq)
         n_ref = 0  # nothing left for the reference loop below
     else:
         n_ref = n
@@ -203,10 +206,12 @@ def simulate(*, plant, psi, corrector, D, W, alpha, lam, uniforms, rate=500.0, t
                 raise DnapgenError(f"corrector {getattr(corrector, 'name', '?')!r}: "
                                    f"reference() must return one value per sample")
             put(i0, i1, nb, nm, offsets, rt, ro, ra, tq, theta, omega, accel, tau)
+            finite = finite and _all_finite(rt, ro, ra, tq)
         i0 = i1
     if theta_rest is not None:
         theta_rest = np.asarray(theta_rest, float)
         tau_rest = np.asarray(plant.inverse(theta_rest, zeros, zeros), float)
+        finite = finite and _all_finite(theta_rest, tau_rest)  # the samples at rest
     else:
         theta_rest = tau_rest = zeros  # no samples at rest
     kernel(k_assemble)(nb, kc, nm, nc, offsets, ts, float(rate), theta_rest, tau_rest, *cols)
@@ -224,7 +229,8 @@ def simulate(*, plant, psi, corrector, D, W, alpha, lam, uniforms, rate=500.0, t
                   t_rest=t_rest)
     samples = dict(trial_local=trial_local, t=t, theta=theta, omega=omega, accel=accel,
                    torque=tau, phase=phase)
-    _check_finite(samples)
+    if not finite:
+        _check_finite(samples)
     return trials, samples
 
 
@@ -242,11 +248,21 @@ def _latency(corrector, plan, n):
     return lat
 
 
+def _all_finite(*arrays):
+    """Whether every value of ``arrays`` is finite: one reduction each, on blocks the engine
+    has just written and still holds in cache (a pass over the finished output columns
+    costs a tenth of the simulation, as they are read back from memory). The blocks cover
+    every sample: the ballistic ones as packed for ``plant.forward``, the moving corrective
+    ones as the corrector returned them, the ones at rest by their per-trial values."""
+    return all(math.isfinite(float(np.add.reduce(a, axis=None))) for a in arrays)
+
+
 def _check_finite(samples):
     """One-line error when a state or torque overflowed (e.g. ``J = 1e308`` in a profile, or a
-    lam model giving 1e308): a column's sum is finite exactly when all its values are (or a
-    sum of finite values overflowed, which needs values near 1e300 anyway); one cheap
-    reduction per column, the search for the first bad sample only on failure."""
+    lam model giving 1e308), called when :func:`_all_finite` found a block that is not: the
+    first column whose sum is not finite (a sum is finite exactly when all its values are,
+    or when a sum of finite values overflowed, which needs values near 1e300 anyway) and its
+    first bad sample."""
     for name in ("theta", "omega", "accel", "torque"):
         col = samples[name]
         if math.isfinite(float(np.add.reduce(col))):
