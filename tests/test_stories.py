@@ -553,6 +553,25 @@ def test_a_plant_not_at_rest_at_zero_and_a_stalling_profile_are_warned_about():
     assert (ok.trials.status == "stalled").mean() <= 0.05
 
 
+def test_a_profile_stalling_with_its_own_plant_names_its_slow_trials():
+    """Through the plant it was fitted with, a profile whose lam model sits near the stall
+    threshold stalls often: the warning names the slow trials first, not a foreign plant."""
+    import attrs
+
+    from dnapgen.profile import LamModel
+    p = dnapgen.load_profile("default")
+    slow = attrs.evolve(p, name="slow", lam_model=LamModel(d=0.55 * p.lam_model.d,
+                                                           e=p.lam_model.e,
+                                                           f=0.55 * p.lam_model.f))
+    with pytest.warns(UserWarning) as rec:
+        pop = dnapgen.generate(slow, trials=60, seed=1)
+    stalled = (pop.trials.status == "stalled").mean()
+    assert stalled > 0.05
+    msgs = [str(w.message) for w in rec if f"({stalled:.0%}) stalled" in str(w.message)]
+    assert len(msgs) == 1 and "with its own plant 'rotary'" in msgs[0], msgs
+    assert "slowest trials brake to rest" in msgs[0]
+
+
 
 
 @pytest.mark.slow
@@ -564,7 +583,9 @@ def test_fit_through_a_stalling_plant_warns(tmp_path, sd3_third):
                      "spring", "--scale", "0.0025", "--unit", "rad", "--quiet",
                      "--out", str(tmp_path / "s.json")]) == 0
     msgs = [str(w.message) for w in rec]
-    stall = [m for m in msgs if "stalled: with plant 'spring'" in m]
+    # the fitted profile's own plant: both causes named, the plant contract among them
+    stall = [m for m in msgs if "stalled: profile" in m and "own plant 'spring'" in m
+             and "plant-contract" in m]
     assert stall, msgs
     n_st, n = (int(x) for x in stall[0].split(" trials")[0].split(" of "))
     assert n_st / n > 0.05

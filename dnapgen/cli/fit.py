@@ -59,7 +59,8 @@ def _check_fit_stalls(profile, manager, trials=40):
         status = np.concatenate([c.trials["status"] for c in plan.iter_chunks(2000)])
     from ..engine import STATUS
     warn_if_stalling(int(np.sum(status == STATUS.index("stalled"))), status.size, profile.name,
-                     profile.plant["name"], advice=f"; {trials} trials per calibrated task, seed 0")
+                     profile.plant["name"], advice=f"; {trials} trials per calibrated task, seed 0",
+                     own_plant=True)
 
 
 def _err(heldout):

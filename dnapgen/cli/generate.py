@@ -28,9 +28,10 @@ def run(args, manager, command) -> int:
                         force=args.force, manager=manager,
                         options=_options(args.exporter_option) or None)
     _print_written(args, plan, name, counts)
-    from ..generate import warn_if_stalling
-    warn_if_stalling(counts.get("stalled", 0), plan.n_trials, plan.profile.name,
-                     plan.manifest()["plant"]["name"])
+    from ..generate import same_plant, warn_if_stalling
+    used = plan.manifest()["plant"]
+    warn_if_stalling(counts.get("stalled", 0), plan.n_trials, plan.profile.name, used["name"],
+                     own_plant=same_plant(plan.profile.plant, used))
     return 0
 
 

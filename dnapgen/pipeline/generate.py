@@ -34,15 +34,37 @@ def _unlikely_at_share(k: int, n: int, p: float = STALL_WARN_SHARE) -> bool:
 
 
 def warn_if_stalling(n_stalled: int, n: int, profile_name: str, plant_name: str,
-                     advice: str = "; refit through the plant you generate with") -> None:
-    """Warn when the profile stalls often with its plant: the ballistic phase stops before
-    alpha, so the corrector, not the DNAP, makes the movement."""
+                     advice: str = "", own_plant: bool = False) -> None:
+    """Warn when the profile stalls often: the ballistic phase stops before alpha, so the
+    corrector, not the DNAP, makes the movement. Through the plant the profile was fitted
+    with (``own_plant``) that is the profile's slow trials; through another plant, most
+    likely the plant (docs/plant-contract.md). ``advice`` ends the message (``"; ..."``)."""
     if n and n_stalled / n > STALL_WARN_SHARE and _unlikely_at_share(n_stalled, n):
-        warnings.warn(f"{n_stalled} of {n} trials ({n_stalled / n:.0%}) stalled: with plant "
-                      f"{plant_name!r} the DNAP of profile {profile_name!r} often stops before "
-                      "alpha (check the plant against docs/plant-contract.md: at rest at "
-                      f"theta = 0 with zero torque, no force pulling back{advice})",
-                      stacklevel=3)
+        head = f"{n_stalled} of {n} trials ({n_stalled / n:.0%}) stalled: "
+        if own_plant:
+            msg = (f"profile {profile_name!r} often stops before alpha with its own plant "
+                   f"{plant_name!r}: its slowest trials brake to rest short of alpha and the "
+                   "corrector finishes the movement (a subject fitted from recordings whose "
+                   "primary movements end near rest does; the fit's warning gives the share "
+                   "expected at its slowest calibrated task), or the plant pulls back (check it "
+                   "against docs/plant-contract.md: at rest at theta = 0 with zero torque, no "
+                   f"force pulling back{advice})")
+        else:
+            msg = (f"with plant {plant_name!r} the DNAP of profile {profile_name!r} often stops "
+                   "before alpha (check the plant against docs/plant-contract.md: at rest at "
+                   "theta = 0 with zero torque, no force pulling back; refit through the plant "
+                   f"you generate with{advice})")
+        warnings.warn(head + msg, stacklevel=3)
+
+
+def same_plant(fitted: dict, used: dict) -> bool:
+    """Whether the plant ``used`` (a manifest's ``{"name", "params"}``) is the one the
+    profile was fitted through (its ``plant`` field): the same name and parameters."""
+    if fitted.get("name") != used.get("name"):
+        return False
+    fp = fitted.get("params", {})
+    return all(np.isclose(float(v), float(fp.get(k, np.nan)), rtol=1e-12)
+               for k, v in used.get("params", {}).items())
 
 
 def resolve_plant(manager, profile: Profile, plant=None, plant_params=None,
@@ -53,9 +75,7 @@ def resolve_plant(manager, profile: Profile, plant=None, plant_params=None,
     params = dict(profile.plant.get("params", {})) if name == profile.plant["name"] else {}
     params.update(plant_params or {})
     obj = make_plant(manager, name, params)
-    same = name == profile.plant["name"] and all(
-        np.isclose(float(v), float(profile.plant["params"].get(k, np.nan)), rtol=1e-12)
-        for k, v in obj.params().items())
+    same = same_plant(profile.plant, {"name": name, "params": obj.params()})
     if not same and not allow_plant_mismatch:
         raise DnapgenError(
             f"profile {profile.name!r} was fitted through plant {profile.plant['name']} "
@@ -438,8 +458,10 @@ def generate(profile="default", tasks=None, trials=10, seed=0, rate=500.0, plant
     if chunk_size is None:
         chunk_size = max(1, min(plan.n_trials, IN_MEMORY_BATCH))
     pop = Population.from_chunks(plan.iter_chunks(chunk_size), plan.manifest())
+    used = plan.manifest()["plant"]
     warn_if_stalling(int((pop.trials["status"] == "stalled").sum()), len(pop.trials),
-                     plan.profile.name, plan.manifest()["plant"]["name"])
+                     plan.profile.name, used["name"],
+                     own_plant=same_plant(plan.profile.plant, used))
     return pop
 
 
