@@ -28,10 +28,8 @@ def run(args, manager, command) -> int:
                         force=args.force, manager=manager,
                         options=_options(args.exporter_option) or None)
     _print_written(args, plan, name, counts)
-    from ..generate import same_plant, warn_if_stalling
-    used = plan.manifest()["plant"]
-    warn_if_stalling(counts.get("stalled", 0), plan.n_trials, plan.profile.name, used["name"],
-                     own_plant=same_plant(plan.profile.plant, used))
+    from ..generate import warn_if_plan_stalls
+    warn_if_plan_stalls(plan, counts.get("stalled", 0))
     return 0
 
 

@@ -33,8 +33,12 @@ def _unlikely_at_share(k: int, n: int, p: float = STALL_WARN_SHARE) -> bool:
     return bool(k >= 1 and bdtrc(k - 1, n, p) < 0.01)
 
 
+_PLANT_CONTRACT = ("docs/plant-contract.md: at rest at theta = 0 with zero torque, no force "
+                   "pulling back")
+
+
 def warn_if_stalling(n_stalled: int, n: int, profile_name: str, plant_name: str,
-                     advice: str = "", own_plant: bool = False) -> None:
+                     advice: str = "", own_plant: bool = False, stacklevel: int = 3) -> None:
     """Warn when the profile stalls often: the ballistic phase stops before alpha, so the
     corrector, not the DNAP, makes the movement. Through the plant the profile was fitted
     with (``own_plant``) that is the profile's slow trials; through another plant, most
@@ -47,14 +51,20 @@ def warn_if_stalling(n_stalled: int, n: int, profile_name: str, plant_name: str,
                    "corrector finishes the movement (a subject fitted from recordings whose "
                    "primary movements end near rest does; the fit's warning gives the share "
                    "expected at its slowest calibrated task), or the plant pulls back (check it "
-                   "against docs/plant-contract.md: at rest at theta = 0 with zero torque, no "
-                   f"force pulling back{advice})")
+                   f"against {_PLANT_CONTRACT}{advice})")
         else:
             msg = (f"with plant {plant_name!r} the DNAP of profile {profile_name!r} often stops "
-                   "before alpha (check the plant against docs/plant-contract.md: at rest at "
-                   "theta = 0 with zero torque, no force pulling back; refit through the plant "
-                   f"you generate with{advice})")
-        warnings.warn(head + msg, stacklevel=3)
+                   f"before alpha (check the plant against {_PLANT_CONTRACT}; refit through the "
+                   f"plant you generate with{advice})")
+        warnings.warn(head + msg, stacklevel=stacklevel)
+
+
+def warn_if_plan_stalls(plan, n_stalled: int) -> None:
+    """:func:`warn_if_stalling` for the ``n_stalled`` of a plan's trials, through the plant
+    the plan generates with (its manifest's)."""
+    used = plan.manifest()["plant"]
+    warn_if_stalling(n_stalled, plan.n_trials, plan.profile.name, used["name"],
+                     own_plant=same_plant(plan.profile.plant, used), stacklevel=4)
 
 
 def same_plant(fitted: dict, used: dict) -> bool:
@@ -458,10 +468,7 @@ def generate(profile="default", tasks=None, trials=10, seed=0, rate=500.0, plant
     if chunk_size is None:
         chunk_size = max(1, min(plan.n_trials, IN_MEMORY_BATCH))
     pop = Population.from_chunks(plan.iter_chunks(chunk_size), plan.manifest())
-    used = plan.manifest()["plant"]
-    warn_if_stalling(int((pop.trials["status"] == "stalled").sum()), len(pop.trials),
-                     plan.profile.name, used["name"],
-                     own_plant=same_plant(plan.profile.plant, used))
+    warn_if_plan_stalls(plan, int((pop.trials["status"] == "stalled").sum()))
     return pop
 
 
