@@ -55,23 +55,22 @@ VARIANTS = {
 }
 
 
-def recorded_by_task(path, scale):
-    """Per task (D, W): mean MT, hit rate, endpoint SD along the axis (scaled units)."""
-    files = read_recordings([path], get_manager())
+def recorded_by_task(trials, scale):
+    """Per task (D, W): mean MT, hit rate, endpoint SD along the axis (scaled units) of the
+    recorded ``trials``."""
     rows = {}
-    for tr in files[0][2]:
+    for tr in trials:
         key = (round(tr.D * scale, 9), round(tr.W * scale, 9))
         end = (tr.theta[-1] - tr.target_distance) * scale
         rows.setdefault(key, []).append((tr.duration, abs(end) <= tr.W * scale / 2, end))
     return {k: np.array(v, float) for k, v in rows.items()}
 
 
-def compare(profile, rec, trials, seed):
-    tasks = sorted(rec)
-    pop = dnapgen.generate(profile, tasks=tasks, trials=trials, seed=seed)
-    tt = pop.trials
+def compare(tt, rec):
+    """Per task of ``rec`` (:func:`recorded_by_task`): the generated trials table ``tt``
+    against it."""
     out = []
-    for k, (D, W) in enumerate(tasks):
+    for D, W in sorted(rec):
         m = np.isclose(tt["D"], D) & np.isclose(tt["W"], W)
         g = tt[m]
         r = rec[(D, W)]
@@ -81,15 +80,6 @@ def compare(profile, rec, trials, seed):
                         spread_ratio=spread_sim / float(np.std(r[:, 2])),
                         stalled=float((g["status"] == "stalled").mean())))
     return out
-
-
-def motion_checks(profile, path, trials, seed):
-    """The motion comparison (``dnapgen.motion.compare``) of ``profile``'s population with
-    the recording at ``path``, both measured by ``dnapgen.motion``."""
-    rec_trials = [t for f in read_recordings([path], get_manager()) for t in f[2]]
-    rec = motion.recorded_summary(rec_trials, SCALE)
-    pop = dnapgen.generate(profile, tasks=list(rec["tasks"]), trials=trials, seed=seed)
-    return motion.compare(rec, motion.population_summary(pop.trials, pop.samples))
 
 
 def print_motion(cmp, totals, label="recorded/generated"):
@@ -145,7 +135,10 @@ def main(argv=None):
                   f"40 random splits knots {rs.get('knots')} mean {rs.get('mean')}")
             for w in dg["warnings"]:
                 print(f"   warning: {w}")
-            rows = compare(prof, recorded_by_task(path, SCALE), a.trials, a.seed)
+            [(_, _, rec_trials, _)] = read_recordings([path], get_manager())
+            rec = recorded_by_task(rec_trials, SCALE)
+            pop = dnapgen.generate(prof, tasks=sorted(rec), trials=a.trials, seed=a.seed)
+            rows = compare(pop.trials, rec)
             for r in rows:
                 print(f"   D={r['task'][0]:.3g} W={r['task'][1]:.3g}: MT err {r['mt_err']:+.1%}  "
                       f"hit {r['hit_sim']:.1%} vs {r['hit_rec']:.1%}  spread x{r['spread_ratio']:.2f}"
@@ -156,7 +149,9 @@ def main(argv=None):
             print(f"   worst: |MT err| {mt:.1%}, |hit diff| {100 * hit:.1f} points, spread "
                   f"x{min(sp):.2f}-x{max(sp):.2f}", flush=True)
             if a.motion:
-                print_motion(motion_checks(prof, path, min(a.trials, 200), a.seed),
+                print_motion(motion.compare(motion.recorded_summary(rec_trials, SCALE),
+                                            motion.population_summary(pop.trials,
+                                                                      pop.samples)),
                              motion_totals)
             cells += len(rows)
             inside["MT within 15 %"] += sum(abs(r["mt_err"]) <= 0.15 for r in rows)
